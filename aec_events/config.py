@@ -1,0 +1,57 @@
+"""Run configuration: one dataclass, validated, stored with every checkpoint and policy."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+
+INPUTS = ("frames",)
+VERGENCE_SAMPLINGS = ("depth", "uniform")
+
+
+class ConfigError(ValueError):
+    pass
+
+
+@dataclass
+class TrainConfig:
+    input: str = "frames"
+    iterations: int = 20_000
+    offset_deg: float = 0.0
+    motor_noise_deg: float = 0.0
+    seed: int = 0
+    iterations_per_fixation: int = 10
+    saccades_per_scene: int = 10
+    n_subspaces: int = 900
+    vergence_sampling: str = "depth"
+    textures: str | None = None
+    snapshots: int = 119
+    checkpoint_every: int = 5_000
+    threads: int = 2
+    gassom: dict = field(default_factory=dict)  # overrides of GassomParams
+    actor: dict = field(default_factory=dict)   # overrides of ActorParams
+
+    def __post_init__(self):
+        if self.input not in INPUTS:
+            raise ConfigError(f"unknown input {self.input!r}: choose one of {', '.join(INPUTS)}")
+        if self.vergence_sampling not in VERGENCE_SAMPLINGS:
+            raise ConfigError(f"unknown vergence sampling {self.vergence_sampling!r}: "
+                              f"choose one of {', '.join(VERGENCE_SAMPLINGS)}")
+        for name in ("offset_deg", "motor_noise_deg"):
+            if not np.isfinite(getattr(self, name)):
+                raise ConfigError(f"{name} must be finite, got {getattr(self, name)}")
+        if self.motor_noise_deg < 0:
+            raise ConfigError(f"motor noise must be >= 0 deg, got {self.motor_noise_deg}")
+        if self.iterations < 0:
+            raise ConfigError(f"iterations must be >= 0, got {self.iterations}")
+        if self.iterations_per_fixation < 2:
+            raise ConfigError("iterations per fixation must be >= 2 (the fixation baseline)")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})

@@ -1,0 +1,211 @@
+"""The embedded runner: every stage in one process, called directly (DESIGN §2).
+
+One fixation is one step of the loop, read top to bottom: the schedule saccades to a salient
+target; the pre-saccadic windows are rendered at the target in each eye with the torsion the
+policies held at the previous gaze; ``iterations_per_fixation`` torsion samples are drawn at the
+new gaze and the post-saccadic foveal windows rendered for each; the GASSOM of each scale encodes
+and learns from the fixation; the reward (Eq. 7) of every sample, less the mean of the others,
+drives both natural-gradient actors.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from emulator import Head, Schedule, load_textures, render_window
+from emulator.renderer import project_to_eye
+
+from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
+from .config import TrainConfig
+from .encoding import INPUT_DIM, PATCHES_PER_SCALE, SCALES, WINDOW_PX, input_vectors
+from .gassom import Gassom, GassomParams
+from .geometry import PRINCIPAL_POINT
+from .learner import ActorParams, NaturalActor, fixation_advantages
+
+POLICIES = ("cycloversion", "cyclovergence")
+STAGES = ("schedule", "render", "encode", "gassom", "policy")
+
+
+def reward_from_errors(errors: dict[str, torch.Tensor]) -> np.ndarray:
+    """Eq. 7: R = -(1/2P) sum over scales and patches of E, per sample."""
+    total = sum(e.sum(-1) for e in errors.values())
+    return -(total / (len(errors) * PATCHES_PER_SCALE)).double().numpy()
+
+
+class EmbeddedTrainer:
+    def __init__(self, config: TrainConfig):
+        self.config = config
+        torch.set_num_threads(config.threads)
+        seeds = np.random.SeedSequence(config.seed).spawn(4)
+        self.textures = load_textures(config.textures)
+        self.head = Head(config.motor_noise_deg, config.offset_deg, rng=np.random.default_rng(seeds[0]))
+        self.schedule = Schedule(self.textures, self.head, np.random.default_rng(seeds[1]),
+                                 saccades_per_scene=config.saccades_per_scene,
+                                 vergence_sampling=config.vergence_sampling)
+        gassom_params = GassomParams(n_subspaces=config.n_subspaces, dim=INPUT_DIM, **config.gassom)
+        gassom_seed = int(seeds[2].generate_state(1)[0])
+        self.gassoms = {s: Gassom(gassom_params, seed=gassom_seed + i) for i, s in enumerate(SCALES)}
+        self.torch_rng = torch.Generator().manual_seed(int(seeds[3].generate_state(1)[0]))
+        actor_params = ActorParams(**config.actor)
+        self.actors = {name: NaturalActor(actor_params, generator=self.torch_rng) for name in POLICIES}
+        self.iteration = 0
+        self.visited_states: list[np.ndarray] = []
+        self.fixation_rewards: list[float] = []
+        self.snapshots = {"iteration": [], **{name: [] for name in POLICIES}}
+        self.stage_seconds = dict.fromkeys(STAGES, 0.0)
+        self.wall_seconds = 0.0
+
+    # --- one fixation -----------------------------------------------------------------------
+    def run_fixation(self) -> np.ndarray:
+        n = self.config.iterations_per_fixation
+        timer = time.perf_counter()
+        fixation = self.schedule.next_fixation()
+        scene, target = fixation.scene, fixation.target_m
+        state_pre = fixation.pre_commanded.as_array()
+        state_post = fixation.post_commanded.as_array()
+        torsion_pre = [self.actors[name].mean(state_pre) for name in POLICIES]
+        samples = {name: self.actors[name].sample(state_post, n, self.torch_rng) for name in POLICIES}
+        timer = self._lap("schedule", timer)
+
+        (R_l, c_l), (R_r, c_r) = self.head.poses(fixation.pre_actual, *torsion_pre)
+        left_pre = render_window(scene, R_l, c_l, project_to_eye(target, R_l, c_l), WINDOW_PX)
+        right_pre = render_window(scene, R_r, c_r, project_to_eye(target, R_r, c_r), WINDOW_PX)
+        left_post = np.empty((n, WINDOW_PX, WINDOW_PX), np.float32)
+        right_post = np.empty_like(left_post)
+        for i in range(n):  # one warp per sample and eye: 20 small images, not a pixel loop
+            (R_l, c_l), (R_r, c_r) = self.head.poses(
+                fixation.post_actual, samples["cycloversion"][1][i], samples["cyclovergence"][1][i])
+            left_post[i] = render_window(scene, R_l, c_l, PRINCIPAL_POINT, WINDOW_PX)
+            right_post[i] = render_window(scene, R_r, c_r, PRINCIPAL_POINT, WINDOW_PX)
+        timer = self._lap("render", timer)
+
+        x = input_vectors(left_pre, left_post, right_pre, right_post)
+        timer = self._lap("encode", timer)
+
+        errors = {s: self.gassoms[s].step(torch.from_numpy(x[s])) for s in SCALES}
+        rewards = reward_from_errors(errors)
+        timer = self._lap("gassom", timer)
+
+        advantages = fixation_advantages(rewards)
+        for name in POLICIES:
+            mu, actions = samples[name]
+            self.actors[name].update(state_post, mu, actions, advantages)
+        self._lap("policy", timer)
+
+        self.iteration += n
+        self.visited_states.append(state_post)
+        self.fixation_rewards.append(float(rewards.mean()))
+        return rewards
+
+    def _lap(self, stage: str, since: float) -> float:
+        now = time.perf_counter()
+        self.stage_seconds[stage] += now - since
+        return now
+
+    # --- the loop ---------------------------------------------------------------------------
+    def snapshot_due(self) -> bool:
+        cfg = self.config
+        if cfg.snapshots <= 0 or cfg.iterations <= 0:
+            return False
+        every = max(cfg.iterations / cfg.snapshots, cfg.iterations_per_fixation)
+        done = len(self.snapshots["iteration"])
+        return self.iteration >= every * (done + 1) - 1e-9
+
+    def take_snapshot(self) -> None:
+        self.snapshots["iteration"].append(self.iteration)
+        for name in POLICIES:
+            self.snapshots[name].append(self.actors[name].average.clone())
+
+    def train(self, out_dir: Path | None = None, progress: bool = True, log=print) -> None:
+        cfg = self.config
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=cfg.iterations, initial=self.iteration, unit="it", desc="train",
+                       dynamic_ncols=True, mininterval=1.0)
+        started = time.perf_counter()
+        last_checkpoint = self.iteration
+        try:
+            while self.iteration < cfg.iterations:
+                self.run_fixation()
+                if bar is not None:
+                    bar.update(cfg.iterations_per_fixation)
+                while self.snapshot_due():
+                    self.take_snapshot()
+                    if bar is not None:
+                        bar.set_postfix(reward=f"{np.mean(self.fixation_rewards[-100:]):.4f}",
+                                        **self.quick_rmse(), refresh=False)
+                if out_dir is not None and self.iteration - last_checkpoint >= cfg.checkpoint_every:
+                    self.wall_seconds += time.perf_counter() - started
+                    started = time.perf_counter()
+                    self.save(out_dir / "checkpoint.pt")
+                    last_checkpoint = self.iteration
+                    if bar is None:
+                        log(f"checkpoint {self.iteration} it: {self.quick_rmse()}")
+        finally:
+            if bar is not None:
+                bar.close()
+            self.wall_seconds += time.perf_counter() - started
+        if out_dir is not None:
+            self.save(out_dir / "checkpoint.pt")
+
+    def quick_rmse(self) -> dict:
+        """RMSE to L2 of the averaged policies on a coarse grid, for the progress line."""
+        from .evaluation import coarse_rmse
+        return coarse_rmse(self.actors["cycloversion"].averaged_net(),
+                           self.actors["cyclovergence"].averaged_net(), self.config.offset_deg)
+
+    # --- persistence ------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {
+            "format": "aec-events-checkpoint/1",
+            "config": self.config.to_dict(),
+            "iteration": self.iteration,
+            "schedule": self.schedule.state_dict(),
+            "gassoms": {s: g.state_dict() for s, g in self.gassoms.items()},
+            "actors": {name: a.state_dict() for name, a in self.actors.items()},
+            "torch_rng": self.torch_rng.get_state(),
+            "visited_states": torch.tensor(np.array(self.visited_states).reshape(-1, 3)),
+            "fixation_rewards": torch.tensor(self.fixation_rewards, dtype=torch.float64),
+            "snapshots": {"iteration": list(self.snapshots["iteration"]),
+                          **{n: (torch.stack(self.snapshots[n]) if self.snapshots[n] else torch.zeros(0))
+                             for n in POLICIES}},
+            "stage_seconds": dict(self.stage_seconds),
+            "wall_seconds": self.wall_seconds,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.iteration = int(state["iteration"])
+        self.schedule.load_state_dict(state["schedule"])
+        self.gassoms = {s: Gassom.from_state_dict(g) for s, g in state["gassoms"].items()}
+        for name, a in state["actors"].items():
+            self.actors[name].load_state_dict(a)
+        self.torch_rng.set_state(state["torch_rng"])
+        self.visited_states = list(state["visited_states"].numpy())
+        self.fixation_rewards = state["fixation_rewards"].tolist()
+        snaps = state["snapshots"]
+        self.snapshots = {"iteration": list(snaps["iteration"]),
+                          **{n: list(snaps[n]) for n in POLICIES}}
+        self.stage_seconds = dict(state["stage_seconds"])
+        self.wall_seconds = float(state["wall_seconds"])
+
+    def save(self, path: Path) -> None:
+        write_checkpoint(path, self.state_dict())
+
+    @classmethod
+    def resume(cls, path: Path, iterations: int | None = None) -> "EmbeddedTrainer":
+        state = read_checkpoint(path)
+        if state.get("format") != "aec-events-checkpoint/1":
+            raise CheckpointError(f"{path}: not a resumable training checkpoint "
+                                  f"(format {state.get('format')!r})")
+        config = TrainConfig.from_dict(state["config"])
+        if iterations is not None:
+            config.iterations = iterations
+        trainer = cls(config)
+        trainer.load_state_dict(state)
+        return trainer

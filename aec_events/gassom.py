@@ -1,0 +1,172 @@
+"""GASSOM: generative adaptive subspace self-organizing map (paper §3.2, Eq. 3-6; DESIGN §6).
+
+N two-dimensional subspaces B_k (orthonormal columns) sit on a square map. The output for a unit
+input x is the vector of squared projection lengths P_k = ||B_k^T x||^2 (Eq. 3); the
+reconstruction error is E = ||x||^2 - max_k P_k (Eq. 5-6). Learning follows the lab's GASSOM: a
+hidden Markov chain over subspaces along each patch's sequence (the samples of a fixation), with
+emission ``exp(-P/(2 sw^2)) exp(-(1-P)/(2 sn^2))`` and transition ``a/N + (1-a) G/rowsum``; the
+forward filter's most probable subspace is the winner; every subspace moves towards the inputs in
+a Gaussian map neighbourhood of the winner, then is re-orthonormalized.
+
+Batching: one call takes a whole fixation (samples x patches x 400), so each stage is a few large
+matrix products. The map's Gaussian kernel is separable, so the transition is two 30 x 30
+products instead of a 900 x 900 one. A subspace's step is the mean of its neighbourhood-weighted
+gradients when their weights sum above 1 (batch-SOM style), so the step size does not depend on
+the batch size.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, asdict
+
+import numpy as np
+import torch
+
+torch.set_flush_denormal(True)  # shrinking neighbourhood weights underflow into denormals: 100x slower
+
+
+@dataclass
+class GassomParams:
+    n_subspaces: int = 900
+    dim: int = 400
+    sigma_n: float = 0.2
+    sigma_w: float = 2.0
+    transition_sigma: float = 1.25
+    transition_a: float = 0.4
+    lr_start: float = 0.1     # lr(t) = (lr_start - lr_end) exp(-t/tau) + lr_end
+    lr_end: float = 0.01
+    nb_start: float = 5.0     # sigma_h(t) = (nb_start - nb_end) exp(-t/tau) + nb_end (map units)
+    nb_end: float = 0.3
+    tau: float = 5000.0       # in updates' samples along the sequence (iterations)
+    weight_floor: float = 1e-4  # neighbourhood weights below this are dropped
+
+
+class Gassom:
+    """One scale's GASSOM. ``bases`` is (dim, 2, N): the two basis vectors of every subspace,
+    laid out so that one matrix product gives all projections; ``t`` counts learned samples."""
+
+    def __init__(self, params: GassomParams | None = None, seed: int = 0):
+        self.params = p = params or GassomParams()
+        side = int(round(np.sqrt(p.n_subspaces)))
+        if side * side != p.n_subspaces:
+            raise ValueError(f"n_subspaces must be a square, got {p.n_subspaces}")
+        self.side = side
+        g = torch.Generator().manual_seed(seed)
+        self.bases = _orthonormalize(torch.randn(p.dim, 2, p.n_subspaces, generator=g))
+        self.t = 0
+        r = torch.arange(side, dtype=torch.float32)
+        self._map_d2_1d = (r[:, None] - r[None, :]) ** 2  # squared distance along one map axis
+        kernel = torch.exp(-self._map_d2_1d / (2 * p.transition_sigma ** 2))
+        self._kernel_1d = kernel
+        rowsum = kernel.sum(1)
+        self._inv_rowsum = 1.0 / (rowsum[:, None] * rowsum[None, :]).reshape(-1)
+
+    # --- Eq. 3, 5, 6 -----------------------------------------------------------------------
+    def projections(self, x: torch.Tensor) -> torch.Tensor:
+        """B_k^T x for inputs (..., dim): (..., 2, N)."""
+        c = x.reshape(-1, self.params.dim) @ self.bases.reshape(self.params.dim, -1)
+        return c.reshape(*x.shape[:-1], 2, self.params.n_subspaces)
+
+    def energies(self, x: torch.Tensor) -> torch.Tensor:
+        """Eq. 3: squared projection lengths (..., N)."""
+        return _energies(self.projections(x))
+
+    def reconstruction_error(self, x: torch.Tensor, energies: torch.Tensor | None = None) -> torch.Tensor:
+        """Eq. 5 with the best subspace of Eq. 6: ||x||^2 - max_k P_k."""
+        energies = self.energies(x) if energies is None else energies
+        return (x * x).sum(-1) - energies.max(-1).values
+
+    # --- learning --------------------------------------------------------------------------
+    def schedule(self) -> tuple[float, float]:
+        p = self.params
+        decay = float(np.exp(-self.t / p.tau))
+        return (p.lr_start - p.lr_end) * decay + p.lr_end, (p.nb_start - p.nb_end) * decay + p.nb_end
+
+    def _transition(self, posterior: torch.Tensor) -> torch.Tensor:
+        """T^T p for posteriors (B, N) that sum to one: a/N + (1-a) G (p / rowsum)."""
+        a = self.params.transition_a
+        q = (posterior * self._inv_rowsum).reshape(-1, self.side, self.side)
+        q = self._kernel_1d @ q @ self._kernel_1d  # the kernel is symmetric
+        return a / self.params.n_subspaces + (1 - a) * q.reshape(posterior.shape)
+
+    def forward_filter_winners(self, energies: torch.Tensor) -> torch.Tensor:
+        """Most probable subspace at each step of sequences (T, B, N) -> (T, B) indices."""
+        p = self.params
+        # log e = -P/(2 sw^2) - (1-P)/(2 sn^2) = const + P (1/(2 sn^2) - 1/(2 sw^2))
+        gain = 1 / (2 * p.sigma_n ** 2) - 1 / (2 * p.sigma_w ** 2)
+        winners = []
+        prior = None
+        for step in range(energies.shape[0]):  # the sequence is one fixation: 10 steps
+            log_e = energies[step] * gain
+            e = torch.exp(log_e - log_e.max(-1, keepdim=True).values)
+            post = e if prior is None else self._transition(prior) * e
+            post = post / post.sum(-1, keepdim=True)
+            winners.append(post.argmax(-1))
+            prior = post
+        return torch.stack(winners)
+
+    def learn(self, x: torch.Tensor, projections: torch.Tensor, winners: torch.Tensor) -> None:
+        """One update from inputs (M, dim), their projections (M, 2, N) and winners (M,)."""
+        p = self.params
+        lr, nb_sigma = self.schedule()
+        table = torch.exp(-self._map_d2_1d / (2 * nb_sigma ** 2))
+        table = torch.where(table >= p.weight_floor, table, torch.zeros((), dtype=table.dtype))
+        h = (table[winners // self.side][:, :, None] * table[winners % self.side][:, None, :])
+        h = h.reshape(len(winners), -1)                                   # (M, N)
+        mass = h.sum(0)
+        active = torch.nonzero(mass > 0).squeeze(1)
+        dense = len(active) > p.n_subspaces // 2
+        if not dense:  # late in training the neighbourhood is a few subspaces per winner
+            h, projections, mass = h[:, active], projections[:, :, active], mass[active]
+        c0, c1 = projections[:, 0], projections[:, 1]
+        weight = h / (torch.sqrt(c0 * c0 + c1 * c1) + 1e-6)
+        w0, w1 = weight * c0, weight * c1
+        toward_x = x.T @ torch.stack([w0, w1], 1).reshape(len(x), -1)    # sum_b w x c^T
+        toward_x = toward_x.reshape(p.dim, 2, -1)
+        m00, m01, m11 = (w0 * c0).sum(0), (w0 * c1).sum(0), (w1 * c1).sum(0)  # sum_b w c c^T
+        b = self.bases if dense else self.bases[:, :, active]
+        b0, b1 = b[:, 0], b[:, 1]
+        grad0 = toward_x[:, 0] - (b0 * m00 + b1 * m01)
+        grad1 = toward_x[:, 1] - (b0 * m01 + b1 * m11)
+        step = lr / torch.clamp(mass, min=1.0)
+        updated = _orthonormalize(torch.stack([b0 + grad0 * step, b1 + grad1 * step], 1))
+        if dense:
+            self.bases = updated
+        else:
+            self.bases[:, :, active] = updated
+
+    def step(self, x: torch.Tensor) -> torch.Tensor:
+        """Encode a fixation's inputs (T, B, dim), learn from them, return the reconstruction
+        errors (T, B) under the code that saw them."""
+        c = self.projections(x)
+        energies = _energies(c)
+        errors = (x * x).sum(-1) - energies.max(-1).values
+        winners = self.forward_filter_winners(energies)
+        self.learn(x.reshape(-1, self.params.dim), c.reshape(-1, 2, self.params.n_subspaces),
+                   winners.reshape(-1))
+        self.t += x.shape[0]
+        return errors
+
+    def state_dict(self) -> dict:
+        return {"params": asdict(self.params), "bases": self.bases.clone(), "t": self.t}
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> "Gassom":
+        g = cls(GassomParams(**state["params"]))
+        g.bases = state["bases"].clone()
+        g.t = int(state["t"])
+        return g
+
+
+def _energies(projections: torch.Tensor) -> torch.Tensor:
+    c0, c1 = projections[..., 0, :], projections[..., 1, :]
+    return c0 * c0 + c1 * c1
+
+
+def _orthonormalize(bases: torch.Tensor) -> torch.Tensor:
+    """Gram-Schmidt on the two basis vectors of every subspace (dim, 2, N)."""
+    b0 = bases[:, 0]
+    b0 = b0 / b0.norm(dim=0, keepdim=True).clamp_min(1e-12)
+    b1 = bases[:, 1] - (b0 * bases[:, 1]).sum(0, keepdim=True) * b0
+    b1 = b1 / b1.norm(dim=0, keepdim=True).clamp_min(1e-12)
+    return torch.stack([b0, b1], 1)

@@ -1,0 +1,102 @@
+"""Actor-only natural policy gradient (paper §3.4; DESIGN §6, after the lab's CActorG).
+
+Torsion does not change the state (gaze), so there is no critic. For a Gaussian policy with mean
+mu_theta(s) and fixed sigma, the compatible features are psi = d log pi / d theta =
+(a - mu)/sigma^2 * d mu / d theta. The natural gradient w is the regression of the advantage on
+psi, learned by LMS: ``w <- w + a_n (delta - psi^T w) psi / E||psi||^2`` (normalized by the
+expected feature norm ||dmu/dtheta||^2 / sigma^2, which keeps the step bounded without the
+1/||psi||^2 blow-up of per-sample normalization), then ``theta <- theta - a_p decay theta +
+a_p w`` with the step clipped. The advantage is ``delta = r - J`` with J the mean reward of the
+other samples of the same fixation: the decisive baseline of DESIGN §6. The parameters are also
+averaged (exponential moving average) and the average is what evaluation uses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from .policy import TorsionNet, load_parameters_vector, parameters_vector
+
+
+@dataclass
+class ActorParams:
+    sigma_deg: float = 1.0        # exploration
+    lr_natural: float = 0.1       # a_n: LMS rate of the natural-gradient estimate w
+    lr_actor: float = 2.0         # a_p: policy step per fixation along w
+    decay: float = 1e-3           # weight decay, proportional to the step (a_p * decay)
+    max_step: float = 0.05        # clip on ||a_p w|| (parameter units)
+    average_horizon: int = 1000   # fixations in the parameter average's time constant
+
+
+def fixation_advantages(rewards: np.ndarray) -> np.ndarray:
+    """r_i minus the mean of the other samples of the same fixation (leave-one-out baseline)."""
+    rewards = np.asarray(rewards, dtype=np.float64)
+    n = len(rewards)
+    if n < 2:
+        raise ValueError("a fixation baseline needs at least two samples")
+    return rewards - (rewards.sum() - rewards) / (n - 1)
+
+
+class NaturalActor:
+    """One torsion policy with its natural-gradient learner and parameter average."""
+
+    def __init__(self, params: ActorParams | None = None, generator: torch.Generator | None = None):
+        self.params = params or ActorParams()
+        self.net = TorsionNet(generator=generator)
+        self.w = torch.zeros_like(parameters_vector(self.net))
+        self.average = parameters_vector(self.net)
+        self.updates = 0
+
+    def mean(self, state_deg) -> float:
+        with torch.no_grad():
+            return float(self.net(torch.as_tensor(state_deg, dtype=torch.float32)))
+
+    def sample(self, state_deg, n: int, generator: torch.Generator) -> tuple[float, np.ndarray]:
+        """Mean and n actions (degrees) at one state."""
+        mu = self.mean(state_deg)
+        noise = torch.randn(n, generator=generator, dtype=torch.float64).numpy()
+        return mu, mu + self.params.sigma_deg * noise
+
+    def update(self, state_deg, mu: float, actions: np.ndarray, advantages: np.ndarray) -> None:
+        """Learn from the samples of one fixation (all at the same state)."""
+        p = self.params
+        self.net.zero_grad()
+        self.net(torch.as_tensor(state_deg, dtype=torch.float32)).backward()
+        grad_mu = torch.cat([q.grad.reshape(-1) for q in self.net.parameters()]).double()
+        expected_norm = float(grad_mu @ grad_mu) / p.sigma_deg ** 2 + 1e-12
+        w = self.w.double()
+        for a, delta in zip(actions, advantages):  # 10 samples: sequential LMS, as in the paper
+            psi = (a - mu) / p.sigma_deg ** 2 * grad_mu
+            w += p.lr_natural * (float(delta) - float(psi @ w)) * psi / expected_norm
+        self.w = w.float()
+        theta = parameters_vector(self.net)
+        step = p.lr_actor * (self.w - p.decay * theta)
+        norm = float(step.norm())
+        if not np.isfinite(norm):
+            raise FloatingPointError("natural-gradient step is not finite")
+        if norm > p.max_step:
+            step *= p.max_step / norm
+        theta = theta + step
+        load_parameters_vector(self.net, theta)
+        self.updates += 1
+        rate = 1.0 / min(self.updates, p.average_horizon)
+        self.average = self.average + rate * (theta - self.average)
+
+    def averaged_net(self) -> TorsionNet:
+        net = TorsionNet()
+        load_parameters_vector(net, self.average.clone())
+        return net
+
+    def state_dict(self) -> dict:
+        return {"params": asdict(self.params), "net": self.net.state_dict(), "w": self.w.clone(),
+                "average": self.average.clone(), "updates": self.updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.params = ActorParams(**state["params"])
+        self.net.load_state_dict(state["net"])
+        self.w = state["w"].clone()
+        self.average = state["average"].clone()
+        self.updates = int(state["updates"])

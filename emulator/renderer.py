@@ -1,0 +1,74 @@
+"""Exact perspective images of the scene plane at DAVIS346 geometry (DESIGN §4).
+
+A plane maps to each eye's image by a homography ``H = K R^T [A - c]`` (texture pixels to image
+pixels), so an image or a window of it is one ``cv2.warpPerspective``. Torsion is part of the eye
+rotation ``R = Rx(T) Ry(theta) Rz(psi)``: for a pinhole camera this is the rotation of the image
+about the principal point, i.e. the paper's software torsion. ``project`` uses the same matrices,
+so a point lands where the renderer draws it.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from aec_events.geometry import (BASELINE_M, FOCAL_PX, PRINCIPAL_POINT, SENSOR_HEIGHT,
+                                 SENSOR_WIDTH, camera_matrix)
+
+from .head import Gaze, eye_poses
+from .scene import Scene
+
+
+def plane_homography(scene: Scene, rotation: np.ndarray, centre_m: np.ndarray,
+                     K: np.ndarray) -> np.ndarray:
+    """Texture pixel (homogeneous) -> image pixel (homogeneous) for one eye."""
+    A = scene.plane_to_head().copy()
+    A[:, 2] -= centre_m
+    return K @ rotation.T @ A
+
+
+def render(scene: Scene, rotation: np.ndarray, centre_m: np.ndarray, origin_px=(0.0, 0.0),
+           size_px=(SENSOR_WIDTH, SENSOR_HEIGHT), K: np.ndarray | None = None) -> np.ndarray:
+    """Image (float32, linear intensity in [0, 1]) of the plane, or of a window of it whose
+    top-left pixel sits at ``origin_px`` (x, y) of the full image; size is (width, height)."""
+    K = camera_matrix() if K is None else K
+    shift = np.array([[1.0, 0.0, -origin_px[0]], [0.0, 1.0, -origin_px[1]], [0.0, 0.0, 1.0]])
+    H = shift @ plane_homography(scene, rotation, centre_m, K)
+    return cv2.warpPerspective(scene.texture, H, (int(size_px[0]), int(size_px[1])),
+                               flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+
+
+def render_window(scene: Scene, rotation, centre_m, window_centre_px, window_px: int = 110,
+                  K: np.ndarray | None = None) -> np.ndarray:
+    """The ``window_px`` square window whose centre is at pixel ``window_centre_px`` (x, y)."""
+    half = (window_px - 1) / 2.0
+    origin = (window_centre_px[0] - half, window_centre_px[1] - half)
+    return render(scene, rotation, centre_m, origin, (window_px, window_px), K)
+
+
+def project_to_eye(points_m, rotation, centre_m, K: np.ndarray | None = None) -> np.ndarray:
+    """Pixel (x, y) of head-frame points (..., 3) in one eye; NaN behind the eye."""
+    K = camera_matrix() if K is None else K
+    cam = (np.asarray(points_m, dtype=float) - centre_m) @ rotation  # = R^T (p - c), row-wise
+    pix = cam @ K.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = pix[..., :2] / pix[..., 2:3]
+    uv[cam[..., 2] <= 0] = np.nan
+    return uv
+
+
+def project(points_m, version_deg, tilt_deg, vergence_deg, cycloversion_deg=0.0,
+            cyclovergence_deg=0.0, offset_deg=0.0, baseline_m=BASELINE_M, focal_px=FOCAL_PX,
+            principal_point=PRINCIPAL_POINT):
+    """Pixel coordinates (..., 2) of head-frame points (..., 3) in the left and right eye.
+
+    Same matrices as the renderer: consistent with what it draws to a fraction of a pixel.
+    """
+    angles = np.array([version_deg, tilt_deg, vergence_deg, cycloversion_deg, cyclovergence_deg,
+                       offset_deg], dtype=float)
+    if not np.all(np.isfinite(angles)):
+        raise ValueError(f"project: angles must be finite, got {angles.tolist()}")
+    K = camera_matrix(focal_px, principal_point)
+    (R_l, c_l), (R_r, c_r) = eye_poses(Gaze(version_deg, tilt_deg, vergence_deg),
+                                       cycloversion_deg, cyclovergence_deg, offset_deg, baseline_m)
+    return project_to_eye(points_m, R_l, c_l, K), project_to_eye(points_m, R_r, c_r, K)

@@ -1,0 +1,87 @@
+"""Scenes of the paper's protocol (§3.1, DESIGN §5): a fronto-parallel textured plane at a depth.
+
+Textures are natural photographs, by default those scikit-image bundles, or any folder of images.
+The plane is unbounded (the texture repeats mirrored), so it covers both eyes' fields at every
+gaze, as the paper's plane did. A texel subtends ``texel_px`` pixels of a camera looking straight
+ahead, whatever the depth, so image statistics do not change with depth; disparity does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+# Natural photographs bundled with scikit-image (no download); synthetic images are left out.
+SKIMAGE_PHOTOGRAPHS = ("astronaut", "brick", "camera", "chelsea", "coffee", "coins", "grass",
+                       "gravel", "hubble_deep_field", "immunohistochemistry", "moon", "rocket")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
+MAX_TEXTURE_SIDE = 512
+
+
+class TextureError(ValueError):
+    pass
+
+
+def _prepare(image: np.ndarray) -> np.ndarray:
+    """Grey, float32 in [0, 1], at most MAX_TEXTURE_SIDE, slightly blurred against aliasing."""
+    image = np.asarray(image)
+    if image.ndim == 3:
+        image = cv2.cvtColor(image[..., :3].astype(np.uint8), cv2.COLOR_RGB2GRAY)
+    image = image.astype(np.float32)
+    image = (image - image.min()) / max(float(np.ptp(image)), 1e-6)
+    scale = MAX_TEXTURE_SIDE / max(image.shape)
+    if scale < 1:
+        image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    return cv2.GaussianBlur(image, (0, 0), 0.7)
+
+
+def load_textures(folder: str | Path | None = None) -> list[np.ndarray]:
+    """The scikit-image photographs, or every image in ``folder`` (clear error if there is none)."""
+    if folder is None:
+        import skimage.data
+        return [_prepare(getattr(skimage.data, name)()) for name in SKIMAGE_PHOTOGRAPHS]
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise TextureError(f"texture folder {folder} does not exist")
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    textures = []
+    for path in files:
+        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if image is not None:
+            textures.append(_prepare(image))
+    if not textures:
+        raise TextureError(f"texture folder {folder} holds no readable images "
+                           f"({', '.join(IMAGE_SUFFIXES)})")
+    return textures
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A plane z = depth_m in the head frame carrying ``texture``.
+
+    Texture pixel (u, v) lies at head-frame (texel_m * (u - origin_u), texel_m * (v - origin_v),
+    depth_m); ``origin`` picks which part of the texture is straight ahead.
+    """
+    texture: np.ndarray
+    depth_m: float
+    texel_m: float
+    origin_u: float
+    origin_v: float
+    texture_index: int = -1
+
+    def plane_to_head(self) -> np.ndarray:
+        """3x3 matrix from homogeneous texture pixels to head-frame points on the plane."""
+        s = self.texel_m
+        return np.array([[s, 0.0, -s * self.origin_u],
+                         [0.0, s, -s * self.origin_v],
+                         [0.0, 0.0, self.depth_m]])
+
+
+def make_scene(textures, texture_index: int, depth_m: float, origin_u: float, origin_v: float,
+               focal_px: float, texel_px: float = 1.0) -> Scene:
+    return Scene(texture=textures[texture_index], depth_m=float(depth_m),
+                 texel_m=float(depth_m) * texel_px / focal_px, origin_u=float(origin_u),
+                 origin_v=float(origin_v), texture_index=int(texture_index))

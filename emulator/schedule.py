@@ -1,0 +1,146 @@
+"""The training schedule of the paper (§3.1, DESIGN §5): scenes, saliency-driven saccades,
+fixations.
+
+A new scene (texture, depth) every ``saccades_per_scene`` saccades; each saccade goes to a
+salient point of the plane whose gaze stays within +-``gaze_limit_deg`` and whose pre-saccadic
+image lies far enough inside both sensors for a full window; vergence fixates the target. The
+schedule owns its random stream and is serializable (``state_dict``) so training can resume.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from aec_events.geometry import (FOCAL_PX, SENSOR_HEIGHT, SENSOR_WIDTH, depth_for_vergence,
+                                 fixation_angles)
+
+from .head import Gaze, Head
+from .renderer import project, render
+from .saliency import PATCH_PX, sample_target, self_information
+from .scene import make_scene
+
+DEPTH_RANGE_M = (0.3, 1.5)
+SALIENCY_HALF_FOV_DEG = 30.0
+
+
+@dataclass(frozen=True)
+class Fixation:
+    """One saccade and the fixation after it."""
+    scene: object
+    target_m: np.ndarray
+    pre_commanded: Gaze
+    pre_actual: Gaze
+    post_commanded: Gaze
+    post_actual: Gaze
+    scene_changed: bool
+
+
+class Schedule:
+    def __init__(self, textures, head: Head, rng: np.random.Generator,
+                 saccades_per_scene: int = 10, gaze_limit_deg: float = 25.0,
+                 vergence_sampling: str = "depth", window_px: int = 110,
+                 texel_px: float = 1.0):
+        if vergence_sampling not in ("depth", "uniform"):
+            raise ValueError(f"vergence sampling must be 'depth' or 'uniform', got {vergence_sampling!r}")
+        self.textures = textures
+        self.head = head
+        self.rng = rng
+        self.saccades_per_scene = saccades_per_scene
+        self.gaze_limit_deg = gaze_limit_deg
+        self.vergence_sampling = vergence_sampling
+        self.window_margin_px = window_px / 2.0
+        self.texel_px = texel_px
+        self.saccade_index = 0
+        self.scene_params = None
+        self.gaze_actual = None  # actual gaze at the end of the last fixation
+        self.gaze_commanded = Gaze(0.0, 0.0, 0.0)
+        self._scene = None
+
+    # --- scenes ---------------------------------------------------------------------------
+    def _sample_depth(self) -> float:
+        if self.vergence_sampling == "uniform":
+            # Deviation offered for vergence coverage (DESIGN §9): vergence straight ahead
+            # uniform over the evaluation grid's 3-15 deg.
+            return float(depth_for_vergence(self.rng.uniform(3.0, 15.0)))
+        return float(self.rng.uniform(*DEPTH_RANGE_M))
+
+    def _build_scene(self, params):
+        index, depth, ou, ov = params
+        scene = make_scene(self.textures, int(index), depth, ou, ov, FOCAL_PX, self.texel_px)
+        self._scene = scene
+        # Candidate targets: patch centres of the 2x-downsampled view from the head centre.
+        f = FOCAL_PX / 2
+        half = int(np.ceil(f * np.tan(np.radians(SALIENCY_HALF_FOV_DEG)))) + PATCH_PX // 2
+        size = 2 * half
+        K = np.array([[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1.0]])
+        view = render(scene, np.eye(3), np.zeros(3), size_px=(size, size), K=K)
+        self._saliency = self_information(view).ravel()
+        n = size - PATCH_PX + 1
+        centre = np.arange(n) + (PATCH_PX - 1) / 2 - (size - 1) / 2
+        u, v = np.meshgrid(centre, centre)
+        rays = np.stack([u / f, v / f, np.ones_like(u)], -1).reshape(-1, 3)
+        self._candidates = rays * depth
+        P, T, V = fixation_angles(self._candidates)
+        self._candidate_gaze = np.stack([P, T, V], -1)
+        self._in_range = (np.abs(P) <= self.gaze_limit_deg) & (np.abs(T) <= self.gaze_limit_deg)
+
+    def _new_scene(self):
+        index = int(self.rng.integers(len(self.textures)))
+        h, w = self.textures[index].shape
+        self.scene_params = (index, self._sample_depth(), float(self.rng.uniform(0, w)),
+                             float(self.rng.uniform(0, h)))
+        self._build_scene(self.scene_params)
+        # Keep the gaze direction of the last fixation, converged on the new plane.
+        P, T = self.gaze_commanded.version, self.gaze_commanded.tilt
+        direction = np.array([np.tan(np.radians(P)) / np.cos(np.radians(T)), -np.tan(np.radians(T)), 1.0])
+        point = direction * self._scene.depth_m
+        self.gaze_commanded = Gaze(*map(float, fixation_angles(point)))
+        self.gaze_actual = self.head.actual(self.gaze_commanded)
+
+    # --- saccades -------------------------------------------------------------------------
+    def _valid_targets(self, gaze: Gaze) -> np.ndarray:
+        uv_l, uv_r = project(self._candidates, gaze.version, gaze.tilt, gaze.vergence)
+        m = self.window_margin_px
+        inside = np.ones(len(self._candidates), bool)
+        for uv in (uv_l, uv_r):
+            with np.errstate(invalid="ignore"):
+                inside &= ((uv[:, 0] >= m) & (uv[:, 0] <= SENSOR_WIDTH - 1 - m)
+                           & (uv[:, 1] >= m) & (uv[:, 1] <= SENSOR_HEIGHT - 1 - m))
+        amplitude = np.hypot(self._candidate_gaze[:, 0] - gaze.version,
+                             self._candidate_gaze[:, 1] - gaze.tilt)
+        return self._in_range & inside & (amplitude >= 1.0)
+
+    def next_fixation(self) -> Fixation:
+        scene_changed = self.saccade_index % self.saccades_per_scene == 0
+        if scene_changed:
+            self._new_scene()
+        pre_commanded, pre_actual = self.gaze_commanded, self.gaze_actual
+        valid = self._valid_targets(pre_actual)
+        if not valid.any():  # cannot happen inside +-25 deg; fall back to the plane's centre
+            valid = self._in_range.copy()
+        k = sample_target(self._saliency, valid, self.rng)
+        post_commanded = Gaze(*map(float, self._candidate_gaze[k]))
+        post_actual = self.head.actual(post_commanded)
+        self.gaze_commanded, self.gaze_actual = post_commanded, post_actual
+        self.saccade_index += 1
+        return Fixation(self._scene, self._candidates[k].copy(), pre_commanded, pre_actual,
+                        post_commanded, post_actual, scene_changed)
+
+    # --- persistence ----------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {"rng": self.rng.bit_generator.state, "head_rng": self.head.rng.bit_generator.state,
+                "saccade_index": self.saccade_index, "scene_params": self.scene_params,
+                "gaze_commanded": self.gaze_commanded.as_array().tolist(),
+                "gaze_actual": None if self.gaze_actual is None else self.gaze_actual.as_array().tolist()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self.head.rng.bit_generator.state = state["head_rng"]
+        self.saccade_index = state["saccade_index"]
+        self.scene_params = state["scene_params"]
+        self.gaze_commanded = Gaze(*state["gaze_commanded"])
+        self.gaze_actual = None if state["gaze_actual"] is None else Gaze(*state["gaze_actual"])
+        if self.scene_params is not None:
+            self._build_scene(self.scene_params)
