@@ -111,29 +111,57 @@ class Gassom:
         lr, nb_sigma = self.schedule()
         table = torch.exp(-self._map_d2_1d / (2 * nb_sigma ** 2))
         table = torch.where(table >= p.weight_floor, table, torch.zeros((), dtype=table.dtype))
+        reach = int((table[0] > 0).sum())  # map cells per axis a winner's neighbourhood touches
+        if reach ** 2 <= p.n_subspaces // 50:
+            self._learn_sparse(x, projections, winners, table, lr)
+            return
         h = (table[winners // self.side][:, :, None] * table[winners % self.side][:, None, :])
         h = h.reshape(len(winners), -1)                                   # (M, N)
-        mass = h.sum(0)
-        active = torch.nonzero(mass > 0).squeeze(1)
-        dense = len(active) > p.n_subspaces // 2
-        if not dense:  # late in training the neighbourhood is a few subspaces per winner
-            h, projections, mass = h[:, active], projections[:, :, active], mass[active]
         c0, c1 = projections[:, 0], projections[:, 1]
         weight = h / (torch.sqrt(c0 * c0 + c1 * c1) + 1e-6)
         w0, w1 = weight * c0, weight * c1
         toward_x = x.T @ torch.stack([w0, w1], 1).reshape(len(x), -1)    # sum_b w x c^T
         toward_x = toward_x.reshape(p.dim, 2, -1)
-        m00, m01, m11 = (w0 * c0).sum(0), (w0 * c1).sum(0), (w1 * c1).sum(0)  # sum_b w c c^T
-        b = self.bases if dense else self.bases[:, :, active]
+        moments = (w0 * c0).sum(0), (w0 * c1).sum(0), (w1 * c1).sum(0)  # sum_b w c c^T
+        self._apply(slice(None), toward_x, moments, h.sum(0), lr)
+
+    def _learn_sparse(self, x, projections, winners, table, lr) -> None:
+        """Late in training a winner's neighbourhood is a few subspaces: the same update over
+        the (sample, subspace) pairs with non-zero weight only, as one sparse product."""
+        p = self.params
+        offsets = torch.nonzero(table[0] > 0).squeeze(1)  # distances with non-zero weight
+        dy, dx = torch.meshgrid(torch.cat([-offsets[1:].flip(0), offsets]),
+                                torch.cat([-offsets[1:].flip(0), offsets]), indexing="ij")
+        wy = winners[:, None] // self.side + dy.reshape(1, -1)
+        wx = winners[:, None] % self.side + dx.reshape(1, -1)
+        inside = (wy >= 0) & (wy < self.side) & (wx >= 0) & (wx < self.side)
+        sample = torch.arange(len(winners))[:, None].expand_as(wy)[inside]
+        wy, wx = wy[inside], wx[inside]
+        subspace = wy * self.side + wx
+        profile = table[0]  # weight by map distance along one axis
+        h = profile[(wy - winners[sample] // self.side).abs()] * profile[(wx - winners[sample] % self.side).abs()]
+        c = projections[sample, :, subspace]                              # (pairs, 2)
+        wc = (h / (c.norm(dim=1) + 1e-6))[:, None] * c
+        active, slot = torch.unique(subspace, return_inverse=True)
+        k = len(active)
+        rows = torch.cat([2 * slot, 2 * slot + 1])
+        cols = torch.cat([sample, sample])
+        weights = torch.sparse_coo_tensor(torch.stack([rows, cols]), torch.cat([wc[:, 0], wc[:, 1]]),
+                                          (2 * k, len(x)))
+        toward_x = torch.sparse.mm(weights, x).reshape(k, 2, p.dim).permute(2, 1, 0)
+        zeros = torch.zeros(k, dtype=x.dtype)
+        moments = tuple(zeros.index_add(0, slot, wc[:, i] * c[:, j]) for i, j in ((0, 0), (0, 1), (1, 1)))
+        self._apply(active, toward_x, moments, zeros.index_add(0, slot, h), lr)
+
+    def _apply(self, index, toward_x, moments, mass, lr) -> None:
+        """B_k += lr / max(1, mass_k) * (sum_b w x c^T - B_k sum_b w c c^T), re-orthonormalized."""
+        m00, m01, m11 = moments
+        b = self.bases[:, :, index]
         b0, b1 = b[:, 0], b[:, 1]
         grad0 = toward_x[:, 0] - (b0 * m00 + b1 * m01)
         grad1 = toward_x[:, 1] - (b0 * m01 + b1 * m11)
         step = lr / torch.clamp(mass, min=1.0)
-        updated = _orthonormalize(torch.stack([b0 + grad0 * step, b1 + grad1 * step], 1))
-        if dense:
-            self.bases = updated
-        else:
-            self.bases[:, :, active] = updated
+        self.bases[:, :, index] = _orthonormalize(torch.stack([b0 + grad0 * step, b1 + grad1 * step], 1))
 
     def step(self, x: torch.Tensor) -> torch.Tensor:
         """Encode a fixation's inputs (T, B, dim), learn from them, return the reconstruction

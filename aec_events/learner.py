@@ -25,10 +25,10 @@ from .policy import TorsionNet, load_parameters_vector, parameters_vector
 class ActorParams:
     sigma_deg: float = 1.0        # exploration
     lr_natural: float = 0.1       # a_n: LMS rate of the natural-gradient estimate w
-    lr_actor: float = 2.0         # a_p: policy step per fixation along w
-    decay: float = 1e-3           # weight decay, proportional to the step (a_p * decay)
-    max_step: float = 0.05        # clip on ||a_p w|| (parameter units)
-    average_horizon: int = 1000   # fixations in the parameter average's time constant
+    lr_actor: float = 8.0         # a_p: policy step per fixation along w
+    decay: float = 1e-5           # weight decay, proportional to the step (a_p * decay)
+    max_step: float = 0.1         # clip on ||a_p w|| (parameter units)
+    average_horizon: int = 300    # fixations in the parameter average's time constant
 
 
 def fixation_advantages(rewards: np.ndarray) -> np.ndarray:

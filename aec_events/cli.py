@@ -1,0 +1,142 @@
+"""Command line: ``aec-events train | eval | bench``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .checkpoint import CheckpointError
+from .config import INPUTS, VERGENCE_SAMPLINGS, ConfigError, TrainConfig
+
+
+def _parse_overrides(items: list[str] | None, what: str) -> dict:
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--{what} expects KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            raise ConfigError(f"--{what} {key}: value {value!r} is not a number") from None
+    return out
+
+
+def cmd_train(args) -> int:
+    from .embedded import EmbeddedTrainer
+    from .evaluation import evaluate, format_table, load_policy, plot_policies, save_policy
+
+    out = Path(args.out)
+    if args.resume:
+        trainer = EmbeddedTrainer.resume(Path(args.resume), args.iterations)
+        print(f"resumed {args.resume} at iteration {trainer.iteration}", file=sys.stderr)
+    else:
+        from .gassom import GassomParams
+        from .learner import ActorParams
+        gassom = _parse_overrides(args.gassom, "gassom")
+        actor = _parse_overrides(args.actor, "actor")
+        for overrides, cls, what in ((gassom, GassomParams, "gassom"), (actor, ActorParams, "actor")):
+            unknown = set(overrides) - set(cls.__dataclass_fields__)
+            if unknown:
+                raise ConfigError(f"--{what}: unknown parameter(s) {', '.join(sorted(unknown))}; "
+                                  f"known: {', '.join(cls.__dataclass_fields__)}")
+        config = TrainConfig(input=args.input, iterations=args.iterations, offset_deg=args.offset,
+                             motor_noise_deg=args.motor_noise, seed=args.seed,
+                             n_subspaces=args.subspaces, vergence_sampling=args.vergence_sampling,
+                             textures=args.textures, threads=args.threads,
+                             checkpoint_every=args.checkpoint_every, gassom=gassom, actor=actor)
+        trainer = EmbeddedTrainer(config)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(trainer.config.to_dict(), indent=2))
+    trainer.train(out_dir=out, progress=not args.no_progress)
+    save_policy(trainer, out / "policy.pt")
+    policy = load_policy(out / "policy.pt")
+    result = evaluate(policy)
+    (out / "eval.json").write_text(json.dumps(result, indent=2))
+    plot_policies(policy, out / "policies.png")
+    print(format_table(result))
+    print(f"{trainer.iteration} iterations in {trainer.wall_seconds:.0f} s "
+          f"({trainer.iteration / max(trainer.wall_seconds, 1e-9):.0f} it/s); "
+          f"policy {out / 'policy.pt'}, picture {out / 'policies.png'}")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from .evaluation import evaluate, format_table, load_policy, plot_policies
+    policy = load_policy(args.checkpoint)
+    result = evaluate(policy, n=args.grid)
+    if args.plot:
+        plot_policies(policy, args.plot)
+    print(json.dumps(result, indent=2) if args.json else format_table(result))
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import bench_train
+    result = bench_train(iterations=args.iterations, n_subspaces=args.subspaces,
+                         threads=args.threads, seed=args.seed)
+    print(json.dumps(result, indent=2) if args.json else result["table"])
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="aec-events", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train the agent (embedded runner)")
+    t.add_argument("--input", choices=INPUTS, default="frames", help="what the eyes deliver")
+    t.add_argument("--iterations", type=int, default=20_000)
+    t.add_argument("--offset", type=float, default=0.0, help="camera orientation offset o (deg)")
+    t.add_argument("--motor-noise", type=float, default=0.0, help="motor noise sd (deg)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", default="runs/train")
+    t.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from its checkpoint.pt")
+    t.add_argument("--subspaces", type=int, default=900, help="GASSOM subspaces per scale (square)")
+    t.add_argument("--vergence-sampling", choices=VERGENCE_SAMPLINGS, default="depth",
+                   help="depth: plane depth U(0.3, 1.5) m (paper); uniform: vergence U(3, 15) deg")
+    t.add_argument("--textures", metavar="FOLDER", help="folder of texture images "
+                   "(default: the photographs scikit-image bundles)")
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--checkpoint-every", type=int, default=5000, metavar="ITERATIONS")
+    t.add_argument("--gassom", nargs="*", metavar="KEY=VALUE", help="GASSOM parameter overrides")
+    t.add_argument("--actor", nargs="*", metavar="KEY=VALUE", help="actor parameter overrides")
+    t.add_argument("--no-progress", action="store_true", help="a line per checkpoint, no bar")
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("eval", help="DESIGN §9 metrics of a policy or checkpoint")
+    e.add_argument("checkpoint")
+    e.add_argument("--json", action="store_true")
+    e.add_argument("--grid", type=int, default=100, help="points per grid axis (paper: 100)")
+    e.add_argument("--plot", metavar="PNG", help="also draw the policies against Listing's law")
+    e.set_defaults(func=cmd_eval)
+
+    b = sub.add_parser("bench", help="iterations per second of the embedded loop, per stage")
+    b.add_argument("--iterations", type=int, default=2000)
+    b.add_argument("--subspaces", type=int, default=900)
+    b.add_argument("--threads", type=int, default=2)
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, CheckpointError, FileNotFoundError) as exc:
+        print(f"aec-events {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:  # e.g. a texture folder without images
+        print(f"aec-events {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"aec-events {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

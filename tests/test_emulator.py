@@ -1,0 +1,116 @@
+import numpy as np
+import pytest
+
+import emulator
+from aec_events.geometry import PRINCIPAL_POINT, fixation_angles
+from emulator.scene import Scene
+
+
+def dot_scene(depth=0.8, size=401, dot=(230.0, 160.0)):
+    """A dark texture with one bright Gaussian dot; returns the scene and the dot's 3-D point."""
+    v, u = np.mgrid[:size, :size]
+    tex = np.exp(-((u - dot[0]) ** 2 + (v - dot[1]) ** 2) / (2 * 1.5 ** 2)).astype(np.float32)
+    texel = depth / 114.5 * 0.5
+    scene = Scene(tex, depth, texel, origin_u=size / 2, origin_v=size / 2)
+    point = np.array([texel * (dot[0] - size / 2), texel * (dot[1] - size / 2), depth])
+    return scene, point
+
+
+def centroid(image):
+    image = np.where(image > 0.2 * image.max(), image, 0)
+    v, u = np.mgrid[:image.shape[0], :image.shape[1]]
+    return np.array([(u * image).sum(), (v * image).sum()]) / image.sum()
+
+
+@pytest.mark.parametrize("angles", [(0, 0, 4, 0, 0, 0), (12, -8, 6, 2, -3, 0), (-15, 10, 9, -1, 4, 10)])
+def test_project_agrees_with_renderer(angles):
+    scene, point = dot_scene()
+    P, T, V, cs, cg, o = angles
+    uv_l, uv_r = emulator.project(point, P, T, V, cs, cg, o)
+    (R_l, c_l), (R_r, c_r) = emulator.eye_poses(emulator.Gaze(P, T, V), cs, cg, o)
+    for uv, R, c in ((uv_l, R_l, c_l), (uv_r, R_r, c_r)):
+        image = emulator.render(scene, R, c)
+        image = np.where(np.hypot(*(np.mgrid[:260, :346][::-1] - uv[:, None, None])) < 12, image, 0)
+        assert np.linalg.norm(centroid(image) - uv) < 0.25
+
+
+def test_fixated_point_projects_to_the_principal_point():
+    point = np.array([0.12, -0.05, 0.7])
+    P, T, V = (float(a) for a in fixation_angles(point))
+    uv_l, uv_r = emulator.project(point, P, T, V, cycloversion_deg=3.0, cyclovergence_deg=-2.0)
+    assert np.allclose(uv_l, PRINCIPAL_POINT, atol=1e-9) and np.allclose(uv_r, PRINCIPAL_POINT, atol=1e-9)
+
+
+def test_torsion_rotates_the_image_about_the_principal_point():
+    point = np.array([0.2, 0.1, 1.0])
+    P, T, V = 0.0, 0.0, 0.0
+    a, _ = emulator.project(point, P, T, V)
+    b, _ = emulator.project(point, P, T, V, cycloversion_deg=10.0)
+    ra = a - PRINCIPAL_POINT
+    rb = b - PRINCIPAL_POINT
+    assert np.isclose(np.linalg.norm(ra), np.linalg.norm(rb))
+    angle = np.degrees(np.arctan2(rb[1], rb[0]) - np.arctan2(ra[1], ra[0]))
+    assert np.isclose(angle, -10.0)  # the eye turns +10 deg, the image -10 deg
+
+
+def test_project_rejects_nan_angles():
+    with pytest.raises(ValueError, match="finite"):
+        emulator.project(np.zeros(3) + 1, np.nan, 0, 0)
+
+
+def test_texture_folder_without_images(tmp_path):
+    (tmp_path / "notes.txt").write_text("not an image")
+    with pytest.raises(emulator.TextureError, match="no readable images"):
+        emulator.load_textures(tmp_path)
+
+
+def test_texture_folder_is_read(tmp_path):
+    import cv2
+    cv2.imwrite(str(tmp_path / "a.png"), (np.random.default_rng(0).random((64, 80)) * 255).astype(np.uint8))
+    textures = emulator.load_textures(tmp_path)
+    assert len(textures) == 1 and textures[0].shape == (64, 80) and textures[0].dtype == np.float32
+
+
+def test_schedule_follows_the_protocol():
+    textures = [np.random.default_rng(0).random((128, 128)).astype(np.float32)]
+    head = emulator.Head(rng=np.random.default_rng(0))
+    schedule = emulator.Schedule(textures, head, np.random.default_rng(1))
+    fixations = [schedule.next_fixation() for _ in range(30)]
+    assert [f.scene_changed for f in fixations].count(True) == 3
+    for f in fixations:
+        assert abs(f.post_commanded.version) <= 25 and abs(f.post_commanded.tilt) <= 25
+        # vergence fixates the target
+        P, T, V = fixation_angles(f.target_m)
+        assert np.allclose([P, T, V], f.post_commanded.as_array())
+        assert 0.3 <= f.scene.depth_m <= 1.5
+        # the target's pre-saccadic windows lie inside both sensors
+        for uv in emulator.project(f.target_m, *f.pre_actual.as_array()):
+            assert 55 <= uv[0] <= 345 - 55 and 55 <= uv[1] <= 259 - 55
+    for prev, nxt in zip(fixations, fixations[1:]):
+        if not nxt.scene_changed:
+            assert nxt.pre_commanded == prev.post_commanded
+
+
+def test_schedule_is_reproducible_and_resumable():
+    textures = [np.random.default_rng(0).random((128, 128)).astype(np.float32)]
+    def make():
+        return emulator.Schedule(textures, emulator.Head(1.0, rng=np.random.default_rng(5)),
+                                 np.random.default_rng(6))
+    a, b = make(), make()
+    for _ in range(13):
+        fa, fb = a.next_fixation(), b.next_fixation()
+    assert fa.post_actual == fb.post_actual
+    state = a.state_dict()
+    c = make()
+    c.load_state_dict(state)
+    for _ in range(9):
+        fa, fc = a.next_fixation(), c.next_fixation()
+        assert fa.post_actual == fc.post_actual and np.allclose(fa.target_m, fc.target_m)
+
+
+def test_motor_noise_moves_actual_not_commanded():
+    head = emulator.Head(2.0, rng=np.random.default_rng(0))
+    commanded = emulator.Gaze(1.0, 2.0, 3.0)
+    actual = np.array([head.actual(commanded).as_array() for _ in range(2000)])
+    assert np.allclose(actual.mean(0), commanded.as_array(), atol=0.2)
+    assert np.allclose(actual.std(0), 2.0, atol=0.15)

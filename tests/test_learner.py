@@ -1,0 +1,39 @@
+import numpy as np
+import torch
+
+from aec_events.learner import ActorParams, NaturalActor, fixation_advantages
+
+
+def test_fixation_baseline_is_leave_one_out():
+    r = np.array([1.0, 2.0, 3.0, 6.0])
+    adv = fixation_advantages(r)
+    assert np.allclose(adv, [1 - 11 / 3, 2 - 10 / 3, 3 - 9 / 3, 6 - 2])
+    # a constant added to every sample (scene, texture) leaves the advantages unchanged
+    assert np.allclose(fixation_advantages(r + 100.0), adv)
+
+
+def test_policy_gradient_moves_the_mean_toward_the_better_action():
+    gen = torch.Generator().manual_seed(0)
+    actor = NaturalActor(ActorParams(lr_actor=2.0, lr_natural=0.1), generator=gen)
+    state = np.array([10.0, -5.0, 6.0])
+    best = 3.0
+    start = actor.mean(state)
+    for _ in range(300):
+        mu, actions = actor.sample(state, 10, gen)
+        rewards = -0.01 * (actions - best) ** 2 + 0.5 * np.random.default_rng(0).normal()  # a fixation-wide nuisance
+        actor.update(state, mu, actions, fixation_advantages(rewards))
+    end = actor.mean(state)
+    assert abs(end - best) < 0.3 < abs(start - best)
+    # the parameter average follows
+    assert abs(float(actor.averaged_net()(torch.tensor(state, dtype=torch.float32))) - best) < 1.0
+
+
+def test_no_signal_no_drift():
+    gen = torch.Generator().manual_seed(1)
+    actor = NaturalActor(generator=gen)
+    state = np.array([0.0, 0.0, 9.0])
+    start = actor.mean(state)
+    for _ in range(200):
+        mu, actions = actor.sample(state, 10, gen)
+        actor.update(state, mu, actions, fixation_advantages(np.zeros(10)))
+    assert abs(actor.mean(state) - start) < 0.02  # only the (tiny) weight decay acts
