@@ -38,7 +38,7 @@ def cmd_train(args) -> int:
         gassom = _parse_overrides(args.gassom, "gassom")
         actor = _parse_overrides(args.actor, "actor")
         for overrides, cls, what in ((gassom, GassomParams, "gassom"), (actor, ActorParams, "actor")):
-            unknown = set(overrides) - set(cls.__dataclass_fields__)
+            unknown = {k.split(".")[-1] for k in overrides} - set(cls.__dataclass_fields__)
             if unknown:
                 raise ConfigError(f"--{what}: unknown parameter(s) {', '.join(sorted(unknown))}; "
                                   f"known: {', '.join(cls.__dataclass_fields__)}")
@@ -76,7 +76,7 @@ def cmd_eval(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import bench_train
     result = bench_train(iterations=args.iterations, n_subspaces=args.subspaces,
-                         threads=args.threads, seed=args.seed)
+                         threads=args.threads, seed=args.seed, start_iteration=args.late)
     print(json.dumps(result, indent=2) if args.json else result["table"])
     return 0
 
@@ -101,7 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--checkpoint-every", type=int, default=5000, metavar="ITERATIONS")
     t.add_argument("--gassom", nargs="*", metavar="KEY=VALUE", help="GASSOM parameter overrides")
-    t.add_argument("--actor", nargs="*", metavar="KEY=VALUE", help="actor parameter overrides")
+    t.add_argument("--actor", nargs="*", metavar="KEY=VALUE", help="actor parameter overrides; prefix "
+                   "cycloversion. or cyclovergence. for one policy only")
     t.add_argument("--no-progress", action="store_true", help="a line per checkpoint, no bar")
     t.set_defaults(func=cmd_train)
 
@@ -117,6 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--subspaces", type=int, default=900)
     b.add_argument("--threads", type=int, default=2)
     b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--late", type=int, default=0, metavar="ITERATION",
+                   help="start the GASSOM's clock here to time late training (narrow neighbourhood)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
     return parser

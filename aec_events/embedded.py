@@ -25,10 +25,17 @@ from .config import TrainConfig
 from .encoding import INPUT_DIM, PATCHES_PER_SCALE, SCALES, WINDOW_PX, input_vectors
 from .gassom import Gassom, GassomParams
 from .geometry import PRINCIPAL_POINT
-from .learner import ActorParams, NaturalActor, fixation_advantages
+from .learner import ActorParams, NaturalActor, fixation_advantages, natural_gradient_update
 
 POLICIES = ("cycloversion", "cyclovergence")
 STAGES = ("schedule", "render", "encode", "gassom", "policy")
+
+
+def actor_params(overrides: dict, policy: str) -> ActorParams:
+    """Shared overrides ``key`` and per-policy ones ``policy.key`` (e.g. cycloversion.lr_actor)."""
+    shared = {k: v for k, v in overrides.items() if "." not in k}
+    own = {k.split(".", 1)[1]: v for k, v in overrides.items() if k.startswith(policy + ".")}
+    return ActorParams(**{**shared, **own})
 
 
 def reward_from_errors(errors: dict[str, torch.Tensor]) -> np.ndarray:
@@ -51,8 +58,8 @@ class EmbeddedTrainer:
         gassom_seed = int(seeds[2].generate_state(1)[0])
         self.gassoms = {s: Gassom(gassom_params, seed=gassom_seed + i) for i, s in enumerate(SCALES)}
         self.torch_rng = torch.Generator().manual_seed(int(seeds[3].generate_state(1)[0]))
-        actor_params = ActorParams(**config.actor)
-        self.actors = {name: NaturalActor(actor_params, generator=self.torch_rng) for name in POLICIES}
+        self.actors = {name: NaturalActor(actor_params(config.actor, name), generator=self.torch_rng)
+                       for name in POLICIES}
         self.iteration = 0
         self.visited_states: list[np.ndarray] = []
         self.fixation_rewards: list[float] = []
@@ -92,9 +99,9 @@ class EmbeddedTrainer:
         timer = self._lap("gassom", timer)
 
         advantages = fixation_advantages(rewards)
-        for name in POLICIES:
-            mu, actions = samples[name]
-            self.actors[name].update(state_post, mu, actions, advantages)
+        natural_gradient_update([self.actors[n] for n in POLICIES], state_post,
+                                [samples[n][0] for n in POLICIES], [samples[n][1] for n in POLICIES],
+                                advantages)
         self._lap("policy", timer)
 
         self.iteration += n

@@ -60,18 +60,15 @@ class NaturalActor:
         noise = torch.randn(n, generator=generator, dtype=torch.float64).numpy()
         return mu, mu + self.params.sigma_deg * noise
 
-    def update(self, state_deg, mu: float, actions: np.ndarray, advantages: np.ndarray) -> None:
-        """Learn from the samples of one fixation (all at the same state)."""
-        p = self.params
+    def mean_gradient(self, state_deg) -> torch.Tensor:
+        """d mu / d theta at one state (float64 vector)."""
         self.net.zero_grad()
         self.net(torch.as_tensor(state_deg, dtype=torch.float32)).backward()
-        grad_mu = torch.cat([q.grad.reshape(-1) for q in self.net.parameters()]).double()
-        expected_norm = float(grad_mu @ grad_mu) / p.sigma_deg ** 2 + 1e-12
-        w = self.w.double()
-        for a, delta in zip(actions, advantages):  # 10 samples: sequential LMS, as in the paper
-            psi = (a - mu) / p.sigma_deg ** 2 * grad_mu
-            w += p.lr_natural * (float(delta) - float(psi @ w)) * psi / expected_norm
-        self.w = w.float()
+        return torch.cat([q.grad.reshape(-1) for q in self.net.parameters()]).double()
+
+    def step(self) -> None:
+        """theta <- theta + a_p (w - decay theta), clipped; then the parameter average."""
+        p = self.params
         theta = parameters_vector(self.net)
         step = p.lr_actor * (self.w - p.decay * theta)
         norm = float(step.norm())
@@ -84,6 +81,10 @@ class NaturalActor:
         self.updates += 1
         rate = 1.0 / min(self.updates, p.average_horizon)
         self.average = self.average + rate * (theta - self.average)
+
+    def update(self, state_deg, mu: float, actions: np.ndarray, advantages: np.ndarray) -> None:
+        """Learn from the samples of one fixation (all at the same state)."""
+        natural_gradient_update([self], state_deg, [mu], [actions], advantages)
 
     def averaged_net(self) -> TorsionNet:
         net = TorsionNet()
@@ -100,3 +101,27 @@ class NaturalActor:
         self.w = state["w"].clone()
         self.average = state["average"].clone()
         self.updates = int(state["updates"])
+
+
+def natural_gradient_update(actors, state_deg, mus, actions, advantages) -> None:
+    """One fixation's update of several actors that share one reward.
+
+    The compatible features of the joint policy are the actors' features side by side, so one
+    LMS regression of the advantage on all of them estimates every actor's natural gradient with
+    the others' exploration regressed out: the cyclovergence samples, whose effect on the reward
+    is large, no longer add noise to the weak cycloversion estimate.
+    """
+    grads = [a.mean_gradient(state_deg) for a in actors]
+    psis = [torch.as_tensor((np.asarray(acts) - mu) / a.params.sigma_deg ** 2)[:, None] * g[None, :]
+            for a, g, mu, acts in zip(actors, grads, mus, actions)]
+    norms = [float(g @ g) / a.params.sigma_deg ** 2 for a, g in zip(actors, grads)]
+    expected_norm = sum(norms) + 1e-12
+    ws = [a.w.double() for a in actors]
+    rate = actors[0].params.lr_natural
+    for i, delta in enumerate(np.asarray(advantages, dtype=np.float64)):  # sequential LMS
+        error = delta - sum(float(psi[i] @ w) for psi, w in zip(psis, ws))
+        for psi, w in zip(psis, ws):
+            w += rate * error * psi[i] / expected_norm
+    for a, w in zip(actors, ws):
+        a.w = w.float()
+        a.step()

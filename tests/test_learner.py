@@ -25,7 +25,9 @@ def test_policy_gradient_moves_the_mean_toward_the_better_action():
     end = actor.mean(state)
     assert abs(end - best) < 0.3 < abs(start - best)
     # the parameter average follows
-    assert abs(float(actor.averaged_net()(torch.tensor(state, dtype=torch.float32))) - best) < 1.0
+    with torch.no_grad():
+        averaged = float(actor.averaged_net()(torch.tensor(state, dtype=torch.float32)))
+    assert abs(averaged - best) < 1.0
 
 
 def test_no_signal_no_drift():

@@ -1,0 +1,86 @@
+"""Benchmarks (``aec-events bench``): speed is measured here, never asserted in tests.
+
+``bench_train`` times the embedded loop after a warm-up, per stage, beside the matrix-product
+floor of this CPU: the two dense products per scale and fixation that a GASSOM at N subspaces
+cannot avoid (projections X W and, while the neighbourhood is wide, the update X^T Y).
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+
+import numpy as np
+import torch
+
+from .config import TrainConfig
+from .embedded import STAGES, EmbeddedTrainer
+from .encoding import INPUT_DIM, PATCHES_PER_SCALE, SCALES
+
+
+def matmul_floor(n_subspaces: int, samples: int, repeats: int = 20) -> dict:
+    """Median seconds of one fixation's unavoidable dense products at N subspaces."""
+    m = samples * PATCHES_PER_SCALE
+    x = torch.randn(m, INPUT_DIM)
+    w = torch.randn(INPUT_DIM, 2 * n_subspaces)
+    y = torch.randn(m, 2 * n_subspaces)
+    times_encode, times_update = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        x @ w
+        t1 = time.perf_counter()
+        x.T @ y
+        t2 = time.perf_counter()
+        times_encode.append(t1 - t0)
+        times_update.append(t2 - t1)
+    enc, upd = float(np.median(times_encode)), float(np.median(times_update))
+    per_fixation = len(SCALES) * (enc + upd)
+    return {"encode_product_ms": enc * 1e3, "update_product_ms": upd * 1e3,
+            "floor_iterations_per_second": samples / per_fixation,
+            "floor_encode_only_iterations_per_second": samples / (len(SCALES) * enc)}
+
+
+def bench_train(iterations: int = 2000, n_subspaces: int = 900, threads: int = 2, seed: int = 0,
+                warmup: int = 200, start_iteration: int = 0) -> dict:
+    config = TrainConfig(iterations=warmup + iterations, n_subspaces=n_subspaces, threads=threads,
+                         seed=seed, snapshots=0)
+    trainer = EmbeddedTrainer(config)
+    if start_iteration:  # time the late-training regime: narrow neighbourhood, small steps
+        for g in trainer.gassoms.values():
+            g.t = start_iteration
+    while trainer.iteration < warmup:
+        trainer.run_fixation()
+    trainer.stage_seconds = dict.fromkeys(STAGES, 0.0)
+    done_before = trainer.iteration
+    per_fixation = []
+    while trainer.iteration < config.iterations:
+        t0 = time.perf_counter()
+        trainer.run_fixation()
+        per_fixation.append(time.perf_counter() - t0)
+    n = trainer.iteration - done_before
+    k = config.iterations_per_fixation
+    floor = matmul_floor(n_subspaces, k)
+    stage_ms = {s: trainer.stage_seconds[s] / n * 1e3 for s in STAGES}
+    median_it = k / float(np.median(per_fixation))
+    result = {
+        "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
+                   f"{threads} thread(s)",
+        "n_subspaces": n_subspaces, "iterations": n,
+        "iterations_per_second_mean": n / float(np.sum(per_fixation)),
+        "iterations_per_second_median": median_it,
+        "fixation_ms_p50": float(np.median(per_fixation)) * 1e3,
+        "fixation_ms_p95": float(np.percentile(per_fixation, 95)) * 1e3,
+        "stage_ms_per_iteration": stage_ms,
+        "matmul_floor": floor,
+        "ratio_to_floor": floor["floor_iterations_per_second"] / median_it,
+    }
+    rows = [f"embedded loop, frames, N = {n_subspaces}, {threads} thread(s), "
+            f"{n} iterations after {warmup} warm-up" + (f", GASSOM clock at {start_iteration}" if start_iteration else ""),
+            f"  iterations/s: median {median_it:.0f}, mean {result['iterations_per_second_mean']:.0f}"
+            f"  (fixation p50 {result['fixation_ms_p50']:.1f} ms, p95 {result['fixation_ms_p95']:.1f} ms)",
+            "  per iteration: " + ", ".join(f"{s} {v:.3f} ms" for s, v in stage_ms.items()),
+            f"  matrix-product floor: {floor['floor_iterations_per_second']:.0f} it/s "
+            f"(X W {floor['encode_product_ms']:.2f} ms + X^T Y {floor['update_product_ms']:.2f} ms "
+            f"per scale and fixation); loop is {result['ratio_to_floor']:.2f}x the floor"]
+    result["table"] = "\n".join(rows)
+    return result

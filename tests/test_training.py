@@ -1,0 +1,110 @@
+"""Short embedded runs: reward improves, runs are reproducible and resumable, files load."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from aec_events import evaluate, load_policy
+from aec_events.cli import main
+from aec_events.config import TrainConfig
+from aec_events.embedded import EmbeddedTrainer
+from aec_events.evaluation import save_policy
+
+
+def small_config(**kw):
+    base = dict(iterations=300, n_subspaces=16, threads=1, seed=3, snapshots=10, offset_deg=5.0)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def trained():
+    trainer = EmbeddedTrainer(small_config())
+    trainer.train(progress=False)
+    return trainer
+
+
+def test_reward_improves(trained):
+    r = np.array(trained.fixation_rewards)
+    assert len(r) == 30
+    assert r[-10:].mean() > r[:5].mean() + 0.05  # the code learns: reconstruction error falls
+
+
+def test_same_seed_same_result(trained):
+    again = EmbeddedTrainer(small_config())
+    again.train(progress=False)
+    for name in trained.actors:
+        assert torch.equal(trained.actors[name].average, again.actors[name].average)
+    assert np.array_equal(trained.fixation_rewards, again.fixation_rewards)
+    other = EmbeddedTrainer(small_config(seed=4))
+    other.train(progress=False)
+    assert not np.array_equal(trained.fixation_rewards, other.fixation_rewards)
+
+
+def test_resume_continues_the_same_run(tmp_path, trained):
+    first = EmbeddedTrainer(small_config(iterations=150))
+    first.train(out_dir=tmp_path, progress=False)
+    resumed = EmbeddedTrainer.resume(tmp_path / "checkpoint.pt", iterations=300)
+    assert resumed.iteration == 150
+    resumed.train(progress=False)
+    for name in trained.actors:
+        assert torch.allclose(trained.actors[name].average, resumed.actors[name].average, atol=1e-6)
+    assert np.allclose(trained.fixation_rewards, resumed.fixation_rewards)
+
+
+def test_policy_file_loads_and_evaluates(tmp_path, trained):
+    save_policy(trained, tmp_path / "policy.pt")
+    policy = load_policy(tmp_path / "policy.pt")
+    assert policy.config["input"] == "frames" and policy.config["offset_deg"] == 5.0
+    for key in ("input", "offset_deg", "motor_noise_deg", "seed", "iterations"):
+        assert key in policy.config
+    P, T, V = np.array([0.0, 10.0]), np.array([5.0, -5.0]), np.array([4.0, 8.0])
+    assert policy.cycloversion(P, T, V).shape == (2,)
+    assert np.allclose(policy.cyclovergence(P, T, V),
+                       policy.cyclovergence_net(torch.tensor(np.stack([P, T, V], 1), dtype=torch.float32)).detach().numpy())
+    with pytest.raises(ValueError, match="finite"):
+        policy.cycloversion(np.nan, 0.0, 5.0)
+    result = evaluate(policy, n=12)
+    assert result["cyclovergence"]["zero_torsion_rmse_deg"] > 4.0  # the 5 deg offset
+    assert len(policy.snapshots["iteration"]) == 10
+    # the checkpoint itself loads as a policy too
+    trained.save(tmp_path / "checkpoint.pt")
+    assert np.allclose(load_policy(tmp_path / "checkpoint.pt").cycloversion(P, T, V), policy.cycloversion(P, T, V))
+
+
+def test_cli_train_and_eval(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--iterations", "60", "--subspaces", "16", "--threads", "1", "--offset", "-15",
+                 "--seed", "1", "--out", str(out), "--no-progress"]) == 0
+    assert (out / "policies.png").stat().st_size > 10_000
+    assert (out / "policy.pt").is_file() and (out / "checkpoint.pt").is_file()
+    capsys.readouterr()
+    assert main(["eval", str(out / "policy.pt"), "--json", "--grid", "10"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["config"]["offset_deg"] == -15.0
+    assert set(result["cycloversion"]["fit"]) == set("abcdef")
+    # resume extends the run
+    assert main(["train", "--resume", str(out / "checkpoint.pt"), "--iterations", "80",
+                 "--out", str(out), "--no-progress"]) == 0
+    assert load_policy(out / "policy.pt").train_stats["iterations"] == 80
+
+
+def test_cli_errors_are_one_clear_line(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--input", "pixels"])
+    assert exc.value.code == 2 and "invalid choice: 'pixels'" in capsys.readouterr().err
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    assert main(["eval", str(tmp_path / "bad.pt")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "unreadable checkpoint" in err and "bad.pt" in err and len(err.splitlines()) == 1
+    assert main(["eval", str(tmp_path / "missing.pt")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["train", "--textures", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 2
+    assert "no readable images" in capsys.readouterr().err
+    assert main(["train", "--actor", "bogus=1", "--out", str(tmp_path / "o")]) == 2
+    assert "unknown parameter" in capsys.readouterr().err
+    assert main(["train", "--motor-noise", "nan", "--out", str(tmp_path / "o")]) == 2
+    assert "finite" in capsys.readouterr().err
