@@ -94,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", default="runs/train")
     t.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from its checkpoint.pt")
     t.add_argument("--subspaces", type=int, default=900, help="GASSOM subspaces per scale (square)")
-    t.add_argument("--vergence-sampling", choices=VERGENCE_SAMPLINGS, default="depth",
+    t.add_argument("--vergence-sampling", choices=VERGENCE_SAMPLINGS, default="uniform",
                    help="depth: plane depth U(0.3, 1.5) m (paper); uniform: vergence U(3, 15) deg")
     t.add_argument("--textures", metavar="FOLDER", help="folder of texture images "
                    "(default: the photographs scikit-image bundles)")

@@ -24,7 +24,7 @@ class TrainConfig:
     iterations_per_fixation: int = 10
     saccades_per_scene: int = 10
     n_subspaces: int = 900
-    vergence_sampling: str = "depth"
+    vergence_sampling: str = "uniform"
     textures: str | None = None
     snapshots: int = 119
     checkpoint_every: int = 5_000

@@ -31,11 +31,19 @@ POLICIES = ("cycloversion", "cyclovergence")
 STAGES = ("schedule", "render", "encode", "gassom", "policy")
 
 
+# Per-policy defaults, measured (README, "How the defaults were chosen"): cyclovergence has a
+# strong signal and must travel 15 deg; cycloversion has a weak one and is anchored at the
+# primary position.
+POLICY_DEFAULTS = {"cycloversion": {"lr_actor": 10.0, "anchor_primary": True},
+                   "cyclovergence": {"lr_actor": 20.0}}
+
+
 def actor_params(overrides: dict, policy: str) -> ActorParams:
-    """Shared overrides ``key`` and per-policy ones ``policy.key`` (e.g. cycloversion.lr_actor)."""
+    """Per-policy defaults, then shared overrides ``key``, then per-policy ones ``policy.key``
+    (e.g. ``cycloversion.lr_actor``)."""
     shared = {k: v for k, v in overrides.items() if "." not in k}
     own = {k.split(".", 1)[1]: v for k, v in overrides.items() if k.startswith(policy + ".")}
-    return ActorParams(**{**shared, **own})
+    return ActorParams(**{**POLICY_DEFAULTS[policy], **shared, **own})
 
 
 def reward_from_errors(errors: dict[str, torch.Tensor]) -> np.ndarray:

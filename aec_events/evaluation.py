@@ -79,10 +79,16 @@ class Policy:
         return float(self.config.get("offset_deg", 0.0))
 
 
-def _net(vector: torch.Tensor) -> TorsionNet:
-    net = TorsionNet()
+def _net(vector: torch.Tensor, anchor_primary: bool = False) -> TorsionNet:
+    net = TorsionNet(anchor_primary=anchor_primary)
     load_parameters_vector(net, vector.clone().float())
     return net
+
+
+def _anchors(config: dict) -> dict[str, bool]:
+    from .embedded import actor_params
+    return {name: actor_params(config.get("actor", {}), name).anchor_primary
+            for name in ("cycloversion", "cyclovergence")}
 
 
 def load_policy(path) -> Policy:
@@ -96,7 +102,9 @@ def load_policy(path) -> Policy:
             averages = {name: a["average"] for name, a in state["actors"].items()}
         else:
             raise CheckpointError(f"{path}: unknown format {fmt!r}")
-        return Policy(_net(averages["cycloversion"]), _net(averages["cyclovergence"]),
+        anchors = _anchors(state["config"])
+        return Policy(_net(averages["cycloversion"], anchors["cycloversion"]),
+                      _net(averages["cyclovergence"], anchors["cyclovergence"]),
                       dict(state["config"]), state.get("visited_states", torch.zeros(0, 3)).numpy(),
                       state.get("snapshots", {}), dict(state.get("train_stats", {})))
     except (KeyError, RuntimeError, TypeError) as exc:
@@ -167,9 +175,10 @@ def rmse_history(policy: Policy, n: int = 21) -> dict:
     grid = evaluation_grid(n)
     cs_l2, cg_l2 = listing_l2(*grid.T, policy.offset_deg)
     hist = {"iteration": list(snaps["iteration"]), "cycloversion": [], "cyclovergence": []}
+    anchors = _anchors(policy.config)
     for name, target in (("cycloversion", cs_l2), ("cyclovergence", cg_l2)):
         for vec in snaps[name]:
-            hist[name].append(rmse(net_means(_net(vec), grid), target))
+            hist[name].append(rmse(net_means(_net(vec, anchors[name]), grid), target))
     return hist
 
 

@@ -147,7 +147,7 @@ class Gassom:
         rows = torch.cat([2 * slot, 2 * slot + 1])
         cols = torch.cat([sample, sample])
         weights = torch.sparse_coo_tensor(torch.stack([rows, cols]), torch.cat([wc[:, 0], wc[:, 1]]),
-                                          (2 * k, len(x)))
+                                          (2 * k, len(x)), check_invariants=False)
         toward_x = torch.sparse.mm(weights, x).reshape(k, 2, p.dim).permute(2, 1, 0)
         zeros = torch.zeros(k, dtype=x.dtype)
         moments = tuple(zeros.index_add(0, slot, wc[:, i] * c[:, j]) for i, j in ((0, 0), (0, 1), (1, 1)))

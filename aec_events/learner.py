@@ -29,6 +29,7 @@ class ActorParams:
     decay: float = 1e-5           # weight decay, proportional to the step (a_p * decay)
     max_step: float = 0.1         # clip on ||a_p w|| (parameter units)
     average_horizon: int = 300    # fixations in the parameter average's time constant
+    anchor_primary: bool = False  # torsion relative to the primary position (see TorsionNet)
 
 
 def fixation_advantages(rewards: np.ndarray) -> np.ndarray:
@@ -45,7 +46,7 @@ class NaturalActor:
 
     def __init__(self, params: ActorParams | None = None, generator: torch.Generator | None = None):
         self.params = params or ActorParams()
-        self.net = TorsionNet(generator=generator)
+        self.net = TorsionNet(generator=generator, anchor_primary=self.params.anchor_primary)
         self.w = torch.zeros_like(parameters_vector(self.net))
         self.average = parameters_vector(self.net)
         self.updates = 0
@@ -87,7 +88,7 @@ class NaturalActor:
         natural_gradient_update([self], state_deg, [mu], [actions], advantages)
 
     def averaged_net(self) -> TorsionNet:
-        net = TorsionNet()
+        net = TorsionNet(anchor_primary=self.params.anchor_primary)
         load_parameters_vector(net, self.average.clone())
         return net
 
@@ -111,17 +112,17 @@ def natural_gradient_update(actors, state_deg, mus, actions, advantages) -> None
     the others' exploration regressed out: the cyclovergence samples, whose effect on the reward
     is large, no longer add noise to the weak cycloversion estimate.
     """
-    grads = [a.mean_gradient(state_deg) for a in actors]
-    psis = [torch.as_tensor((np.asarray(acts) - mu) / a.params.sigma_deg ** 2)[:, None] * g[None, :]
+    grads = [a.mean_gradient(state_deg).numpy() for a in actors]
+    # 10 samples x ~50 parameters: plain numpy, the torch call overhead would dominate
+    psis = [((np.asarray(acts, dtype=np.float64) - mu) / a.params.sigma_deg ** 2)[:, None] * g[None, :]
             for a, g, mu, acts in zip(actors, grads, mus, actions)]
-    norms = [float(g @ g) / a.params.sigma_deg ** 2 for a, g in zip(actors, grads)]
-    expected_norm = sum(norms) + 1e-12
-    ws = [a.w.double() for a in actors]
+    expected_norm = sum(float(g @ g) / a.params.sigma_deg ** 2 for a, g in zip(actors, grads)) + 1e-12
+    ws = [a.w.double().numpy().copy() for a in actors]
     rate = actors[0].params.lr_natural
     for i, delta in enumerate(np.asarray(advantages, dtype=np.float64)):  # sequential LMS
         error = delta - sum(float(psi[i] @ w) for psi, w in zip(psis, ws))
         for psi, w in zip(psis, ws):
             w += rate * error * psi[i] / expected_norm
     for a, w in zip(actors, ws):
-        a.w = w.float()
+        a.w = torch.from_numpy(w).float()
         a.step()

@@ -18,9 +18,15 @@ HIDDEN = 10
 
 
 class TorsionNet(nn.Module):
+    """``anchor_primary``: output net(P, T, V) - net(0, 0, V), i.e. torsion relative to the
+    primary position (straight ahead). Listing's law fixes torsion there to zero; the reward
+    cannot (a constant cycloversion rotates pre- and post-saccadic images alike and costs
+    almost nothing, DESIGN §6), so the cycloversion net carries it as an inductive bias."""
+
     def __init__(self, hidden: int = HIDDEN, generator: torch.Generator | None = None,
-                 output_init_std: float = 0.1):
+                 output_init_std: float = 0.1, anchor_primary: bool = False):
         super().__init__()
+        self.anchor_primary = anchor_primary
         self.hidden = nn.Linear(3, hidden)
         self.out = nn.Linear(hidden, 1)
         self.register_buffer("centre", torch.tensor(STATE_CENTRE_DEG))
@@ -34,6 +40,14 @@ class TorsionNet(nn.Module):
 
     def forward(self, state_deg: torch.Tensor) -> torch.Tensor:
         """Mean torsion (degrees) for states (..., 3) = (P, T, V) in degrees."""
+        mean = self._raw(state_deg)
+        if self.anchor_primary:
+            primary = torch.zeros_like(state_deg)
+            primary[..., 2] = state_deg[..., 2]
+            mean = mean - self._raw(primary)
+        return mean
+
+    def _raw(self, state_deg: torch.Tensor) -> torch.Tensor:
         z = (state_deg - self.centre) / self.scale
         return self.out(torch.tanh(self.hidden(z))).squeeze(-1)
 
