@@ -105,8 +105,11 @@ class Gassom:
             prior = post
         return torch.stack(winners)
 
-    def learn(self, x: torch.Tensor, projections: torch.Tensor, winners: torch.Tensor) -> None:
+    def learn(self, x: torch.Tensor, projections: torch.Tensor, winners: torch.Tensor,
+              energies: torch.Tensor | None = None) -> None:
         """One update from inputs (M, dim), their projections (M, 2, N) and winners (M,)."""
+        if energies is None:
+            energies = _energies(projections)
         p = self.params
         lr, nb_sigma = self.schedule()
         table = torch.exp(-self._map_d2_1d / (2 * nb_sigma ** 2))
@@ -118,11 +121,12 @@ class Gassom:
         h = (table[winners // self.side][:, :, None] * table[winners % self.side][:, None, :])
         h = h.reshape(len(winners), -1)                                   # (M, N)
         c0, c1 = projections[:, 0], projections[:, 1]
-        weight = h / (torch.sqrt(c0 * c0 + c1 * c1) + 1e-6)
-        w0, w1 = weight * c0, weight * c1
-        toward_x = x.T @ torch.stack([w0, w1], 1).reshape(len(x), -1)    # sum_b w x c^T
-        toward_x = toward_x.reshape(p.dim, 2, -1)
-        moments = (w0 * c0).sum(0), (w0 * c1).sum(0), (w1 * c1).sum(0)  # sum_b w c c^T
+        weight = h / (torch.sqrt(energies) + 1e-6)
+        wc = torch.empty_like(projections)                                # (M, 2, N)
+        torch.mul(weight, c0, out=wc[:, 0])
+        torch.mul(weight, c1, out=wc[:, 1])
+        toward_x = (x.T @ wc.reshape(len(x), -1)).reshape(p.dim, 2, -1)  # sum_b w x c^T
+        moments = ((wc[:, 0] * c0).sum(0), (wc[:, 0] * c1).sum(0), (wc[:, 1] * c1).sum(0))
         self._apply(slice(None), toward_x, moments, h.sum(0), lr)
 
     def _learn_sparse(self, x, projections, winners, table, lr) -> None:
@@ -170,8 +174,9 @@ class Gassom:
         energies = _energies(c)
         errors = (x * x).sum(-1) - energies.max(-1).values
         winners = self.forward_filter_winners(energies)
-        self.learn(x.reshape(-1, self.params.dim), c.reshape(-1, 2, self.params.n_subspaces),
-                   winners.reshape(-1))
+        n = self.params.n_subspaces
+        self.learn(x.reshape(-1, self.params.dim), c.reshape(-1, 2, n), winners.reshape(-1),
+                   energies.reshape(-1, n))
         self.t += x.shape[0]
         return errors
 
