@@ -74,6 +74,7 @@ class EmbeddedTrainer:
         self.snapshots = {"iteration": [], **{name: [] for name in POLICIES}}
         self.stage_seconds = dict.fromkeys(STAGES, 0.0)
         self.wall_seconds = 0.0
+        self.snapshot_every: float | None = None
 
     # --- one fixation -----------------------------------------------------------------------
     def run_fixation(self) -> np.ndarray:
@@ -127,9 +128,11 @@ class EmbeddedTrainer:
         cfg = self.config
         if cfg.snapshots <= 0 or cfg.iterations <= 0:
             return False
-        every = max(cfg.iterations / cfg.snapshots, cfg.iterations_per_fixation)
+        if self.snapshot_every is None:  # fixed at the first call, kept across resumes, so a
+            # run resumed with more iterations keeps the spacing and goes on taking snapshots
+            self.snapshot_every = max(cfg.iterations / cfg.snapshots, cfg.iterations_per_fixation)
         done = len(self.snapshots["iteration"])
-        return self.iteration >= every * (done + 1) - 1e-9
+        return self.iteration >= self.snapshot_every * (done + 1) - 1e-9
 
     def take_snapshot(self) -> None:
         self.snapshots["iteration"].append(self.iteration)
@@ -192,6 +195,7 @@ class EmbeddedTrainer:
                              for n in POLICIES}},
             "stage_seconds": dict(self.stage_seconds),
             "wall_seconds": self.wall_seconds,
+            "snapshot_every": self.snapshot_every,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -208,6 +212,7 @@ class EmbeddedTrainer:
                           **{n: list(snaps[n]) for n in POLICIES}}
         self.stage_seconds = dict(state["stage_seconds"])
         self.wall_seconds = float(state["wall_seconds"])
+        self.snapshot_every = state.get("snapshot_every")
 
     def save(self, path: Path) -> None:
         write_checkpoint(path, self.state_dict())

@@ -1,0 +1,32 @@
+"""Copy the policies of reported runs into aec_events/pretrained/ and print the README table.
+
+    python scripts/ship_results.py NAME=RUN_DIR [NAME=RUN_DIR ...]
+
+Each RUN_DIR is an `aec-events train --out` folder; its policy.pt is copied to
+aec_events/pretrained/NAME.pt and re-evaluated on the paper's grid (no figure is typed by hand).
+"""
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from aec_events import evaluate, load_policy
+
+root = Path(__file__).resolve().parents[1]
+dest = root / "aec_events" / "pretrained"
+results = json.loads((dest / "results.json").read_text()) if (dest / "results.json").exists() else {}
+for item in sys.argv[1:]:
+    name, run = item.split("=", 1)
+    shutil.copy(Path(run) / "policy.pt", dest / f"{name}.pt")
+    policy = load_policy(dest / f"{name}.pt")
+    results[name] = evaluate(policy)
+(dest / "results.json").write_text(json.dumps(results, indent=2))
+
+print("| run | Cs RMSE (zero torsion, visited) | Cs f | Cg RMSE (zero torsion, visited) | Cg f | iterations | wall s | it/s |")
+print("|---|---|---|---|---|---|---|---|")
+for name, r in results.items():
+    cs, cg, t = r["cycloversion"], r["cyclovergence"], r.get("train", {})
+    print(f"| `{name}` | {cs['rmse_deg']:.2f} ({cs['zero_torsion_rmse_deg']:.2f}, {cs.get('visited_rmse_deg', float('nan')):.2f}) "
+          f"| {cs['fit']['f']:+.2f} | {cg['rmse_deg']:.2f} ({cg['zero_torsion_rmse_deg']:.2f}, {cg.get('visited_rmse_deg', float('nan')):.2f}) "
+          f"| {cg['fit']['f']:+.2f} | {t.get('iterations', '?')} | {t.get('wall_seconds', float('nan')):.0f} "
+          f"| {t.get('iterations_per_second', float('nan')):.0f} |")
