@@ -34,7 +34,7 @@ STAGES = ("schedule", "render", "encode", "gassom", "policy")
 # Per-policy defaults, measured (README, "How the defaults were chosen"): cyclovergence has a
 # strong signal and must travel 15 deg; cycloversion has a weak one and is anchored at the
 # primary position.
-POLICY_DEFAULTS = {"cycloversion": {"lr_actor": 10.0, "anchor_primary": True},
+POLICY_DEFAULTS = {"cycloversion": {"lr_actor": 20.0, "anchor_primary": True},
                    "cyclovergence": {"lr_actor": 20.0}}
 
 

@@ -30,6 +30,7 @@ class ActorParams:
     max_step: float = 0.1         # clip on ||a_p w|| (parameter units)
     average_horizon: int = 300    # fixations in the parameter average's time constant
     anchor_primary: bool = False  # torsion relative to the primary position (see TorsionNet)
+    estimator: str = "fixation"   # "fixation": w from this fixation's samples alone; "lms": running LMS
 
 
 def fixation_advantages(rewards: np.ndarray) -> np.ndarray:
@@ -108,21 +109,34 @@ def natural_gradient_update(actors, state_deg, mus, actions, advantages) -> None
     """One fixation's update of several actors that share one reward.
 
     The compatible features of the joint policy are the actors' features side by side, so one
-    LMS regression of the advantage on all of them estimates every actor's natural gradient with
-    the others' exploration regressed out: the cyclovergence samples, whose effect on the reward
-    is large, no longer add noise to the weak cycloversion estimate.
+    regression of the advantage on all of them estimates every actor's natural gradient with the
+    others' exploration regressed out: the cyclovergence samples, whose effect on the reward is
+    large, add no noise to the weak cycloversion estimate.
+
+    ``estimator="fixation"`` (default): w is the minimum-norm least-squares fit of this
+    fixation's advantages on its features. Every sample of a fixation shares the state, so its
+    features span one direction per actor, dmu/dtheta; a w carried over from earlier fixations
+    (``"lms"``, the lab's running estimate) keeps pushing along directions of states long gone,
+    which made even a noise-free synthetic reward diverge (README).
     """
     grads = [a.mean_gradient(state_deg).numpy() for a in actors]
-    # 10 samples x ~50 parameters: plain numpy, the torch call overhead would dominate
-    psis = [((np.asarray(acts, dtype=np.float64) - mu) / a.params.sigma_deg ** 2)[:, None] * g[None, :]
-            for a, g, mu, acts in zip(actors, grads, mus, actions)]
-    expected_norm = sum(float(g @ g) / a.params.sigma_deg ** 2 for a, g in zip(actors, grads)) + 1e-12
-    ws = [a.w.double().numpy().copy() for a in actors]
-    rate = actors[0].params.lr_natural
-    for i, delta in enumerate(np.asarray(advantages, dtype=np.float64)):  # sequential LMS
-        error = delta - sum(float(psi[i] @ w) for psi, w in zip(psis, ws))
-        for psi, w in zip(psis, ws):
-            w += rate * error * psi[i] / expected_norm
+    sigmas = [a.params.sigma_deg for a in actors]
+    # z: standardized exploration of each actor; psi_i = z_i * g / sigma
+    z = np.stack([(np.asarray(acts, dtype=np.float64) - mu) / s for acts, mu, s in zip(actions, mus, sigmas)], 1)
+    delta = np.asarray(advantages, dtype=np.float64)
+    if actors[0].params.estimator == "fixation":
+        # delta_i ~ sum_n z_in u_n with u_n = g_n . w_n / sigma_n; minimum-norm w_n along g_n
+        u, *_ = np.linalg.lstsq(z, delta, rcond=None)
+        ws = [u_n * s * g / max(float(g @ g), 1e-12) for u_n, s, g in zip(u, sigmas, grads)]
+    else:
+        psis = [z[:, [k]] * g[None, :] / s for k, (g, s) in enumerate(zip(grads, sigmas))]
+        expected_norm = sum(float(g @ g) / s ** 2 for g, s in zip(grads, sigmas)) + 1e-12
+        ws = [a.w.double().numpy().copy() for a in actors]
+        rate = actors[0].params.lr_natural
+        for i, d in enumerate(delta):  # sequential LMS
+            error = d - sum(float(psi[i] @ w) for psi, w in zip(psis, ws))
+            for psi, w in zip(psis, ws):
+                w += rate * error * psi[i] / expected_norm
     for a, w in zip(actors, ws):
-        a.w = torch.from_numpy(w).float()
+        a.w = torch.from_numpy(np.asarray(w)).float()
         a.step()

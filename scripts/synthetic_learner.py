@@ -1,0 +1,34 @@
+"""The learner alone on a synthetic reward with known optimum: R = -k (a_s - Cs*)^2 - k (a_g - Cg*)^2
++ fixation nuisance + sample noise, states drawn like training. Shows whether the actor can
+learn Listing-shaped policies at the reward's real scale (k ~ 2e-3 per deg^2, DESIGN §6)."""
+import sys
+import numpy as np
+import torch
+from aec_events.embedded import POLICIES, actor_params
+from aec_events.geometry import listing_l2
+from aec_events.learner import NaturalActor, fixation_advantages, natural_gradient_update
+from aec_events.evaluation import evaluation_grid, net_means, rmse
+
+overrides = dict(kv.split("=") for kv in sys.argv[1:] if "=" in kv)
+overrides = {k: (float(v) if k != "anchor_primary" else v == "1") for k, v in overrides.items()}
+k_curv = float(overrides.pop("k", 2e-3))
+noise = float(overrides.pop("noise", 3e-3))
+fixations = int(overrides.pop("fixations", 3000))
+o = float(overrides.pop("offset", 0.0))
+rng = np.random.default_rng(0)
+gen = torch.Generator().manual_seed(0)
+actors = {n: NaturalActor(actor_params(overrides, n), generator=gen) for n in POLICIES}
+grid = evaluation_grid(15)
+cs_t, cg_t = listing_l2(*grid.T, o)
+for f in range(fixations):
+    s = np.array([rng.uniform(-25, 25), rng.uniform(-25, 25), rng.uniform(3, 15)])
+    target = listing_l2(*s, o)
+    samples = {n: actors[n].sample(s, 10, gen) for n in POLICIES}
+    r = -k_curv * sum((samples[n][1] - float(t)) ** 2 for n, t in zip(POLICIES, target))
+    r = r + noise * rng.normal(size=10) + 0.1 * rng.normal()
+    natural_gradient_update([actors[n] for n in POLICIES], s, [samples[n][0] for n in POLICIES],
+                            [samples[n][1] for n in POLICIES], fixation_advantages(r))
+    if (f + 1) % (fixations // 6) == 0:
+        cs = rmse(net_means(actors["cycloversion"].averaged_net(), grid), cs_t)
+        cg = rmse(net_means(actors["cyclovergence"].averaged_net(), grid), cg_t)
+        print(f"fixation {f + 1}: Cs RMSE {cs:.2f}  Cg RMSE {cg:.2f}")
