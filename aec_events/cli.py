@@ -46,7 +46,8 @@ def cmd_train(args) -> int:
                              motor_noise_deg=args.motor_noise, seed=args.seed,
                              n_subspaces=args.subspaces, vergence_sampling=args.vergence_sampling,
                              textures=args.textures, threads=args.threads,
-                             checkpoint_every=args.checkpoint_every, gassom=gassom, actor=actor)
+                             checkpoint_every=args.checkpoint_every, gassom=gassom, actor=actor,
+                             explore_pre=not args.pre_at_mean)
         trainer = EmbeddedTrainer(config)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(trainer.config.to_dict(), indent=2))
@@ -103,6 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--gassom", nargs="*", metavar="KEY=VALUE", help="GASSOM parameter overrides")
     t.add_argument("--actor", nargs="*", metavar="KEY=VALUE", help="actor parameter overrides; prefix "
                    "cycloversion. or cyclovergence. for one policy only")
+    t.add_argument("--pre-at-mean", action="store_true", help="render the pre-saccadic windows "
+                   "at the policies' mean torsion and credit the post-saccadic action only")
     t.add_argument("--no-progress", action="store_true", help="a line per checkpoint, no bar")
     t.set_defaults(func=cmd_train)
 

@@ -25,6 +25,7 @@ class TrainConfig:
     saccades_per_scene: int = 10
     n_subspaces: int = 900
     vergence_sampling: str = "uniform"
+    explore_pre: bool = True  # sample and credit the pre-saccadic torsion too (README)
     textures: str | None = None
     snapshots: int = 119
     checkpoint_every: int = 5_000

@@ -84,23 +84,27 @@ class EmbeddedTrainer:
         scene, target = fixation.scene, fixation.target_m
         state_pre = fixation.pre_commanded.as_array()
         state_post = fixation.post_commanded.as_array()
-        torsion_pre = [self.actors[name].mean(state_pre) for name in POLICIES]
         samples = {name: self.actors[name].sample(state_post, n, self.torch_rng) for name in POLICIES}
+        if self.config.explore_pre:
+            samples_pre = {name: self.actors[name].sample(state_pre, n, self.torch_rng) for name in POLICIES}
+        else:  # the pre-saccadic torsion is the policy's mean at the previous gaze
+            samples_pre = {name: (mu, np.full(n, mu)) for name in POLICIES
+                           for mu in [self.actors[name].mean(state_pre)]}
         timer = self._lap("schedule", timer)
 
-        (R_l, c_l), (R_r, c_r) = self.head.poses(fixation.pre_actual, *torsion_pre)
-        left_pre = render_window(scene, R_l, c_l, project_to_eye(target, R_l, c_l), WINDOW_PX)
-        right_pre = render_window(scene, R_r, c_r, project_to_eye(target, R_r, c_r), WINDOW_PX)
-        left_post = np.empty((n, WINDOW_PX, WINDOW_PX), np.float32)
-        right_post = np.empty_like(left_post)
-        for i in range(n):  # one warp per sample and eye: 20 small images, not a pixel loop
+        windows = np.empty((4, n, WINDOW_PX, WINDOW_PX), np.float32)  # L pre, L post, R pre, R post
+        for i in range(n):  # one warp per sample, eye and phase: 40 small images, not a pixel loop
+            (R_l, c_l), (R_r, c_r) = self.head.poses(
+                fixation.pre_actual, samples_pre["cycloversion"][1][i], samples_pre["cyclovergence"][1][i])
+            windows[0, i] = render_window(scene, R_l, c_l, project_to_eye(target, R_l, c_l), WINDOW_PX)
+            windows[2, i] = render_window(scene, R_r, c_r, project_to_eye(target, R_r, c_r), WINDOW_PX)
             (R_l, c_l), (R_r, c_r) = self.head.poses(
                 fixation.post_actual, samples["cycloversion"][1][i], samples["cyclovergence"][1][i])
-            left_post[i] = render_window(scene, R_l, c_l, PRINCIPAL_POINT, WINDOW_PX)
-            right_post[i] = render_window(scene, R_r, c_r, PRINCIPAL_POINT, WINDOW_PX)
+            windows[1, i] = render_window(scene, R_l, c_l, PRINCIPAL_POINT, WINDOW_PX)
+            windows[3, i] = render_window(scene, R_r, c_r, PRINCIPAL_POINT, WINDOW_PX)
         timer = self._lap("render", timer)
 
-        x = input_vectors(left_pre, left_post, right_pre, right_post)
+        x = input_vectors(*windows)
         timer = self._lap("encode", timer)
 
         errors = {s: self.gassoms[s].step(torch.from_numpy(x[s])) for s in SCALES}
@@ -108,9 +112,10 @@ class EmbeddedTrainer:
         timer = self._lap("gassom", timer)
 
         advantages = fixation_advantages(rewards)
-        natural_gradient_update([self.actors[n] for n in POLICIES], state_post,
-                                [samples[n][0] for n in POLICIES], [samples[n][1] for n in POLICIES],
-                                advantages)
+        pre = ((state_pre, [samples_pre[p][0] for p in POLICIES], [samples_pre[p][1] for p in POLICIES]),)
+        natural_gradient_update([self.actors[p] for p in POLICIES], state_post,
+                                [samples[p][0] for p in POLICIES], [samples[p][1] for p in POLICIES],
+                                advantages, more=pre if self.config.explore_pre else ())
         self._lap("policy", timer)
 
         self.iteration += n

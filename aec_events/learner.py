@@ -105,32 +105,44 @@ class NaturalActor:
         self.updates = int(state["updates"])
 
 
-def natural_gradient_update(actors, state_deg, mus, actions, advantages) -> None:
+def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()) -> None:
     """One fixation's update of several actors that share one reward.
 
-    The compatible features of the joint policy are the actors' features side by side, so one
-    regression of the advantage on all of them estimates every actor's natural gradient with the
-    others' exploration regressed out: the cyclovergence samples, whose effect on the reward is
-    large, add no noise to the weak cycloversion estimate.
+    ``state_deg, mus, actions``: the state of the samples and each actor's mean and actions
+    there; ``more``: further (state, mus, actions) whose actions also shaped these rewards (the
+    pre-saccadic torsion). The compatible features of the joint policy are all of them side by
+    side, so one regression of the advantage on them estimates every actor's natural gradient
+    with the others' exploration regressed out: the cyclovergence samples, whose effect on the
+    reward is large, add no noise to the weak cycloversion estimate.
 
     ``estimator="fixation"`` (default): w is the minimum-norm least-squares fit of this
-    fixation's advantages on its features. Every sample of a fixation shares the state, so its
-    features span one direction per actor, dmu/dtheta; a w carried over from earlier fixations
-    (``"lms"``, the lab's running estimate) keeps pushing along directions of states long gone,
-    which made even a noise-free synthetic reward diverge (README).
+    fixation's advantages on its features. The samples of a fixation share their states, so the
+    features span one direction per actor and state, dmu/dtheta; a w carried over from earlier
+    fixations (``"lms"``, the lab's running estimate) keeps pushing along directions of states
+    long gone, which made even a noise-free synthetic reward diverge (README).
     """
-    grads = [a.mean_gradient(state_deg).numpy() for a in actors]
-    sigmas = [a.params.sigma_deg for a in actors]
-    # z: standardized exploration of each actor; psi_i = z_i * g / sigma
-    z = np.stack([(np.asarray(acts, dtype=np.float64) - mu) / s for acts, mu, s in zip(actions, mus, sigmas)], 1)
+    observations = [(state_deg, mus, actions), *more]
     delta = np.asarray(advantages, dtype=np.float64)
+    sigmas = [a.params.sigma_deg for a in actors]
+    # grads[j][n] = dmu_n/dtheta_n at state j; z[:, j, n] = standardized exploration
+    grads = [[a.mean_gradient(state).numpy() for a in actors] for state, _, _ in observations]
+    z = np.stack([np.stack([(np.asarray(acts[n], dtype=np.float64) - ms[n]) / sigmas[n]
+                            for n in range(len(actors))], 1) for _, ms, acts in observations], 1)
     if actors[0].params.estimator == "fixation":
-        # delta_i ~ sum_n z_in u_n with u_n = g_n . w_n / sigma_n; minimum-norm w_n along g_n
-        u, *_ = np.linalg.lstsq(z, delta, rcond=None)
-        ws = [u_n * s * g / max(float(g @ g), 1e-12) for u_n, s, g in zip(u, sigmas, grads)]
+        # delta_i ~ sum_{j,n} z_ijn u_jn, u_jn = g_jn . w_n / sigma_n; w_n of minimum norm
+        u, *_ = np.linalg.lstsq(z.reshape(len(delta), -1), delta, rcond=None)
+        u = u.reshape(len(observations), len(actors))
+        ws = []
+        for n in range(len(actors)):
+            G = np.stack([grads[j][n] for j in range(len(observations))])   # (states, params)
+            coef = np.linalg.lstsq(G @ G.T, u[:, n] * sigmas[n], rcond=None)[0]
+            ws.append(coef @ G)
     else:
-        psis = [z[:, [k]] * g[None, :] / s for k, (g, s) in enumerate(zip(grads, sigmas))]
-        expected_norm = sum(float(g @ g) / s ** 2 for g, s in zip(grads, sigmas)) + 1e-12
+        if more:
+            raise ValueError("the running LMS estimator credits the post-saccadic action only")
+        g = grads[0]
+        psis = [z[:, 0, [k]] * g[k][None, :] / s for k, s in enumerate(sigmas)]
+        expected_norm = sum(float(gk @ gk) / s ** 2 for gk, s in zip(g, sigmas)) + 1e-12
         ws = [a.w.double().numpy().copy() for a in actors]
         rate = actors[0].params.lr_natural
         for i, d in enumerate(delta):  # sequential LMS

@@ -39,3 +39,23 @@ def test_no_signal_no_drift():
         mu, actions = actor.sample(state, 10, gen)
         actor.update(state, mu, actions, fixation_advantages(np.zeros(10)))
     assert abs(actor.mean(state) - start) < 0.02  # only the (tiny) weight decay acts
+
+
+def test_learns_a_function_of_the_state_without_interference():
+    """Across states, each fixation's update must not undo the others: a linear target over
+    random gazes, rewarded at the real reward's scale (2e-3 per deg^2, DESIGN §6), is learned.
+    (The running-LMS estimator failed this: RMSE 1-2 deg.)"""
+    from aec_events.evaluation import evaluation_grid, net_means, rmse
+    rng = np.random.default_rng(0)
+    gen = torch.Generator().manual_seed(0)
+    actor = NaturalActor(ActorParams(lr_actor=10.0), generator=gen)
+    target = lambda s: s[..., 0] / 10.0  # noqa: E731
+    grid = evaluation_grid(9)
+    start = rmse(net_means(actor.net, grid), target(grid))
+    for _ in range(1500):
+        state = np.array([rng.uniform(-25, 25), rng.uniform(-25, 25), rng.uniform(3, 15)])
+        mu, actions = actor.sample(state, 10, gen)
+        rewards = -2e-3 * (actions - target(state)) ** 2 + 3e-3 * rng.normal(size=10) + rng.normal()
+        actor.update(state, mu, actions, fixation_advantages(rewards))
+    assert start > 1.0
+    assert rmse(net_means(actor.net, grid), target(grid)) < 0.2
