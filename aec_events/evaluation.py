@@ -57,6 +57,7 @@ class Policy:
     visited_states: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     snapshots: dict = field(default_factory=dict)
     train_stats: dict = field(default_factory=dict)
+    anchors: dict = field(default_factory=dict)
 
     @staticmethod
     def _states(P, T, V) -> np.ndarray:
@@ -85,10 +86,14 @@ def _net(vector: torch.Tensor, anchor_primary: bool = False) -> TorsionNet:
     return net
 
 
-def _anchors(config: dict) -> dict[str, bool]:
-    from .embedded import actor_params
-    return {name: actor_params(config.get("actor", {}), name).anchor_primary
-            for name in ("cycloversion", "cyclovergence")}
+def _anchors(state: dict) -> dict[str, bool]:
+    """Which nets are anchored at the primary position: stored with the run's resolved actor
+    parameters, so a later change of defaults cannot change how an old file loads."""
+    if "actor_params" in state:
+        return {n: bool(p.get("anchor_primary", False)) for n, p in state["actor_params"].items()}
+    if "actors" in state:
+        return {n: bool(a["params"].get("anchor_primary", False)) for n, a in state["actors"].items()}
+    raise KeyError("actor_params")
 
 
 def load_policy(path) -> Policy:
@@ -102,11 +107,11 @@ def load_policy(path) -> Policy:
             averages = {name: a["average"] for name, a in state["actors"].items()}
         else:
             raise CheckpointError(f"{path}: unknown format {fmt!r}")
-        anchors = _anchors(state["config"])
+        anchors = _anchors(state)
         return Policy(_net(averages["cycloversion"], anchors["cycloversion"]),
                       _net(averages["cyclovergence"], anchors["cyclovergence"]),
                       dict(state["config"]), state.get("visited_states", torch.zeros(0, 3)).numpy(),
-                      state.get("snapshots", {}), dict(state.get("train_stats", {})))
+                      state.get("snapshots", {}), dict(state.get("train_stats", {})), anchors)
     except (KeyError, RuntimeError, TypeError) as exc:
         raise CheckpointError(f"{path}: damaged policy ({type(exc).__name__}: {exc})") from None
 
@@ -116,6 +121,7 @@ def policy_state(trainer) -> dict:
     state = trainer.state_dict()
     return {"format": POLICY_FORMAT, "config": state["config"],
             "policies": {n: a["average"] for n, a in state["actors"].items()},
+            "actor_params": {n: a["params"] for n, a in state["actors"].items()},
             "visited_states": state["visited_states"].float(),
             "snapshots": state["snapshots"],
             "train_stats": {"iterations": trainer.iteration, "wall_seconds": trainer.wall_seconds,
@@ -175,7 +181,7 @@ def rmse_history(policy: Policy, n: int = 21) -> dict:
     grid = evaluation_grid(n)
     cs_l2, cg_l2 = listing_l2(*grid.T, policy.offset_deg)
     hist = {"iteration": list(snaps["iteration"]), "cycloversion": [], "cyclovergence": []}
-    anchors = _anchors(policy.config)
+    anchors = policy.anchors or {"cycloversion": False, "cyclovergence": False}
     for name, target in (("cycloversion", cs_l2), ("cyclovergence", cg_l2)):
         for vec in snaps[name]:
             hist[name].append(rmse(net_means(_net(vec, anchors[name]), grid), target))

@@ -2,23 +2,27 @@
 
     python scripts/ship_results.py NAME=RUN_DIR [NAME=RUN_DIR ...]
 
-Each RUN_DIR is an `aec-events train --out` folder; its policy.pt is copied to
-aec_events/pretrained/NAME.pt and re-evaluated on the paper's grid (no figure is typed by hand).
+Each RUN_DIR is an `aec-events train --out` folder; the policy file is written anew from its
+checkpoint.pt to aec_events/pretrained/NAME.pt and re-evaluated on the paper's grid (no figure
+is typed by hand); its picture goes to docs/NAME.png.
 """
 import json
-import shutil
 import sys
 from pathlib import Path
 
 from aec_events import evaluate, load_policy
+from aec_events.embedded import EmbeddedTrainer
+from aec_events.evaluation import plot_policies, save_policy
 
 root = Path(__file__).resolve().parents[1]
 dest = root / "aec_events" / "pretrained"
 results = json.loads((dest / "results.json").read_text()) if (dest / "results.json").exists() else {}
 for item in sys.argv[1:]:
     name, run = item.split("=", 1)
-    shutil.copy(Path(run) / "policy.pt", dest / f"{name}.pt")
+    save_policy(EmbeddedTrainer.resume(Path(run) / "checkpoint.pt"), dest / f"{name}.pt")
     policy = load_policy(dest / f"{name}.pt")
+    (root / "docs").mkdir(exist_ok=True)
+    plot_policies(policy, root / "docs" / f"{name}.png")
     results[name] = evaluate(policy)
 (dest / "results.json").write_text(json.dumps(results, indent=2))
 

@@ -59,3 +59,20 @@ def test_learns_a_function_of_the_state_without_interference():
         actor.update(state, mu, actions, fixation_advantages(rewards))
     assert start > 1.0
     assert rmse(net_means(actor.net, grid), target(grid)) < 0.2
+
+
+def test_the_pre_saccadic_action_is_credited_at_its_own_state():
+    """The reward depends on the torsion at both gazes: each is learned at its own state."""
+    from aec_events.learner import natural_gradient_update
+    gen = torch.Generator().manual_seed(2)
+    actor = NaturalActor(ActorParams(lr_actor=10.0), generator=gen)
+    rng = np.random.default_rng(2)
+    pre_state, post_state = np.array([-15.0, 10.0, 5.0]), np.array([15.0, -10.0, 9.0])
+    for _ in range(400):
+        mu_pre, a_pre = actor.sample(pre_state, 10, gen)
+        mu_post, a_post = actor.sample(post_state, 10, gen)
+        rewards = -2e-3 * ((a_pre - 2.0) ** 2 + (a_post + 1.0) ** 2) + rng.normal()
+        natural_gradient_update([actor], post_state, [mu_post], [a_post], fixation_advantages(rewards),
+                                more=((pre_state, [mu_pre], [a_pre]),))
+    assert abs(actor.mean(pre_state) - 2.0) < 0.3
+    assert abs(actor.mean(post_state) + 1.0) < 0.3
