@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from .checkpoint import CheckpointError
-from .config import INPUTS, VERGENCE_SAMPLINGS, ConfigError, TrainConfig
+from .config import EXPLORE_PRE, INPUTS, VERGENCE_SAMPLINGS, ConfigError, TrainConfig
 
 
 def _parse_overrides(items: list[str] | None, what: str) -> dict:
@@ -47,7 +47,7 @@ def cmd_train(args) -> int:
                              n_subspaces=args.subspaces, vergence_sampling=args.vergence_sampling,
                              textures=args.textures, threads=args.threads,
                              checkpoint_every=args.checkpoint_every, gassom=gassom, actor=actor,
-                             explore_pre=not args.pre_at_mean)
+                             explore_pre=args.explore_pre)
         trainer = EmbeddedTrainer(config)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(trainer.config.to_dict(), indent=2))
@@ -104,8 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--gassom", nargs="*", metavar="KEY=VALUE", help="GASSOM parameter overrides")
     t.add_argument("--actor", nargs="*", metavar="KEY=VALUE", help="actor parameter overrides; prefix "
                    "cycloversion. or cyclovergence. for one policy only")
-    t.add_argument("--pre-at-mean", action="store_true", help="render the pre-saccadic windows "
-                   "at the policies' mean torsion and credit the post-saccadic action only")
+    t.add_argument("--explore-pre", choices=EXPLORE_PRE, default="cycloversion",
+                   help="policies whose pre-saccadic torsion is sampled and credited too; the "
+                   "others render the pre-saccadic windows at their mean")
     t.add_argument("--no-progress", action="store_true", help="a line per checkpoint, no bar")
     t.set_defaults(func=cmd_train)
 

@@ -8,6 +8,7 @@ import numpy as np
 
 INPUTS = ("frames",)
 VERGENCE_SAMPLINGS = ("depth", "uniform")
+EXPLORE_PRE = ("none", "cycloversion", "both")
 
 
 class ConfigError(ValueError):
@@ -25,7 +26,7 @@ class TrainConfig:
     saccades_per_scene: int = 10
     n_subspaces: int = 900
     vergence_sampling: str = "uniform"
-    explore_pre: bool = True  # sample and credit the pre-saccadic torsion too (README)
+    explore_pre: str = "cycloversion"  # which policies sample and credit the pre-saccadic torsion
     textures: str | None = None
     snapshots: int = 119
     checkpoint_every: int = 5_000
@@ -39,6 +40,8 @@ class TrainConfig:
         if self.vergence_sampling not in VERGENCE_SAMPLINGS:
             raise ConfigError(f"unknown vergence sampling {self.vergence_sampling!r}: "
                               f"choose one of {', '.join(VERGENCE_SAMPLINGS)}")
+        if self.explore_pre not in EXPLORE_PRE:
+            raise ConfigError(f"unknown explore_pre {self.explore_pre!r}: choose one of {', '.join(EXPLORE_PRE)}")
         for name in ("offset_deg", "motor_noise_deg"):
             if not np.isfinite(getattr(self, name)):
                 raise ConfigError(f"{name} must be finite, got {getattr(self, name)}")

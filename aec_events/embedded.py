@@ -85,11 +85,11 @@ class EmbeddedTrainer:
         state_pre = fixation.pre_commanded.as_array()
         state_post = fixation.post_commanded.as_array()
         samples = {name: self.actors[name].sample(state_post, n, self.torch_rng) for name in POLICIES}
-        if self.config.explore_pre:
-            samples_pre = {name: self.actors[name].sample(state_pre, n, self.torch_rng) for name in POLICIES}
-        else:  # the pre-saccadic torsion is the policy's mean at the previous gaze
-            samples_pre = {name: (mu, np.full(n, mu)) for name in POLICIES
-                           for mu in [self.actors[name].mean(state_pre)]}
+        explored = self.explored_pre
+        # an unexplored pre-saccadic torsion is the policy's mean at the previous gaze
+        samples_pre = {name: (self.actors[name].sample(state_pre, n, self.torch_rng) if name in explored
+                              else (lambda mu: (mu, np.full(n, mu)))(self.actors[name].mean(state_pre)))
+                       for name in POLICIES}
         timer = self._lap("schedule", timer)
 
         windows = np.empty((4, n, WINDOW_PX, WINDOW_PX), np.float32)  # L pre, L post, R pre, R post
@@ -112,16 +112,22 @@ class EmbeddedTrainer:
         timer = self._lap("gassom", timer)
 
         advantages = fixation_advantages(rewards)
-        pre = ((state_pre, [samples_pre[p][0] for p in POLICIES], [samples_pre[p][1] for p in POLICIES]),)
+        # the explored pre-saccadic torsion is credited at its own state, in the same regression
+        pre = ((tuple(POLICIES.index(p) for p in explored), state_pre,
+                [samples_pre[p][0] for p in explored], [samples_pre[p][1] for p in explored]),)
         natural_gradient_update([self.actors[p] for p in POLICIES], state_post,
                                 [samples[p][0] for p in POLICIES], [samples[p][1] for p in POLICIES],
-                                advantages, more=pre if self.config.explore_pre else ())
+                                advantages, more=pre if explored else ())
         self._lap("policy", timer)
 
         self.iteration += n
         self.visited_states.append(state_post)
         self.fixation_rewards.append(float(rewards.mean()))
         return rewards
+
+    @property
+    def explored_pre(self) -> tuple[str, ...]:
+        return {"none": (), "cycloversion": ("cycloversion",), "both": POLICIES}[self.config.explore_pre]
 
     def _lap(self, stage: str, since: float) -> float:
         now = time.perf_counter()

@@ -109,11 +109,11 @@ def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()
     """One fixation's update of several actors that share one reward.
 
     ``state_deg, mus, actions``: the state of the samples and each actor's mean and actions
-    there; ``more``: further (state, mus, actions) whose actions also shaped these rewards (the
-    pre-saccadic torsion). The compatible features of the joint policy are all of them side by
-    side, so one regression of the advantage on them estimates every actor's natural gradient
-    with the others' exploration regressed out: the cyclovergence samples, whose effect on the
-    reward is large, add no noise to the weak cycloversion estimate.
+    there; ``more``: further ``(actor_indices, state, mus, actions)`` whose actions also shaped
+    these rewards (the pre-saccadic torsion of some actors). The compatible features of the joint
+    policy are all of them side by side, so one regression of the advantage on them estimates
+    every actor's natural gradient with the others' exploration regressed out: the cyclovergence
+    samples, whose effect on the reward is large, add no noise to the weak cycloversion estimate.
 
     ``estimator="fixation"`` (default): w is the minimum-norm least-squares fit of this
     fixation's advantages on its features. The samples of a fixation share their states, so the
@@ -121,28 +121,28 @@ def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()
     fixations (``"lms"``, the lab's running estimate) keeps pushing along directions of states
     long gone, which made even a noise-free synthetic reward diverge (README).
     """
-    observations = [(state_deg, mus, actions), *more]
+    observations = [(tuple(range(len(actors))), state_deg, mus, actions), *more]
     delta = np.asarray(advantages, dtype=np.float64)
-    sigmas = [a.params.sigma_deg for a in actors]
-    # grads[j][n] = dmu_n/dtheta_n at state j; z[:, j, n] = standardized exploration
-    grads = [[a.mean_gradient(state).numpy() for a in actors] for state, _, _ in observations]
-    z = np.stack([np.stack([(np.asarray(acts[n], dtype=np.float64) - ms[n]) / sigmas[n]
-                            for n in range(len(actors))], 1) for _, ms, acts in observations], 1)
+    # one column per (observation, actor): standardized exploration z, and dmu/dtheta there
+    columns = [(n, obs[1], (np.asarray(acts, dtype=np.float64) - mu) / actors[n].params.sigma_deg)
+               for obs in observations for n, mu, acts in zip(obs[0], obs[2], obs[3])]
+    z = np.stack([c[2] for c in columns], 1)
+    grads = [actors[n].mean_gradient(state).numpy() for n, state, _ in columns]
     if actors[0].params.estimator == "fixation":
-        # delta_i ~ sum_{j,n} z_ijn u_jn, u_jn = g_jn . w_n / sigma_n; w_n of minimum norm
-        u, *_ = np.linalg.lstsq(z.reshape(len(delta), -1), delta, rcond=None)
-        u = u.reshape(len(observations), len(actors))
+        # delta_i ~ sum_c z_ic u_c with u_c = g_c . w_n / sigma_n; w_n of minimum norm
+        u, *_ = np.linalg.lstsq(z, delta, rcond=None)
         ws = []
-        for n in range(len(actors)):
-            G = np.stack([grads[j][n] for j in range(len(observations))])   # (states, params)
-            coef = np.linalg.lstsq(G @ G.T, u[:, n] * sigmas[n], rcond=None)[0]
+        for n, actor in enumerate(actors):
+            mine = [k for k, c in enumerate(columns) if c[0] == n]
+            G = np.stack([grads[k] for k in mine])                      # (states, params)
+            coef = np.linalg.lstsq(G @ G.T, u[mine] * actor.params.sigma_deg, rcond=None)[0]
             ws.append(coef @ G)
     else:
         if more:
             raise ValueError("the running LMS estimator credits the post-saccadic action only")
-        g = grads[0]
-        psis = [z[:, 0, [k]] * g[k][None, :] / s for k, s in enumerate(sigmas)]
-        expected_norm = sum(float(gk @ gk) / s ** 2 for gk, s in zip(g, sigmas)) + 1e-12
+        sigmas = [a.params.sigma_deg for a in actors]
+        psis = [z[:, [k]] * grads[k][None, :] / s for k, s in enumerate(sigmas)]
+        expected_norm = sum(float(g @ g) / s ** 2 for g, s in zip(grads, sigmas)) + 1e-12
         ws = [a.w.double().numpy().copy() for a in actors]
         rate = actors[0].params.lr_natural
         for i, d in enumerate(delta):  # sequential LMS

@@ -73,6 +73,6 @@ def test_the_pre_saccadic_action_is_credited_at_its_own_state():
         mu_post, a_post = actor.sample(post_state, 10, gen)
         rewards = -2e-3 * ((a_pre - 2.0) ** 2 + (a_post + 1.0) ** 2) + rng.normal()
         natural_gradient_update([actor], post_state, [mu_post], [a_post], fixation_advantages(rewards),
-                                more=((pre_state, [mu_pre], [a_pre]),))
+                                more=(((0,), pre_state, [mu_pre], [a_pre]),))
     assert abs(actor.mean(pre_state) - 2.0) < 0.3
     assert abs(actor.mean(post_state) + 1.0) < 0.3
