@@ -58,4 +58,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
         known = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in known})
+        d = {k: v for k, v in d.items() if k in known}
+        if isinstance(d.get("explore_pre"), bool):  # files of 0.1.0 development runs
+            d["explore_pre"] = "both" if d["explore_pre"] else "none"
+        return cls(**d)
