@@ -31,6 +31,7 @@ class ActorParams:
     average_horizon: int = 300    # fixations in the parameter average's time constant
     anchor_primary: bool = False  # torsion relative to the primary position (see TorsionNet)
     estimator: str = "fixation"   # "fixation": w from this fixation's samples alone; "lms": running LMS
+    anneal_fixations: float = 0.0  # a_p / (1 + k / this) after k updates; 0: constant step
 
 
 def fixation_advantages(rewards: np.ndarray) -> np.ndarray:
@@ -69,10 +70,13 @@ class NaturalActor:
         return torch.cat([q.grad.reshape(-1) for q in self.net.parameters()]).double()
 
     def step(self) -> None:
-        """theta <- theta + a_p (w - decay theta), clipped; then the parameter average."""
+        """theta <- theta + a_p (w - decay theta), clipped; then the parameter average.
+        With ``anneal_fixations`` the step shrinks as 1/(1 + k/K), the stochastic-approximation
+        schedule that lets the policy settle instead of jittering at the reward's noise level."""
         p = self.params
         theta = parameters_vector(self.net)
-        step = p.lr_actor * (self.w - p.decay * theta)
+        lr = p.lr_actor / (1.0 + self.updates / p.anneal_fixations) if p.anneal_fixations > 0 else p.lr_actor
+        step = lr * (self.w - p.decay * theta)
         norm = float(step.norm())
         if not np.isfinite(norm):
             raise FloatingPointError("natural-gradient step is not finite")
