@@ -203,6 +203,26 @@ def format_table(result: dict) -> str:
     return "\n".join([head] + rows)
 
 
+def _policy_panels(fig, ax_map, ax_sections, x, tilt, learned, law, name, law_name, xlabel,
+                   ylabel, spread) -> None:
+    """A contour map of a learned policy (mean over its ignored input) against the law, and
+    sections at five tilts with the spread over the ignored input as a band."""
+    levels = np.arange(-4, 4.01, 0.4)
+    cf = ax_map.contourf(x, tilt, learned.mean(-1).T, levels=levels, cmap="RdBu_r", extend="both")
+    ax_map.contour(x, tilt, law.T, levels=levels, colors="k", linewidths=0.6)
+    fig.colorbar(cf, ax=ax_map, label="deg")
+    ax_map.set(title=f"{name}: learned (colour), {law_name} (lines)", xlabel=xlabel, ylabel="tilt T (deg)")
+    for t in (-20, -10, 0, 10, 20):
+        k = np.argmin(np.abs(tilt - t))
+        mean, sd = learned[:, k].mean(-1), learned[:, k].std(-1)
+        line, = ax_sections.plot(x, mean, label=f"T={t:+d}")
+        ax_sections.fill_between(x, mean - sd, mean + sd, color=line.get_color(), alpha=0.2)
+        ax_sections.plot(x, law[:, k], "--", color=line.get_color())
+    ax_sections.set(title=f"{name.split(' ')[0]} sections (dashed: {law_name}; band: sd over {spread})",
+                    xlabel=xlabel, ylabel=ylabel)
+    ax_sections.legend(fontsize=8)
+
+
 def plot_policies(policy: Policy, path, n: int = 41) -> None:
     """Learned policies against Listing's law (after the paper's Fig. 7) and RMSE history."""
     import matplotlib
@@ -218,42 +238,14 @@ def plot_policies(policy: Policy, path, n: int = 41) -> None:
     PP, TT, VV = np.meshgrid(pan, tilt, np.linspace(*VERGENCE_RANGE, 10), indexing="ij")
     cs = policy.cycloversion(PP, TT, VV)
     cs_l2, _ = listing_l2(PP[..., 0], TT[..., 0], 0)
-    levels = np.arange(-4, 4.01, 0.4)
-    ax = axes[0, 0]
-    cf = ax.contourf(pan, tilt, cs.mean(-1).T, levels=levels, cmap="RdBu_r", extend="both")
-    ax.contour(pan, tilt, cs_l2.T, levels=levels, colors="k", linewidths=0.6)
-    fig.colorbar(cf, ax=ax, label="deg")
-    ax.set(title="cycloversion: learned (colour), Listing (lines)", xlabel="pan P (deg)", ylabel="tilt T (deg)")
-    ax = axes[0, 1]
-    for t in (-20, -10, 0, 10, 20):
-        k = np.argmin(np.abs(tilt - t))
-        line, = ax.plot(pan, cs[:, k].mean(-1), label=f"T={t:+d}")
-        ax.fill_between(pan, cs[:, k].mean(-1) - cs[:, k].std(-1), cs[:, k].mean(-1) + cs[:, k].std(-1),
-                        color=line.get_color(), alpha=0.2)
-        ax.plot(pan, cs_l2[:, k], "--", color=line.get_color())
-    ax.set(title="cycloversion sections (dashed: Listing; band: sd over vergence)",
-           xlabel="pan P (deg)", ylabel="Cs (deg)")
-    ax.legend(fontsize=8)
+    _policy_panels(fig, axes[0, 0], axes[0, 1], pan, tilt, cs, cs_l2, "cycloversion", "Listing",
+                   "pan P (deg)", "Cs (deg)", "vergence")
     # Cyclovergence over vergence x tilt (offset added back), spread over pan.
     VV, TT, PP = np.meshgrid(verg, tilt, np.linspace(*PAN_RANGE, 10), indexing="ij")
     cg = policy.cyclovergence(PP, TT, VV) + o
     _, cg_l2 = listing_l2(0, TT[..., 0], VV[..., 0], 0)
-    ax = axes[1, 0]
-    cf = ax.contourf(verg, tilt, cg.mean(-1).T, levels=levels, cmap="RdBu_r", extend="both")
-    ax.contour(verg, tilt, cg_l2.T, levels=levels, colors="k", linewidths=0.6)
-    fig.colorbar(cf, ax=ax, label="deg")
-    ax.set(title=f"cyclovergence + offset ({o:+g} deg): learned, L2 (lines)",
-           xlabel="vergence V (deg)", ylabel="tilt T (deg)")
-    ax = axes[1, 1]
-    for t in (-20, -10, 0, 10, 20):
-        k = np.argmin(np.abs(tilt - t))
-        line, = ax.plot(verg, cg[:, k].mean(-1), label=f"T={t:+d}")
-        ax.fill_between(verg, cg[:, k].mean(-1) - cg[:, k].std(-1), cg[:, k].mean(-1) + cg[:, k].std(-1),
-                        color=line.get_color(), alpha=0.2)
-        ax.plot(verg, cg_l2[:, k], "--", color=line.get_color())
-    ax.set(title="cyclovergence sections (dashed: L2; band: sd over pan)",
-           xlabel="vergence V (deg)", ylabel="Cg + o (deg)")
-    ax.legend(fontsize=8)
+    _policy_panels(fig, axes[1, 0], axes[1, 1], verg, tilt, cg, cg_l2,
+                   f"cyclovergence + offset ({o:+g} deg)", "L2", "vergence V (deg)", "Cg + o (deg)", "pan")
     hist = rmse_history(policy)
     ax = axes[0, 2]
     if hist["iteration"]:
