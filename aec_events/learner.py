@@ -31,7 +31,7 @@ class ActorParams:
     average_horizon: int = 300    # fixations in the parameter average's time constant
     anchor_primary: bool = False  # torsion relative to the primary position (see TorsionNet)
     estimator: str = "fixation"   # "fixation": w from this fixation's samples alone; "lms": running LMS
-    anneal_fixations: float = 0.0  # a_p / (1 + k / this) after k updates; 0: constant step
+    anneal_fixations: float = 3000.0  # a_p / (1 + k / this) after k updates; 0: constant step
 
 
 def fixation_advantages(rewards: np.ndarray) -> np.ndarray:
