@@ -10,7 +10,6 @@ drives both natural-gradient actors.
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 

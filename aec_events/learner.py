@@ -2,13 +2,13 @@
 
 Torsion does not change the state (gaze), so there is no critic. For a Gaussian policy with mean
 mu_theta(s) and fixed sigma, the compatible features are psi = d log pi / d theta =
-(a - mu)/sigma^2 * d mu / d theta. The natural gradient w is the regression of the advantage on
-psi, learned by LMS: ``w <- w + a_n (delta - psi^T w) psi / E||psi||^2`` (normalized by the
-expected feature norm ||dmu/dtheta||^2 / sigma^2, which keeps the step bounded without the
-1/||psi||^2 blow-up of per-sample normalization), then ``theta <- theta - a_p decay theta +
-a_p w`` with the step clipped. The advantage is ``delta = r - J`` with J the mean reward of the
-other samples of the same fixation: the decisive baseline of DESIGN §6. The parameters are also
-averaged (exponential moving average) and the average is what evaluation uses.
+(a - mu)/sigma^2 * d mu / d theta, and the natural gradient w is the regression of the advantage
+on psi. By default w is fitted on the samples of one fixation (minimum norm, see
+``natural_gradient_update``); the lab's running LMS estimate is kept as ``estimator="lms"``.
+Then ``theta <- theta + a_p(k) (w - decay theta)``, clipped, with ``a_p(k) = a_p / (1 + k/K)``.
+The advantage is ``delta = r - J`` with J the mean reward of the other samples of the same
+fixation: the decisive baseline of DESIGN §6. The parameters are also averaged (exponential
+moving average) and the average is what evaluation uses.
 """
 
 from __future__ import annotations

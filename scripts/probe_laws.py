@@ -7,7 +7,7 @@ post-saccadic torsion both from the law), and the reward is compared with the po
 import sys
 import numpy as np
 import torch
-from aec_events.embedded import EmbeddedTrainer, POLICIES
+from aec_events.embedded import EmbeddedTrainer
 from aec_events.encoding import input_vectors, SCALES
 from aec_events.geometry import PRINCIPAL_POINT, listing_l2
 from emulator import render_window

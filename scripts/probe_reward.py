@@ -5,7 +5,7 @@ a set of deltas on Cg (or Cs), and report the mean paired reward difference to d
 """
 import sys, numpy as np, torch
 from aec_events.embedded import EmbeddedTrainer, POLICIES
-from aec_events.encoding import input_vectors, WINDOW_PX, SCALES
+from aec_events.encoding import input_vectors, SCALES
 from aec_events.geometry import PRINCIPAL_POINT
 from emulator import render_window
 from emulator.renderer import project_to_eye
