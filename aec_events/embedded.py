@@ -85,10 +85,7 @@ class EmbeddedTrainer:
         state_post = fixation.post_commanded.as_array()
         samples = {name: self.actors[name].sample(state_post, n, self.torch_rng) for name in POLICIES}
         explored = self.explored_pre
-        # an unexplored pre-saccadic torsion is the policy's mean at the previous gaze
-        samples_pre = {name: (self.actors[name].sample(state_pre, n, self.torch_rng) if name in explored
-                              else (lambda mu: (mu, np.full(n, mu)))(self.actors[name].mean(state_pre)))
-                       for name in POLICIES}
+        samples_pre = {name: self._pre_torsion(name, state_pre, n, name in explored) for name in POLICIES}
         timer = self._lap("schedule", timer)
 
         windows = np.empty((4, n, WINDOW_PX, WINDOW_PX), np.float32)  # L pre, L post, R pre, R post
@@ -123,6 +120,13 @@ class EmbeddedTrainer:
         self.visited_states.append(state_post)
         self.fixation_rewards.append(float(rewards.mean()))
         return rewards
+
+    def _pre_torsion(self, name: str, state_pre, n: int, explore: bool):
+        """(mean, n actions) at the pre-saccadic gaze: sampled when explored, else the mean."""
+        if explore:
+            return self.actors[name].sample(state_pre, n, self.torch_rng)
+        mu = self.actors[name].mean(state_pre)
+        return mu, np.full(n, mu)
 
     @property
     def explored_pre(self) -> tuple[str, ...]:
