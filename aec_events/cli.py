@@ -20,8 +20,29 @@ def _parse_overrides(items: list[str] | None, what: str) -> dict:
         try:
             out[key] = json.loads(value)
         except json.JSONDecodeError:
-            raise ConfigError(f"--{what} {key}: value {value!r} is not a number") from None
+            out[key] = value  # a word (e.g. estimator=fisher); its type is checked below
     return out
+
+
+def _check_overrides(overrides: dict, cls, what: str) -> None:
+    """Unknown keys and values of the wrong type are one clear error, not a crash later."""
+    fields = cls.__dataclass_fields__
+    unknown = {k.split(".")[-1] for k in overrides} - set(fields)
+    if unknown:
+        raise ConfigError(f"--{what}: unknown parameter(s) {', '.join(sorted(unknown))}; "
+                          f"known: {', '.join(fields)}")
+    defaults = cls()
+    for key, value in overrides.items():
+        default = getattr(defaults, key.split(".")[-1])
+        numeric = isinstance(default, (int, float)) and not isinstance(default, bool)
+        ok = (isinstance(value, (int, float)) and not isinstance(value, bool) if numeric
+              else isinstance(value, type(default)))
+        if not ok:
+            raise ConfigError(f"--{what} {key}: value {value!r} should be a {type(default).__name__}")
+        try:
+            cls(**{key.split(".")[-1]: value})
+        except ValueError as exc:
+            raise ConfigError(f"--{what} {key}: {exc}") from None
 
 
 def cmd_train(args) -> int:
@@ -37,11 +58,8 @@ def cmd_train(args) -> int:
         from .learner import ActorParams
         gassom = _parse_overrides(args.gassom, "gassom")
         actor = _parse_overrides(args.actor, "actor")
-        for overrides, cls, what in ((gassom, GassomParams, "gassom"), (actor, ActorParams, "actor")):
-            unknown = {k.split(".")[-1] for k in overrides} - set(cls.__dataclass_fields__)
-            if unknown:
-                raise ConfigError(f"--{what}: unknown parameter(s) {', '.join(sorted(unknown))}; "
-                                  f"known: {', '.join(cls.__dataclass_fields__)}")
+        _check_overrides(gassom, GassomParams, "gassom")
+        _check_overrides(actor, ActorParams, "actor")
         config = TrainConfig(input=args.input, iterations=args.iterations, offset_deg=args.offset,
                              motor_noise_deg=args.motor_noise, seed=args.seed,
                              n_subspaces=args.subspaces, vergence_sampling=args.vergence_sampling,

@@ -7,8 +7,10 @@ on psi. By default w is fitted on the samples of one fixation (minimum norm, see
 ``natural_gradient_update``); the lab's running LMS estimate is kept as ``estimator="lms"``.
 Then ``theta <- theta + a_p(k) (w - decay theta)``, clipped, with ``a_p(k) = a_p / (1 + k/K)``.
 The advantage is ``delta = r - J`` with J the mean reward of the other samples of the same
-fixation: the decisive baseline of DESIGN §6. The parameters are also averaged (exponential
-moving average) and the average is what evaluation uses.
+fixation: the decisive baseline of DESIGN §6. ``estimator="fisher"`` keeps running averages of
+the Fisher matrix E[psi psi^T] and of E[psi delta] over recent fixations and solves for w. The
+parameters are also averaged (exponential moving average) and the average is what evaluation
+uses.
 """
 
 from __future__ import annotations
@@ -21,6 +23,9 @@ import torch
 from .policy import TorsionNet, load_parameters_vector, parameters_vector
 
 
+ESTIMATORS = ("fixation", "fisher", "lms")
+
+
 @dataclass
 class ActorParams:
     sigma_deg: float = 1.0        # exploration
@@ -30,8 +35,15 @@ class ActorParams:
     max_step: float = 0.1         # clip on ||a_p w|| (parameter units)
     average_horizon: int = 300    # fixations in the parameter average's time constant
     anchor_primary: bool = False  # torsion relative to the primary position (see TorsionNet)
-    estimator: str = "fixation"   # "fixation": w from this fixation's samples alone; "lms": running LMS
+    estimator: str = "fixation"   # "fixation": w from this fixation's samples alone; "fisher":
+    #                               running Fisher and gradient averages; "lms": running LMS
+    fisher_horizon: float = 100.0  # fixations in the time constant of the Fisher averages
+    fisher_damping: float = 1e-3   # ridge on the Fisher, relative to its mean diagonal
     anneal_fixations: float = 3000.0  # a_p / (1 + k / this) after k updates; 0: constant step
+
+    def __post_init__(self):
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"unknown estimator {self.estimator!r}; known: {', '.join(ESTIMATORS)}")
 
 
 def fixation_advantages(rewards: np.ndarray) -> np.ndarray:
@@ -52,6 +64,9 @@ class NaturalActor:
         self.w = torch.zeros_like(parameters_vector(self.net))
         self.average = parameters_vector(self.net)
         self.updates = 0
+        n = self.w.numel()
+        self.fisher = np.zeros((n, n))      # running E[psi psi^T] ("fisher" estimator)
+        self.gradient = np.zeros(n)         # running E[psi delta]
 
     def mean(self, state_deg) -> float:
         with torch.no_grad():
@@ -99,7 +114,8 @@ class NaturalActor:
 
     def state_dict(self) -> dict:
         return {"params": asdict(self.params), "net": self.net.state_dict(), "w": self.w.clone(),
-                "average": self.average.clone(), "updates": self.updates}
+                "average": self.average.clone(), "updates": self.updates,
+                "fisher": torch.from_numpy(self.fisher.copy()), "gradient": torch.from_numpy(self.gradient.copy())}
 
     def load_state_dict(self, state: dict) -> None:
         self.params = ActorParams(**state["params"])
@@ -107,6 +123,21 @@ class NaturalActor:
         self.w = state["w"].clone()
         self.average = state["average"].clone()
         self.updates = int(state["updates"])
+        if "fisher" in state:  # checkpoints from before the "fisher" estimator lack them
+            self.fisher = state["fisher"].numpy().copy()
+            self.gradient = state["gradient"].numpy().copy()
+
+    def fisher_solve(self, features: np.ndarray, advantages: np.ndarray) -> np.ndarray:
+        """Fold one fixation's compatible features (samples, params) and advantages into the
+        running averages; return w = (F + damping) ^-1 g, the natural gradient over the recent
+        fixations rather than this one alone."""
+        p = self.params
+        rate = 1.0 / min(self.updates + 1, p.fisher_horizon)
+        n = len(advantages)
+        self.fisher += rate * (features.T @ features / n - self.fisher)
+        self.gradient += rate * (features.T @ advantages / n - self.gradient)
+        ridge = p.fisher_damping * max(float(np.trace(self.fisher)) / len(self.gradient), 1e-30)
+        return np.linalg.solve(self.fisher + ridge * np.eye(len(self.gradient)), self.gradient)
 
 
 def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()) -> None:
@@ -141,6 +172,18 @@ def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()
             G = np.stack([grads[k] for k in mine])                      # (states, params)
             coef = np.linalg.lstsq(G @ G.T, u[mine] * actor.params.sigma_deg, rcond=None)[0]
             ws.append(coef @ G)
+    elif actors[0].params.estimator == "fisher":
+        # the same joint fit removes the other actors' exploration from each actor's
+        # advantage; what is left is regressed on that actor's features over many fixations
+        u, *_ = np.linalg.lstsq(z, delta, rcond=None)
+        ws = []
+        for n, actor in enumerate(actors):
+            mine = [k for k, c in enumerate(columns) if c[0] == n]
+            others = [k for k in range(len(columns)) if k not in mine]
+            own_delta = delta - z[:, others] @ u[others]
+            sigma = actor.params.sigma_deg
+            features = sum(z[:, [k]] * grads[k][None, :] for k in mine) / sigma
+            ws.append(actor.fisher_solve(features, own_delta))
     else:
         if more:
             raise ValueError("the running LMS estimator credits the post-saccadic action only")

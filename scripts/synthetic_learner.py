@@ -10,7 +10,16 @@ from aec_events.learner import NaturalActor, fixation_advantages, natural_gradie
 from aec_events.evaluation import evaluation_grid, net_means, rmse
 
 overrides = dict(kv.split("=") for kv in sys.argv[1:] if "=" in kv)
-overrides = {k: (float(v) if k != "anchor_primary" else v == "1") for k, v in overrides.items()}
+def _value(k, v):
+    if k == "anchor_primary":
+        return v == "1"
+    try:
+        return float(v)
+    except ValueError:
+        return v
+
+
+overrides = {k: _value(k, v) for k, v in overrides.items()}
 k_curv = float(overrides.pop("k", 2e-3))
 noise = float(overrides.pop("noise", 3e-3))
 fixations = int(overrides.pop("fixations", 3000))

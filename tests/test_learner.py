@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import torch
 
 from aec_events.learner import ActorParams, NaturalActor, fixation_advantages
@@ -12,9 +13,10 @@ def test_fixation_baseline_is_leave_one_out():
     assert np.allclose(fixation_advantages(r + 100.0), adv)
 
 
-def test_policy_gradient_moves_the_mean_toward_the_better_action():
+@pytest.mark.parametrize("estimator", ["fixation", "fisher"])
+def test_policy_gradient_moves_the_mean_toward_the_better_action(estimator):
     gen = torch.Generator().manual_seed(0)
-    actor = NaturalActor(ActorParams(lr_actor=2.0, lr_natural=0.1), generator=gen)
+    actor = NaturalActor(ActorParams(lr_actor=2.0, lr_natural=0.1, estimator=estimator), generator=gen)
     state = np.array([10.0, -5.0, 6.0])
     best = 3.0
     start = actor.mean(state)
@@ -41,14 +43,15 @@ def test_no_signal_no_drift():
     assert abs(actor.mean(state) - start) < 0.02  # only the (tiny) weight decay acts
 
 
-def test_learns_a_function_of_the_state_without_interference():
+@pytest.mark.parametrize("estimator", ["fixation", "fisher"])
+def test_learns_a_function_of_the_state_without_interference(estimator):
     """Across states, each fixation's update must not undo the others: a linear target over
     random gazes, rewarded at the real reward's scale (2e-3 per deg^2, DESIGN §6), is learned.
     (The running-LMS estimator failed this: RMSE 1-2 deg.)"""
     from aec_events.evaluation import evaluation_grid, net_means, rmse
     rng = np.random.default_rng(0)
     gen = torch.Generator().manual_seed(0)
-    actor = NaturalActor(ActorParams(lr_actor=10.0), generator=gen)
+    actor = NaturalActor(ActorParams(lr_actor=10.0, estimator=estimator), generator=gen)
     target = lambda s: s[..., 0] / 10.0  # noqa: E731
     grid = evaluation_grid(9)
     start = rmse(net_means(actor.net, grid), target(grid))
@@ -61,11 +64,12 @@ def test_learns_a_function_of_the_state_without_interference():
     assert rmse(net_means(actor.net, grid), target(grid)) < 0.2
 
 
-def test_the_pre_saccadic_action_is_credited_at_its_own_state():
+@pytest.mark.parametrize("estimator", ["fixation", "fisher"])
+def test_the_pre_saccadic_action_is_credited_at_its_own_state(estimator):
     """The reward depends on the torsion at both gazes: each is learned at its own state."""
     from aec_events.learner import natural_gradient_update
     gen = torch.Generator().manual_seed(2)
-    actor = NaturalActor(ActorParams(lr_actor=10.0), generator=gen)
+    actor = NaturalActor(ActorParams(lr_actor=10.0, estimator=estimator), generator=gen)
     rng = np.random.default_rng(2)
     pre_state, post_state = np.array([-15.0, 10.0, 5.0]), np.array([15.0, -10.0, 9.0])
     for _ in range(400):

@@ -106,5 +106,9 @@ def test_cli_errors_are_one_clear_line(tmp_path, capsys):
     assert "no readable images" in capsys.readouterr().err
     assert main(["train", "--actor", "bogus=1", "--out", str(tmp_path / "o")]) == 2
     assert "unknown parameter" in capsys.readouterr().err
+    assert main(["train", "--actor", "estimator=newton", "--out", str(tmp_path / "o")]) == 2
+    assert "unknown estimator 'newton'" in capsys.readouterr().err
+    assert main(["train", "--actor", "lr_actor=fast", "--out", str(tmp_path / "o")]) == 2
+    assert "should be a float" in capsys.readouterr().err
     assert main(["train", "--motor-noise", "nan", "--out", str(tmp_path / "o")]) == 2
     assert "finite" in capsys.readouterr().err
