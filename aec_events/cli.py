@@ -45,6 +45,27 @@ def _check_overrides(overrides: dict, cls, what: str) -> None:
             raise ConfigError(f"--{what} {key}: {exc}") from None
 
 
+def _sensor_overrides(sensor_items, dvs_items) -> dict:
+    """--sensor KEY=VALUE (emulator.sensor.SensorConfig) and --dvs KEY=VALUE (emulator.DVS)."""
+    import inspect
+
+    from emulator import DVS
+    from emulator.sensor import SensorConfig
+    sensor = _parse_overrides(sensor_items, "sensor")
+    sensor.pop("dvs", None)
+    _check_overrides(sensor, SensorConfig, "sensor")
+    dvs = _parse_overrides(dvs_items, "dvs")
+    known = set(inspect.signature(DVS).parameters) - {"width", "height", "origin", "seed"}
+    for key, value in dvs.items():
+        if key not in known:
+            raise ConfigError(f"--dvs: unknown parameter {key}; known: {', '.join(sorted(known))}")
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise ConfigError(f"--dvs {key}: value {value!r} should be a number")
+    if dvs:
+        sensor["dvs"] = {**SensorConfig().dvs, **dvs}
+    return sensor
+
+
 def cmd_train(args) -> int:
     from .embedded import EmbeddedTrainer
     from .evaluation import evaluate, format_table, load_policy, plot_policies, save_policy
@@ -60,11 +81,12 @@ def cmd_train(args) -> int:
         actor = _parse_overrides(args.actor, "actor")
         _check_overrides(gassom, GassomParams, "gassom")
         _check_overrides(actor, ActorParams, "actor")
+        sensor = _sensor_overrides(args.sensor, args.dvs)
         config = TrainConfig(input=args.input, iterations=args.iterations, offset_deg=args.offset,
                              motor_noise_deg=args.motor_noise, seed=args.seed,
                              n_subspaces=args.subspaces, vergence_sampling=args.vergence_sampling,
                              textures=args.textures, threads=args.threads,
-                             checkpoint_every=args.checkpoint_every, gassom=gassom, actor=actor,
+                             checkpoint_every=args.checkpoint_every, gassom=gassom, actor=actor, sensor=sensor,
                              explore_pre=args.explore_pre)
         trainer = EmbeddedTrainer(config)
     out.mkdir(parents=True, exist_ok=True)
@@ -105,7 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train the agent (embedded runner)")
-    t.add_argument("--input", choices=INPUTS, default="frames", help="what the eyes deliver")
+    t.add_argument("--input", choices=INPUTS, default="events",
+                   help="what the eyes deliver: address events (default) or intensity frames (the paper)")
     t.add_argument("--iterations", type=int, default=20_000)
     t.add_argument("--offset", type=float, default=0.0, help="camera orientation offset o (deg)")
     t.add_argument("--motor-noise", type=float, default=0.0, help="motor noise sd (deg)")
@@ -125,6 +148,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--explore-pre", choices=EXPLORE_PRE, default="cycloversion",
                    help="policies whose pre-saccadic torsion is sampled and credited too; the "
                    "others render the pre-saccadic windows at their mean")
+    t.add_argument("--sensor", nargs="*", metavar="KEY=VALUE",
+                   help="event camera overrides (emulator.sensor.SensorConfig: slice_us, subframes, "
+                   "fixational_radius_px, roi, ...)")
+    t.add_argument("--dvs", nargs="*", metavar="KEY=VALUE",
+                   help="DVS pixel overrides (emulator.DVS: pos_threshold, refractory_us, ...)")
     t.add_argument("--no-progress", action="store_true", help="a line per checkpoint, no bar")
     t.set_defaults(func=cmd_train)
 

@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
-INPUTS = ("frames",)
+INPUTS = ("events", "frames")
 VERGENCE_SAMPLINGS = ("depth", "uniform")
 EXPLORE_PRE = ("none", "cycloversion", "both")
 
@@ -17,7 +17,7 @@ class ConfigError(ValueError):
 
 @dataclass
 class TrainConfig:
-    input: str = "frames"
+    input: str = "events"
     iterations: int = 20_000
     offset_deg: float = 0.0
     motor_noise_deg: float = 0.0
@@ -33,6 +33,7 @@ class TrainConfig:
     threads: int = 2
     gassom: dict = field(default_factory=dict)  # overrides of GassomParams
     actor: dict = field(default_factory=dict)   # overrides of ActorParams
+    sensor: dict = field(default_factory=dict)  # overrides of emulator.sensor.SensorConfig (events)
 
     def __post_init__(self):
         if self.input not in INPUTS:

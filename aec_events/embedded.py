@@ -1,11 +1,15 @@
 """The embedded runner: every stage in one process, called directly (DESIGN §2).
 
 One fixation is one step of the loop, read top to bottom: the schedule saccades to a salient
-target; the pre-saccadic windows are rendered at the target in each eye with the torsion the
-policies held at the previous gaze; ``iterations_per_fixation`` torsion samples are drawn at the
-new gaze and the post-saccadic foveal windows rendered for each; the GASSOM of each scale encodes
-and learns from the fixation; the reward (Eq. 7) of every sample, less the mean of the others,
-drives both natural-gradient actors.
+target; ``iterations_per_fixation`` torsion samples are drawn at the pre-saccadic gaze and at the
+new gaze; the four windows of each sample are made:
+- ``input="frames"`` (the paper's setting): rendered with the sample's torsion, the pre-saccadic
+  ones at the target in each eye, the post-saccadic ones at the fovea;
+- ``input="events"`` (default): the event camera (emulator.sensor) emits the saccade's markers
+  and events, the address filter routes them into pre and post buffers, and the event encoding
+  remaps their addresses by each sample's torsion into count windows;
+the GASSOM of each scale encodes and learns from the fixation; the reward (Eq. 7) of every
+sample, less the mean of the others, drives both natural-gradient actors.
 """
 
 from __future__ import annotations
@@ -18,16 +22,20 @@ import torch
 
 from emulator import Head, Schedule, load_textures, render_window
 from emulator.renderer import project_to_eye
+from emulator.sensor import EventSensor, SensorConfig
+
+from .address_filter import AddressFilter
 
 from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from .config import TrainConfig
+from .event_encoding import event_windows
 from .encoding import INPUT_DIM, PATCHES_PER_SCALE, SCALES, WINDOW_PX, input_vectors
 from .gassom import Gassom, GassomParams
-from .geometry import PRINCIPAL_POINT
+from .geometry import PRINCIPAL_POINT, eye_torsions as _eye_torsions
 from .learner import ActorParams, NaturalActor, fixation_advantages, natural_gradient_update
 
 POLICIES = ("cycloversion", "cyclovergence")
-STAGES = ("schedule", "render", "encode", "gassom", "policy")
+STAGES = ("schedule", "render", "sensor", "filter", "encode", "gassom", "policy")
 
 
 # Per-policy defaults, measured (README, "How the defaults were chosen"): cyclovergence has a
@@ -45,6 +53,11 @@ def actor_params(overrides: dict, policy: str) -> ActorParams:
     return ActorParams(**{**POLICY_DEFAULTS[policy], **shared, **own})
 
 
+def eye_torsions(samples: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(C_L, C_R) per sample from {policy: (mean, actions)} (Eq. 4)."""
+    return _eye_torsions(samples["cycloversion"][1], samples["cyclovergence"][1])
+
+
 def reward_from_errors(errors: dict[str, torch.Tensor]) -> np.ndarray:
     """Eq. 7: R = -(1/2P) sum over scales and patches of E, per sample."""
     total = sum(e.sum(-1) for e in errors.values())
@@ -55,7 +68,7 @@ class EmbeddedTrainer:
     def __init__(self, config: TrainConfig):
         self.config = config
         torch.set_num_threads(config.threads)
-        seeds = np.random.SeedSequence(config.seed).spawn(4)
+        seeds = np.random.SeedSequence(config.seed).spawn(5)
         self.textures = load_textures(config.textures)
         self.head = Head(config.motor_noise_deg, config.offset_deg, rng=np.random.default_rng(seeds[0]))
         self.schedule = Schedule(self.textures, self.head, np.random.default_rng(seeds[1]),
@@ -67,6 +80,10 @@ class EmbeddedTrainer:
         self.torch_rng = torch.Generator().manual_seed(int(seeds[3].generate_state(1)[0]))
         self.actors = {name: NaturalActor(actor_params(config.actor, name), generator=self.torch_rng)
                        for name in POLICIES}
+        if config.input == "events":
+            sensor_config = SensorConfig(**config.sensor)
+            self.sensor = EventSensor(self.head, sensor_config, seed=int(seeds[4].generate_state(1)[0]))
+            self.address_filter = AddressFilter(sensor_config.window_px, sensor_config.margin_px)
         self.iteration = 0
         self.visited_states: list[np.ndarray] = []
         self.fixation_rewards: list[float] = []
@@ -80,7 +97,6 @@ class EmbeddedTrainer:
         n = self.config.iterations_per_fixation
         timer = time.perf_counter()
         fixation = self.schedule.next_fixation()
-        scene, target = fixation.scene, fixation.target_m
         state_pre = fixation.pre_commanded.as_array()
         state_post = fixation.post_commanded.as_array()
         samples = {name: self.actors[name].sample(state_post, n, self.torch_rng) for name in POLICIES}
@@ -88,17 +104,17 @@ class EmbeddedTrainer:
         samples_pre = {name: self._pre_torsion(name, state_pre, n, name in explored) for name in POLICIES}
         timer = self._lap("schedule", timer)
 
-        windows = np.empty((4, n, WINDOW_PX, WINDOW_PX), np.float32)  # L pre, L post, R pre, R post
-        for i in range(n):  # one warp per sample, eye and phase: 40 small images, not a pixel loop
-            (R_l, c_l), (R_r, c_r) = self.head.poses(
-                fixation.pre_actual, samples_pre["cycloversion"][1][i], samples_pre["cyclovergence"][1][i])
-            windows[0, i] = render_window(scene, R_l, c_l, project_to_eye(target, R_l, c_l), WINDOW_PX)
-            windows[2, i] = render_window(scene, R_r, c_r, project_to_eye(target, R_r, c_r), WINDOW_PX)
-            (R_l, c_l), (R_r, c_r) = self.head.poses(
-                fixation.post_actual, samples["cycloversion"][1][i], samples["cyclovergence"][1][i])
-            windows[1, i] = render_window(scene, R_l, c_l, PRINCIPAL_POINT, WINDOW_PX)
-            windows[3, i] = render_window(scene, R_r, c_r, PRINCIPAL_POINT, WINDOW_PX)
-        timer = self._lap("render", timer)
+        if self.config.input == "frames":
+            windows = self._render_windows(fixation, samples_pre, samples)
+            timer = self._lap("render", timer)
+        else:
+            messages = self.sensor.fixation_stream(fixation)
+            timer = self._lap("sensor", timer)
+            for message in messages:
+                self.address_filter.handle(message)
+            buffers = self.address_filter.fixation_events()
+            timer = self._lap("filter", timer)
+            windows = event_windows(buffers, eye_torsions(samples_pre), eye_torsions(samples))
 
         x = input_vectors(*windows)
         timer = self._lap("encode", timer)
@@ -120,6 +136,22 @@ class EmbeddedTrainer:
         self.visited_states.append(state_post)
         self.fixation_rewards.append(float(rewards.mean()))
         return rewards
+
+    def _render_windows(self, fixation, samples_pre, samples) -> np.ndarray:
+        """(4, n, 110, 110) rendered windows [L pre, L post, R pre, R post] of the samples."""
+        n = self.config.iterations_per_fixation
+        scene, target = fixation.scene, fixation.target_m
+        windows = np.empty((4, n, WINDOW_PX, WINDOW_PX), np.float32)
+        for i in range(n):  # one warp per sample, eye and phase: 40 small images, not a pixel loop
+            (R_l, c_l), (R_r, c_r) = self.head.poses(
+                fixation.pre_actual, samples_pre["cycloversion"][1][i], samples_pre["cyclovergence"][1][i])
+            windows[0, i] = render_window(scene, R_l, c_l, project_to_eye(target, R_l, c_l), WINDOW_PX)
+            windows[2, i] = render_window(scene, R_r, c_r, project_to_eye(target, R_r, c_r), WINDOW_PX)
+            (R_l, c_l), (R_r, c_r) = self.head.poses(
+                fixation.post_actual, samples["cycloversion"][1][i], samples["cyclovergence"][1][i])
+            windows[1, i] = render_window(scene, R_l, c_l, PRINCIPAL_POINT, WINDOW_PX)
+            windows[3, i] = render_window(scene, R_r, c_r, PRINCIPAL_POINT, WINDOW_PX)
+        return windows
 
     def _pre_torsion(self, name: str, state_pre, n: int, explore: bool):
         """(mean, n actions) at the pre-saccadic gaze: sampled when explored, else the mean."""
@@ -210,6 +242,8 @@ class EmbeddedTrainer:
             "stage_seconds": dict(self.stage_seconds),
             "wall_seconds": self.wall_seconds,
             "snapshot_every": self.snapshot_every,
+            **({"sensor": self.sensor.state_dict(), "filter_counts": self.address_filter.dropped}
+               if self.config.input == "events" else {}),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -227,6 +261,9 @@ class EmbeddedTrainer:
         self.stage_seconds = dict(state["stage_seconds"])
         self.wall_seconds = float(state["wall_seconds"])
         self.snapshot_every = state.get("snapshot_every")
+        if self.config.input == "events":
+            self.sensor.load_state_dict(state["sensor"])
+            self.address_filter.dropped.update(state["filter_counts"])
 
     def save(self, path: Path) -> None:
         write_checkpoint(path, self.state_dict())

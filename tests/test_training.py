@@ -19,9 +19,9 @@ def small_config(**kw):
     return TrainConfig(**base)
 
 
-@pytest.fixture(scope="module")
-def trained():
-    trainer = EmbeddedTrainer(small_config())
+@pytest.fixture(scope="module", params=["events", "frames"])
+def trained(request):
+    trainer = EmbeddedTrainer(small_config(input=request.param))
     trainer.train(progress=False)
     return trainer
 
@@ -33,18 +33,18 @@ def test_reward_improves(trained):
 
 
 def test_same_seed_same_result(trained):
-    again = EmbeddedTrainer(small_config())
+    again = EmbeddedTrainer(small_config(input=trained.config.input))
     again.train(progress=False)
     for name in trained.actors:
         assert torch.equal(trained.actors[name].average, again.actors[name].average)
     assert np.array_equal(trained.fixation_rewards, again.fixation_rewards)
-    other = EmbeddedTrainer(small_config(seed=4))
+    other = EmbeddedTrainer(small_config(input=trained.config.input, seed=4))
     other.train(progress=False)
     assert not np.array_equal(trained.fixation_rewards, other.fixation_rewards)
 
 
 def test_resume_continues_the_same_run(tmp_path, trained):
-    first = EmbeddedTrainer(small_config(iterations=150))
+    first = EmbeddedTrainer(small_config(input=trained.config.input, iterations=150))
     first.train(out_dir=tmp_path, progress=False)
     resumed = EmbeddedTrainer.resume(tmp_path / "checkpoint.pt", iterations=300)
     assert resumed.iteration == 150
@@ -57,7 +57,7 @@ def test_resume_continues_the_same_run(tmp_path, trained):
 def test_policy_file_loads_and_evaluates(tmp_path, trained):
     save_policy(trained, tmp_path / "policy.pt")
     policy = load_policy(tmp_path / "policy.pt")
-    assert policy.config["input"] == "frames" and policy.config["offset_deg"] == 5.0
+    assert policy.config["input"] == trained.config.input and policy.config["offset_deg"] == 5.0
     for key in ("input", "offset_deg", "motor_noise_deg", "seed", "iterations"):
         assert key in policy.config
     P, T, V = np.array([0.0, 10.0]), np.array([5.0, -5.0]), np.array([4.0, 8.0])

@@ -1,0 +1,77 @@
+"""Event encoding (DESIGN §8): software torsion as an address remap, then event-count windows.
+
+Torsion psi of an eye rotates its image about the principal point; for events this is a remap of
+addresses, ``(u, v) -> (cos psi u + sin psi v, -sin psi u + cos psi v)`` with (u, v) relative to
+the principal point (the renderer's convention: ``emulator.project`` agrees). The remapped events
+of a window are counted per pixel, ON and OFF together (unsigned counts: DESIGN §8 found signed
+ON-OFF counts cancel over a closed fixational path), and the count windows enter the frame
+path's scales and patches unchanged (``encoding.input_vectors``). All torsion samples of a
+fixation are scored on the same events, so they differ only in torsion (DESIGN §8, "paired").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .address_filter import FixationEvents
+from .encoding import WINDOW_PX, input_vectors
+from .geometry import PRINCIPAL_POINT, SENSOR_HEIGHT, SENSOR_WIDTH
+
+
+def remap_torsion(x, y, torsion_deg, principal_point=PRINCIPAL_POINT):
+    """Addresses (float) that the pixels (x, y) take under eye torsion ``torsion_deg``.
+    Broadcasts: x, y of shape (P,) with torsions (n, 1) give (n, P)."""
+    a = np.radians(torsion_deg)
+    c, s = np.cos(a), np.sin(a)
+    u = np.asarray(x, dtype=np.float64) - principal_point[0]
+    v = np.asarray(y, dtype=np.float64) - principal_point[1]
+    return principal_point[0] + c * u + s * v, principal_point[1] - s * u + c * v
+
+
+def pixel_counts(events: np.ndarray):
+    """(x, y, count) of the pixels that fired: the remap then moves pixels, not events."""
+    flat = events["y"].astype(np.int64) * SENSOR_WIDTH + events["x"]
+    counts = np.bincount(flat, minlength=SENSOR_WIDTH * SENSOR_HEIGHT)
+    pixels = np.flatnonzero(counts)
+    return pixels % SENSOR_WIDTH, pixels // SENSOR_WIDTH, counts[pixels].astype(np.float32)
+
+
+def count_windows(events: np.ndarray, centre_px, torsions_deg, window_px: int = WINDOW_PX,
+                  principal_point=PRINCIPAL_POINT) -> np.ndarray:
+    """(n, window, window) float32 event counts of the window centred at ``centre_px`` (before
+    torsion), for each of n torsions: events and centre are remapped together, so the window
+    follows its target as the eye turns about its line of sight."""
+    torsions = np.asarray(torsions_deg, dtype=np.float64).reshape(-1, 1)
+    n = len(torsions)
+    out = np.zeros(n * window_px * window_px, np.float32)
+    x, y, counts = pixel_counts(events)
+    if len(x):
+        xr, yr = remap_torsion(x, y, torsions, principal_point)
+        cx, cy = remap_torsion(centre_px[0], centre_px[1], torsions, principal_point)
+        half = (window_px - 1) / 2.0
+        col = np.rint(xr - (cx - half)).astype(np.int64)
+        row = np.rint(yr - (cy - half)).astype(np.int64)
+        keep = (col >= 0) & (col < window_px) & (row >= 0) & (row < window_px)
+        index = (np.arange(n)[:, None] * window_px + row) * window_px + col
+        out += np.bincount(index[keep], weights=np.broadcast_to(counts, keep.shape)[keep],
+                           minlength=len(out)).astype(np.float32)
+    return out.reshape(n, window_px, window_px)
+
+
+def event_windows(fixation: FixationEvents, pre_torsions: tuple, post_torsions: tuple,
+                  principal_point=PRINCIPAL_POINT) -> np.ndarray:
+    """(4, n, 110, 110) windows [L pre, L post, R pre, R post] of one fixation, for n torsion
+    samples per eye: ``pre_torsions = (C_L, C_R)`` at the pre-saccadic gaze, ``post_torsions``
+    at the target; each a length-n array in degrees."""
+    pp = principal_point
+    return np.stack([
+        count_windows(fixation.pre_left, fixation.target_left_px, pre_torsions[0], principal_point=pp),
+        count_windows(fixation.post_left, pp, post_torsions[0], principal_point=pp),
+        count_windows(fixation.pre_right, fixation.target_right_px, pre_torsions[1], principal_point=pp),
+        count_windows(fixation.post_right, pp, post_torsions[1], principal_point=pp),
+    ])
+
+
+def event_input_vectors(fixation: FixationEvents, pre_torsions, post_torsions) -> dict:
+    """Eq. 2 on event-count windows: {scale: (n, 100, 400)}."""
+    return input_vectors(*event_windows(fixation, pre_torsions, post_torsions))

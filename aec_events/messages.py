@@ -1,0 +1,48 @@
+"""Messages between the stages (DESIGN §2, §7), as plain frozen dataclasses.
+
+The embedded runner passes these objects directly; the zenoh runners and recordings carry the
+same content serialized by one codec. Times are integer microseconds of the sensor clock, angles
+degrees, pixel positions (x, y) in sensor addresses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+EYES = ("left", "right")
+MARKER_KINDS = ("plan", "onset", "offset")
+
+
+@dataclass(frozen=True)
+class EventPacket:
+    """Events of one eye over [t_start_us, t_end_us) (sorted structured array, DESIGN §4)."""
+    eye: str
+    t_start_us: int
+    t_end_us: int
+    events: np.ndarray
+    fixation: int = -1
+
+
+@dataclass(frozen=True)
+class SaccadeMarker:
+    """``plan``: the coming saccade's target pixel in each eye (before any torsion remap);
+    ``onset``/``offset``: the saccade starts/ends. ``fixation`` numbers the saccades."""
+    kind: str
+    t_us: int
+    fixation: int
+    target_left_px: tuple[float, float] = (float("nan"), float("nan"))
+    target_right_px: tuple[float, float] = (float("nan"), float("nan"))
+
+
+@dataclass(frozen=True)
+class Joints:
+    """Commanded version, tilt, vergence (the efference copy) from ``t_us`` on."""
+    t_us: int
+    version: float
+    tilt: float
+    vergence: float
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.version, self.tilt, self.vergence])

@@ -1,0 +1,165 @@
+"""The event-camera head: one saccade and fixation of the schedule as a stream of messages.
+
+For each fixation of the schedule the sensor emits, in time order (DESIGN §7):
+``Joints`` (pre-saccadic command), ``SaccadeMarker(plan)`` with the target's pixel in each eye,
+one slice of fixational motion at the pre-saccadic gaze (``EventPacket`` per eye), ``onset``,
+the saccade's events, ``offset``, ``Joints`` (post-saccadic command), and one slice of
+fixational motion at the target. The cameras carry no torsion: torsion is applied downstream
+as an address remap (paper's discussion); the right camera's orientation offset is physical.
+
+Region of interest (``roi=True``, the training default): the DVS is emulated only on the pixels
+the address filter can use (the target window during the pre-saccadic slice, the foveal window
+from saccade onset on, each with a margin for the torsion remap). DVS pixels are independent,
+so these are the events the full sensor would give at those addresses, apart from shot noise
+elsewhere; ``roi=False`` emulates the whole 346 x 260 array (for transport and benchmarks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from aec_events.events import empty_events
+from aec_events.geometry import PRINCIPAL_POINT, SENSOR_HEIGHT, SENSOR_WIDTH
+from aec_events.messages import EventPacket, Joints, SaccadeMarker
+
+from .dvs import DVS
+from .eye_movements import fixational_offsets_deg, saccade_path
+from .head import Gaze, Head
+from .renderer import project_to_eye, render
+from .schedule import Fixation
+
+
+@dataclass
+class SensorConfig:
+    slice_us: int = 10_000          # one closed fixational circle
+    subframes: int = 16             # rendered frames per slice
+    fixational_radius_px: float = 2.0
+    max_step_px: float = 1.0        # largest image motion between two saccade sub-frames
+    roi: bool = True
+    window_px: int = 110
+    margin_px: int = 16             # around each window: room for the torsion remap
+    # emulator.DVS keyword overrides. The thresholds are a sensitive bias setting: at the
+    # DVS default of 0.25 the skimage textures give ~0.1 events per pixel per slice, at 0.1
+    # about 0.5 (DESIGN §8 found denser slices learn faster).
+    dvs: dict = field(default_factory=lambda: {"pos_threshold": 0.1, "neg_threshold": 0.1})
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def roi_box(centre_px, size_px: int):
+    """Integer (x0, y0, x1, y1) of a size_px square around centre_px, clipped to the sensor."""
+    half = size_px / 2.0
+    x0 = int(np.clip(np.floor(centre_px[0] - half + 0.5), 0, SENSOR_WIDTH - 1))
+    y0 = int(np.clip(np.floor(centre_px[1] - half + 0.5), 0, SENSOR_HEIGHT - 1))
+    x1 = int(np.clip(x0 + size_px, x0 + 1, SENSOR_WIDTH))
+    y1 = int(np.clip(y0 + size_px, y0 + 1, SENSOR_HEIGHT))
+    return x0, y0, x1, y1
+
+
+class EventSensor:
+    def __init__(self, head: Head, config: SensorConfig | None = None, seed: int = 0):
+        self.head = head
+        self.config = config or SensorConfig()
+        self.rng = np.random.default_rng(seed)
+        self.t_us = 0
+        self.fixation_index = 0
+        self._full = None  # persistent full-sensor DVS per eye (roi=False)
+        self.circle = fixational_offsets_deg(self.config.fixational_radius_px, self.config.subframes)
+
+    # --- rendering + DVS ----------------------------------------------------------------------
+    def _new_dvs(self, box) -> DVS:
+        x0, y0, x1, y1 = box
+        return DVS(width=x1 - x0, height=y1 - y0, origin=(x0, y0),
+                   seed=int(self.rng.integers(2 ** 63)), **self.config.dvs)
+
+    def _frames(self, scene, gazes, boxes):
+        """Rendered (left, right) images of each gaze row, each eye cut to its box."""
+        for gaze in gazes:
+            (R_l, c_l), (R_r, c_r) = self.head.poses(Gaze(*gaze), 0.0, 0.0)
+            yield tuple(render(scene, R, c, origin_px=box[:2], size_px=(box[2] - box[0], box[3] - box[1]))
+                        for (R, c), box in zip(((R_l, c_l), (R_r, c_r)), boxes))
+
+    def _run(self, scene, gazes, times_us, pair, fixation: int, scene_changed: bool = False):
+        """Emit the events of a path of gazes through ``pair`` [(dvs, box), (dvs, box)]; one
+        packet per eye. Poses a DVS has already seen (times up to its last) are not re-emitted;
+        after a scene change a persistent DVS restarts from the new image."""
+        boxes = [box for _, box in pair]
+        chunks = ([], [])
+        for (frame_l, frame_r), t in zip(self._frames(scene, gazes, boxes), times_us):
+            for eye, ((dvs, _), frame) in enumerate(zip(pair, (frame_l, frame_r))):
+                if scene_changed and t == times_us[0]:
+                    dvs.reset(frame, int(t))
+                elif dvs.t_previous is None or t > dvs.t_previous:
+                    chunks[eye].append(dvs.emit(frame, int(t)))
+        return [EventPacket(name, int(times_us[0]), int(times_us[-1]),
+                            np.concatenate(c) if c else empty_events(), fixation)
+                for name, c in zip(("left", "right"), chunks)]
+
+    def _dvs_pair(self, centres):
+        """(dvs, box) per eye: fresh ROI sensors around ``centres``, or the persistent full ones."""
+        if not self.config.roi:
+            if self._full is None:
+                box = (0, 0, SENSOR_WIDTH, SENSOR_HEIGHT)
+                self._full = [(self._new_dvs(box), box) for _ in range(2)]
+            return self._full
+        size = self.config.window_px + 2 * self.config.margin_px
+        boxes = [roi_box(centre, size) for centre in centres]
+        return [(self._new_dvs(box), box) for box in boxes]
+
+    def extent_px(self) -> float:
+        """Distance of the farthest emulated pixel from the principal point (saccade sampling)."""
+        if not self.config.roi:
+            return float(np.hypot(*PRINCIPAL_POINT))
+        return (self.config.window_px / 2 + self.config.margin_px) * np.sqrt(2)
+
+    # --- one fixation -------------------------------------------------------------------------
+    def fixation_stream(self, fixation: Fixation) -> list:
+        """The messages of one saccade and the fixation after it, in time order."""
+        cfg = self.config
+        k = self.fixation_index
+        self.fixation_index += 1
+        scene = fixation.scene
+        pre, post = fixation.pre_actual, fixation.post_actual
+        messages = [Joints(self.t_us, *map(float, fixation.pre_commanded.as_array()))]
+        (R_l, c_l), (R_r, c_r) = self.head.poses(pre, 0.0, 0.0)
+        target_l = tuple(map(float, project_to_eye(fixation.target_m, R_l, c_l)))
+        target_r = tuple(map(float, project_to_eye(fixation.target_m, R_r, c_r)))
+        messages.append(SaccadeMarker("plan", self.t_us, k, target_l, target_r))
+
+        offsets = np.c_[self.circle, np.zeros(len(self.circle))]
+        pre_path, post_path = pre.as_array() + offsets, post.as_array() + offsets
+        times = self._slice_times()
+        messages += self._run(scene, pre_path, times, self._dvs_pair((target_l, target_r)), k,
+                              scene_changed=fixation.scene_changed)
+        self.t_us = int(times[-1])
+
+        messages.append(SaccadeMarker("onset", self.t_us, k))
+        # from the circle's end at the old gaze to its start at the new one
+        gazes, times = saccade_path(Gaze(*pre_path[-1]), Gaze(*post_path[0]), cfg.max_step_px,
+                                    self.extent_px())
+        dvs_post = self._dvs_pair((PRINCIPAL_POINT, PRINCIPAL_POINT))
+        messages += self._run(scene, gazes, self.t_us + times, dvs_post, k)
+        self.t_us += int(times[-1])
+        messages.append(SaccadeMarker("offset", self.t_us, k))
+        messages.append(Joints(self.t_us, *map(float, fixation.post_commanded.as_array())))
+
+        times = self._slice_times()  # the same pixels go on: the first pose is the saccade's end
+        messages += self._run(scene, post_path, times, dvs_post, k)
+        self.t_us = int(times[-1])
+        return messages
+
+    def _slice_times(self) -> np.ndarray:
+        cfg = self.config
+        return self.t_us + np.round(np.linspace(0, cfg.slice_us, cfg.subframes + 1)).astype(np.int64)
+
+    def state_dict(self) -> dict:
+        return {"rng": self.rng.bit_generator.state, "t_us": self.t_us,
+                "fixation_index": self.fixation_index}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self.t_us = int(state["t_us"])
+        self.fixation_index = int(state["fixation_index"])

@@ -1,0 +1,106 @@
+"""Address filter and event encoding on synthetic event streams."""
+
+import numpy as np
+import pytest
+
+from aec_events.address_filter import AddressFilter
+from aec_events.event_encoding import count_windows, remap_torsion
+from aec_events.events import make_events
+from aec_events.geometry import PRINCIPAL_POINT
+from aec_events.messages import EventPacket, SaccadeMarker
+from emulator import project
+
+TARGET_L, TARGET_R = (80.0, 60.0), (70.0, 62.0)
+
+
+def packet(eye, t, x, y):
+    t = np.broadcast_to(np.asarray(t), np.shape(x))
+    return EventPacket(eye, int(np.min(t)), int(np.max(t)) + 1, make_events(t, x, y, True))
+
+
+def plan(t=0, k=0):
+    return SaccadeMarker("plan", t, k, TARGET_L, TARGET_R)
+
+
+def test_events_are_routed_by_window_and_phase():
+    f = AddressFilter()
+    pp = np.array(PRINCIPAL_POINT)
+    f.on_marker(plan())
+    # pre phase: 3 events at the left target, 2 at the fovea (not a pre window), 1 far away
+    f.on_events(packet("left", [1, 2, 3, 4, 5, 6], [80, 81, 79, 172, 173, 300], [60, 61, 59, 129, 130, 250]))
+    f.on_events(packet("right", [1, 2], [70, 71], [62, 63]))
+    f.on_marker(SaccadeMarker("onset", 10, 0))
+    f.on_events(packet("left", np.arange(11, 61), np.full(50, 80), np.full(50, 60)))
+    f.on_events(packet("right", np.arange(11, 31), np.full(20, 172), np.full(20, 129)))
+    f.on_marker(SaccadeMarker("offset", 70, 0))
+    f.on_events(packet("left", [71, 72, 73], [172, 173, 20], [129, 130, 20]))
+    f.on_events(packet("right", [71], [172], [129]))
+    got = f.fixation_events()
+    assert np.array_equal(got.pre_left["x"], [80, 81, 79]) and len(got.pre_right) == 2
+    assert np.array_equal(got.post_left["x"], [172, 173]) and len(got.post_right) == 1
+    assert np.all(np.abs(got.post_left["x"] - pp[0]) <= 71)
+    assert f.dropped["suppressed"] == 70
+    assert f.dropped["outside_windows"] == 3 + 1  # fovea + far during pre, far during post
+    assert got.target_left_px == TARGET_L and got.fixation == 0
+    # the next plan opens new pre buffers, the post buffers wait for the next offset
+    f.on_marker(plan(t=80, k=1))
+    assert len(f.fixation_events().pre_left) == 0 and len(f.fixation_events().post_left) == 2
+
+
+def test_bad_input_is_dropped_and_counted_never_raised():
+    f = AddressFilter()
+    f.on_events(packet("left", [1], [10], [10]))            # before any plan
+    assert f.dropped["before_first_plan"] == 1
+    f.on_marker(SaccadeMarker("onset", 5, 0))                # onset without a plan
+    f.on_marker(SaccadeMarker("offset", 5, 0))
+    assert f.dropped["marker_out_of_order"] == 2 and f.state == "idle"
+    assert not f.on_marker(SaccadeMarker("plan", 6, 0, (np.nan, 1.0), TARGET_R))
+    assert f.dropped["bad_marker"] == 1
+    f.on_marker(plan(t=10))
+    f.on_events(packet("left", [20, 21, 22], [80, 400, 81], [60, 60, 300]))  # two off the sensor
+    assert f.dropped["outside_sensor"] == 2
+    f.on_events(packet("left", [15, 30], [80, 80], [60, 60]))  # 15 < 22: back in time
+    assert f.dropped["time_backwards"] == 1
+    f.on_marker(SaccadeMarker("plan", 5, 1, TARGET_L, TARGET_R))  # marker time backwards
+    assert f.dropped["marker_time_backwards"] == 1
+    f.on_events(EventPacket("middle", 0, 1, make_events([40], [1], [1], True)))
+    assert f.dropped["unknown_eye"] == 1
+    assert len(f.fixation_events().pre_left) == 2
+
+
+def test_buffers_have_a_fixed_capacity_and_count_overflow():
+    f = AddressFilter(capacity=5)
+    f.on_marker(plan())
+    f.on_events(packet("left", np.arange(1, 9), np.full(8, 80), np.full(8, 60)))
+    assert len(f.fixation_events().pre_left) == 5
+    assert f.overflow == 3 and f.counts()["overflow"] == 3
+
+
+def test_remap_agrees_with_the_renderer_and_inverts_to_a_neighbour():
+    point = np.array([[0.08, -0.05, 0.7]])
+    for torsion in (-7.0, 3.0, 12.0):
+        before = project(point, 5, 3, 6)[0][0]
+        after = project(point, 5, 3, 6, cycloversion_deg=torsion)[0][0]
+        assert np.allclose(remap_torsion(*before, torsion), after, atol=1e-9)
+    rng = np.random.default_rng(0)
+    x, y = rng.integers(0, 346, 2000), rng.integers(0, 260, 2000)
+    for a in (0.7, 5.0, -11.0):
+        xr, yr = (np.rint(v) for v in remap_torsion(x, y, a))  # an address is an integer
+        xb, yb = remap_torsion(xr, yr, -a)
+        assert np.all(np.hypot(np.rint(xb) - x, np.rint(yb) - y) <= np.sqrt(2))
+
+
+def test_count_windows_follow_the_target_under_torsion():
+    target = (100.0, 80.0)
+    events = make_events([1, 2, 3], [100, 100, 110], [80, 80, 80], [True, False, True])
+    windows = count_windows(events, target, [0.0, 10.0, -10.0])
+    assert windows.shape == (3, 110, 110)
+    c = 54  # the window's centre pixel: (110 - 1) / 2 rounded down
+    for w in windows:
+        assert w.sum() == 3
+        assert w[c:c + 2, c:c + 2].sum() == 2  # both events at the target stay at the centre
+    # the event 10 px to the right of the target turns with the eye: up for positive torsion
+    ys, xs = np.nonzero(windows[1] == 1)
+    dx, dy = xs[0] - 54.5, ys[0] - 54.5
+    assert dy == pytest.approx(-10 * np.sin(np.radians(10)), abs=0.75)
+    assert dx == pytest.approx(10 * np.cos(np.radians(10)), abs=0.75)
