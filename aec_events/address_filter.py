@@ -64,6 +64,7 @@ class FixationEvents:
     target_left_px: tuple[float, float]
     target_right_px: tuple[float, float]
     fixation: int
+    post_start_us: int = 0  # the saccade's offset: where the post-saccadic slices begin
 
 
 def in_window(events: np.ndarray, centre_px, size_px: float) -> np.ndarray:
@@ -86,6 +87,7 @@ class AddressFilter:
         self.post = {eye: EventBuffer(capacity) for eye in EYES}
         self.last_t_us = {eye: np.iinfo(np.int64).min for eye in EYES}
         self.last_marker_us = np.iinfo(np.int64).min
+        self.post_start_us = 0
         self.dropped = {"outside_sensor": 0, "time_backwards": 0, "suppressed": 0,
                         "outside_windows": 0, "before_first_plan": 0, "marker_out_of_order": 0,
                         "marker_time_backwards": 0, "bad_marker": 0, "unknown_eye": 0}
@@ -115,6 +117,7 @@ class AddressFilter:
         elif marker.kind == "offset":
             for buffer in self.post.values():
                 buffer.clear()
+            self.post_start_us = marker.t_us
         self.state = after
         self.last_marker_us = marker.t_us
         return True
@@ -152,12 +155,30 @@ class AddressFilter:
         elif isinstance(message, EventPacket):
             self.on_events(message)
 
+    # --- persistence: the machine, not the buffers (a plan and an offset refill those) ----------
+    def state_dict(self) -> dict:
+        return {"state": self.state, "fixation": self.fixation, "targets": dict(self.targets),
+                "last_t_us": dict(self.last_t_us), "last_marker_us": self.last_marker_us,
+                "post_start_us": self.post_start_us,
+                "dropped": dict(self.dropped)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.state, self.fixation = state["state"], state["fixation"]
+        self.targets = dict(state["targets"])
+        self.last_t_us = dict(state["last_t_us"])
+        self.last_marker_us = state["last_marker_us"]
+        self.post_start_us = state.get("post_start_us", 0)
+        self.dropped.update(state["dropped"])
+        for buffer in (*self.pre.values(), *self.post.values()):
+            buffer.clear()
+
     # --- output -------------------------------------------------------------------------------
     def fixation_events(self) -> FixationEvents:
         """Copies of the buffers of the current fixation (pre from its plan, post since offset)."""
         return FixationEvents(self.pre["left"].view().copy(), self.post["left"].view().copy(),
                               self.pre["right"].view().copy(), self.post["right"].view().copy(),
-                              self.targets["left"], self.targets["right"], self.fixation)
+                              self.targets["left"], self.targets["right"], self.fixation,
+                              self.post_start_us)
 
     @property
     def overflow(self) -> int:

@@ -3,6 +3,9 @@
 ``bench_train`` times the embedded loop after a warm-up, per stage, beside the matrix-product
 floor of this CPU: the two dense products per scale and fixation that a GASSOM at N subspaces
 cannot avoid (projections X W and, while the neighbourhood is wide, the update X^T Y).
+``bench_emulator`` times the event camera on the whole 346 x 260 array, during fixational
+motion and during a saccade: sensor time emulated per wall second, events per second, and
+milliseconds per frame for rendering and for the DVS pixel model.
 """
 
 from __future__ import annotations
@@ -41,9 +44,10 @@ def matmul_floor(n_subspaces: int, samples: int, repeats: int = 20) -> dict:
 
 
 def bench_train(iterations: int = 2000, n_subspaces: int = 900, threads: int = 2, seed: int = 0,
-                warmup: int = 200, start_iteration: int = 0) -> dict:
-    config = TrainConfig(iterations=warmup + iterations, n_subspaces=n_subspaces, threads=threads,
-                         seed=seed, snapshots=0)
+                warmup: int = 200, start_iteration: int = 0, input: str = "frames",
+                sensor: dict | None = None) -> dict:
+    config = TrainConfig(input=input, iterations=warmup + iterations, n_subspaces=n_subspaces,
+                         threads=threads, seed=seed, snapshots=0, sensor=sensor or {})
     trainer = EmbeddedTrainer(config)
     if start_iteration:  # time the late-training regime: narrow neighbourhood, small steps
         for g in trainer.gassoms.values():
@@ -57,6 +61,7 @@ def bench_train(iterations: int = 2000, n_subspaces: int = 900, threads: int = 2
         t0 = time.perf_counter()
         trainer.run_fixation()
         per_fixation.append(time.perf_counter() - t0)
+    trainer.source.close()
     n = trainer.iteration - done_before
     k = config.iterations_per_fixation
     floor = matmul_floor(n_subspaces, k)
@@ -65,7 +70,7 @@ def bench_train(iterations: int = 2000, n_subspaces: int = 900, threads: int = 2
     result = {
         "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
                    f"{threads} thread(s)",
-        "n_subspaces": n_subspaces, "iterations": n,
+        "input": input, "sensor": sensor or {}, "n_subspaces": n_subspaces, "iterations": n,
         "iterations_per_second_mean": n / float(np.sum(per_fixation)),
         "iterations_per_second_median": median_it,
         "fixation_ms_p50": float(np.median(per_fixation)) * 1e3,
@@ -74,7 +79,7 @@ def bench_train(iterations: int = 2000, n_subspaces: int = 900, threads: int = 2
         "matmul_floor": floor,
         "ratio_to_floor": floor["floor_iterations_per_second"] / median_it,
     }
-    rows = [f"embedded loop, frames, N = {n_subspaces}, {threads} thread(s), "
+    rows = [f"embedded loop, {input}" + (f" {sensor}" if sensor else "") + f", N = {n_subspaces}, {threads} thread(s), "
             f"{n} iterations after {warmup} warm-up" + (f", GASSOM clock at {start_iteration}" if start_iteration else ""),
             f"  iterations/s: median {median_it:.0f}, mean {result['iterations_per_second_mean']:.0f}"
             f"  (fixation p50 {result['fixation_ms_p50']:.1f} ms, p95 {result['fixation_ms_p95']:.1f} ms)",
@@ -82,5 +87,62 @@ def bench_train(iterations: int = 2000, n_subspaces: int = 900, threads: int = 2
             f"  matrix-product floor: {floor['floor_iterations_per_second']:.0f} it/s "
             f"(X W {floor['encode_product_ms']:.2f} ms + X^T Y {floor['update_product_ms']:.2f} ms "
             f"per scale and fixation); loop is {result['ratio_to_floor']:.2f}x the floor"]
+    result["table"] = "\n".join(rows)
+    return result
+
+
+def bench_emulator(fixations: int = 20, seed: int = 0) -> dict:
+    """The event camera on the full sensor (both eyes), over saccades and fixations of the
+    training schedule: rendering and the DVS pixel model timed apart, per phase."""
+    from emulator import Gaze, Head, Schedule, load_textures
+    from emulator.eye_movements import fixational_offsets_deg, saccade_path
+    from emulator.sensor import EventSensor, SensorConfig
+
+    head = Head()
+    schedule = Schedule(load_textures(), head, np.random.default_rng(seed), vergence_sampling="uniform")
+    config = SensorConfig(roi=False)
+    sensor = EventSensor(head, config, seed=seed)
+    dvs = sensor._dvs_pair(None)
+    circle = np.c_[fixational_offsets_deg(config.fixational_radius_px, config.subframes),
+                   np.zeros(config.subframes + 1)]
+    totals = {phase: dict.fromkeys(("sensor_us", "render_s", "dvs_s", "events", "frames"), 0.0)
+              for phase in ("fixation", "saccade")}
+    t_us = 0
+    for _ in range(fixations):
+        fixation = schedule.next_fixation()
+        saccade, saccade_times = saccade_path(Gaze(*(fixation.pre_actual.as_array() + circle[-1])),
+                                              Gaze(*(fixation.post_actual.as_array() + circle[0])),
+                                              config.max_step_px, sensor.extent_px())
+        slice_times = np.round(np.linspace(0, config.slice_us, config.subframes + 1)).astype(np.int64)
+        paths = (("saccade", saccade, saccade_times),
+                 ("fixation", fixation.post_actual.as_array() + circle, slice_times))
+        for phase, gazes, times in paths:
+            t0 = time.perf_counter()
+            stacks = sensor._frames(fixation.scene, gazes[1:], [box for _, box in dvs])
+            t1 = time.perf_counter()
+            events = sum(len(d.emit_log_many(frames, t_us + times[1:])) for (d, _), frames in zip(dvs, stacks))
+            t2 = time.perf_counter()
+            t_us += int(times[-1])
+            total = totals[phase]
+            total["sensor_us"] += times[-1]
+            total["render_s"] += t1 - t0
+            total["dvs_s"] += t2 - t1
+            total["events"] += events
+            total["frames"] += 2 * (len(gazes) - 1)
+    result = {"sensor": "346 x 260, both eyes, emulator.DVS defaults", "fixations": fixations}
+    rows = [f"event camera, full 346 x 260 sensor, both eyes, {fixations} saccades and fixations "
+            f"of the training schedule"]
+    for phase, t in totals.items():
+        wall = t["render_s"] + t["dvs_s"]
+        result[phase] = r = {
+            "sensor_seconds_per_wall_second": t["sensor_us"] * 1e-6 / wall,
+            "events_per_second": t["events"] / wall,
+            "render_ms_per_frame": t["render_s"] / t["frames"] * 1e3,
+            "dvs_ms_per_frame": t["dvs_s"] / t["frames"] * 1e3,
+            "events_per_frame": t["events"] / t["frames"]}
+        rows.append(f"  {phase:<8}: {r['sensor_seconds_per_wall_second']:.2f} sensor-s per wall-s, "
+                    f"{r['events_per_second'] / 1e6:.2f} M events/s; per eye frame: render "
+                    f"{r['render_ms_per_frame']:.3f} ms, DVS {r['dvs_ms_per_frame']:.3f} ms, "
+                    f"{r['events_per_frame']:.0f} events")
     result["table"] = "\n".join(rows)
     return result

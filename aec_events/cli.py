@@ -115,9 +115,14 @@ def cmd_eval(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import bench_train
-    result = bench_train(iterations=args.iterations, n_subspaces=args.subspaces,
-                         threads=args.threads, seed=args.seed, start_iteration=args.late)
+    from .bench import bench_emulator, bench_train
+    if args.what == "emulator":
+        result = bench_emulator(fixations=args.fixations, seed=args.seed)
+    else:
+        sensor = _sensor_overrides(args.sensor, None)
+        result = bench_train(iterations=args.iterations, n_subspaces=args.subspaces,
+                             threads=args.threads, seed=args.seed, start_iteration=args.late,
+                             input=args.input, sensor=sensor)
     print(json.dumps(result, indent=2) if args.json else result["table"])
     return 0
 
@@ -163,7 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--plot", metavar="PNG", help="also draw the policies against Listing's law")
     e.set_defaults(func=cmd_eval)
 
-    b = sub.add_parser("bench", help="iterations per second of the embedded loop, per stage")
+    b = sub.add_parser("bench", help="train: iterations per second of the embedded loop, per "
+                       "stage; emulator: the event camera's speed")
+    b.add_argument("what", nargs="?", choices=("train", "emulator"), default="train")
+    b.add_argument("--input", choices=INPUTS, default="events")
+    b.add_argument("--sensor", nargs="*", metavar="KEY=VALUE", help="as for train")
+    b.add_argument("--fixations", type=int, default=20, help="emulator: saccades to time")
     b.add_argument("--iterations", type=int, default=2000)
     b.add_argument("--subspaces", type=int, default=900)
     b.add_argument("--threads", type=int, default=2)

@@ -31,6 +31,7 @@ class TrainConfig:
     snapshots: int = 119
     checkpoint_every: int = 5_000
     threads: int = 2
+    prefetch_fixations: int = 2  # events: fixations the sensor thread may run ahead (0: none)
     gassom: dict = field(default_factory=dict)  # overrides of GassomParams
     actor: dict = field(default_factory=dict)   # overrides of ActorParams
     sensor: dict = field(default_factory=dict)  # overrides of emulator.sensor.SensorConfig (events)

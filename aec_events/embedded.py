@@ -14,6 +14,8 @@ sample, less the mean of the others, drives both natural-gradient actors.
 
 from __future__ import annotations
 
+import queue
+import threading
 import time
 from pathlib import Path
 
@@ -27,7 +29,7 @@ from emulator.sensor import EventSensor, SensorConfig
 from .address_filter import AddressFilter
 
 from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
-from .config import TrainConfig
+from .config import ConfigError, TrainConfig
 from .event_encoding import event_windows
 from .encoding import INPUT_DIM, PATCHES_PER_SCALE, SCALES, WINDOW_PX, input_vectors
 from .gassom import Gassom, GassomParams
@@ -35,14 +37,17 @@ from .geometry import PRINCIPAL_POINT, eye_torsions as _eye_torsions
 from .learner import ActorParams, NaturalActor, fixation_advantages, natural_gradient_update
 
 POLICIES = ("cycloversion", "cyclovergence")
-STAGES = ("schedule", "render", "sensor", "filter", "encode", "gassom", "policy")
+# "sensor" and "filter" run in the fixation source's thread for events; "wait" is the learner
+# waiting for it
+STAGES = ("wait", "schedule", "render", "sensor", "filter", "encode", "gassom", "policy")
 
 
 # Per-policy defaults, measured (README, "How the defaults were chosen"): cyclovergence has a
-# strong signal and must travel 15 deg; cycloversion has a weak one and is anchored at the
-# primary position.
+# strong signal and must travel 15 deg, and only the Fisher estimate over many fixations
+# learns its vergence dependence (V T / 2, not a mean-vergence c T); cycloversion has a weak
+# one, is anchored at the primary position and learned best from each fixation alone.
 POLICY_DEFAULTS = {"cycloversion": {"lr_actor": 20.0, "anchor_primary": True},
-                   "cyclovergence": {"lr_actor": 20.0}}
+                   "cyclovergence": {"lr_actor": 20.0, "estimator": "fisher"}}
 
 
 def actor_params(overrides: dict, policy: str) -> ActorParams:
@@ -64,6 +69,92 @@ def reward_from_errors(errors: dict[str, torch.Tensor]) -> np.ndarray:
     return -(total / (len(errors) * PATCHES_PER_SCALE)).double().numpy()
 
 
+class FixationSource:
+    """The schedule and, for events, the sensor and address filter: what the eyes deliver for
+    each fixation. None of it depends on the policies (torsion is applied downstream, by
+    rendering or by address remap), so for events a thread can run it ahead of the learner on
+    the second core; items come out in the same order either way, so results do not change.
+    ``state_dict`` is the state after the last item taken, which is what a checkpoint needs."""
+
+    def __init__(self, schedule: Schedule, sensor=None, address_filter=None, prefetch: int = 0,
+                 stage_seconds: dict | None = None):
+        self.schedule, self.sensor, self.address_filter = schedule, sensor, address_filter
+        self.prefetch = prefetch if sensor is not None else 0
+        self.stage_seconds = stage_seconds if stage_seconds is not None else {}
+        self._state = self._snapshot()
+        self._queue = None
+        self._thread = None
+        self._stop = threading.Event()
+
+    def _produce(self):
+        timer = time.perf_counter()
+        fixation = self.schedule.next_fixation()
+        buffers = None
+        if self.sensor is not None:
+            messages = self.sensor.fixation_stream(fixation)
+            now = time.perf_counter()
+            self.stage_seconds["sensor"] += now - timer
+            for message in messages:
+                self.address_filter.handle(message)
+            buffers = self.address_filter.fixation_events()
+            self.stage_seconds["filter"] += time.perf_counter() - now
+        return fixation, buffers, self._snapshot()
+
+    def _snapshot(self) -> dict:
+        state = {"schedule": self.schedule.state_dict()}
+        if self.sensor is not None:
+            state.update(sensor=self.sensor.state_dict(), filter=self.address_filter.state_dict())
+        return state
+
+    def _worker(self):
+        try:
+            while not self._stop.is_set():
+                item = self._produce()
+                while not self._stop.is_set():
+                    try:
+                        self._queue.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+        except BaseException as exc:  # handed to the consumer, raised there
+            self._queue.put(exc)
+
+    def next(self):
+        """(fixation, FixationEvents or None)."""
+        if self.prefetch <= 0:
+            fixation, buffers, self._state = self._produce()
+            return fixation, buffers
+        if self._thread is None:
+            self._queue = queue.Queue(maxsize=self.prefetch)
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._worker, name="fixation-source", daemon=True)
+            self._thread.start()
+        item = self._queue.get()
+        if isinstance(item, BaseException):
+            raise item
+        fixation, buffers, self._state = item
+        return fixation, buffers
+
+    def close(self) -> None:
+        """Stop the thread; items it made ahead are dropped and the state rewinds to the last
+        item taken, so training can go on (or resume) exactly where it was."""
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
+            self.load_state_dict(self._state)
+
+    def state_dict(self) -> dict:
+        return self._state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.schedule.load_state_dict(state["schedule"])
+        if self.sensor is not None:
+            self.sensor.load_state_dict(state["sensor"])
+            self.address_filter.load_state_dict(state["filter"])
+        self._state = state
+
+
 class EmbeddedTrainer:
     def __init__(self, config: TrainConfig):
         self.config = config
@@ -80,15 +171,23 @@ class EmbeddedTrainer:
         self.torch_rng = torch.Generator().manual_seed(int(seeds[3].generate_state(1)[0]))
         self.actors = {name: NaturalActor(actor_params(config.actor, name), generator=self.torch_rng)
                        for name in POLICIES}
+        self.sensor = self.address_filter = None
         if config.input == "events":
             sensor_config = SensorConfig(**config.sensor)
             self.sensor = EventSensor(self.head, sensor_config, seed=int(seeds[4].generate_state(1)[0]))
-            self.address_filter = AddressFilter(sensor_config.window_px, sensor_config.margin_px)
+            self.address_filter = AddressFilter(sensor_config.window_px, sensor_config.margin_px,
+                                                capacity=(1 << 17) * sensor_config.post_slices)
+            if sensor_config.post_slices not in (1, config.iterations_per_fixation):
+                raise ConfigError(f"post_slices must be 1 (paired) or the iterations per fixation "
+                                  f"({config.iterations_per_fixation}), got {sensor_config.post_slices}")
+            self.post_slice_us = sensor_config.slice_us if sensor_config.post_slices > 1 else None
+        self.stage_seconds = dict.fromkeys(STAGES, 0.0)
+        self.source = FixationSource(self.schedule, self.sensor, self.address_filter,
+                                     config.prefetch_fixations, self.stage_seconds)
         self.iteration = 0
         self.visited_states: list[np.ndarray] = []
         self.fixation_rewards: list[float] = []
         self.snapshots = {"iteration": [], **{name: [] for name in POLICIES}}
-        self.stage_seconds = dict.fromkeys(STAGES, 0.0)
         self.wall_seconds = 0.0
         self.snapshot_every: float | None = None
 
@@ -96,7 +195,8 @@ class EmbeddedTrainer:
     def run_fixation(self) -> np.ndarray:
         n = self.config.iterations_per_fixation
         timer = time.perf_counter()
-        fixation = self.schedule.next_fixation()
+        fixation, buffers = self.source.next()
+        timer = self._lap("wait", timer)
         state_pre = fixation.pre_commanded.as_array()
         state_post = fixation.post_commanded.as_array()
         samples = {name: self.actors[name].sample(state_post, n, self.torch_rng) for name in POLICIES}
@@ -108,13 +208,8 @@ class EmbeddedTrainer:
             windows = self._render_windows(fixation, samples_pre, samples)
             timer = self._lap("render", timer)
         else:
-            messages = self.sensor.fixation_stream(fixation)
-            timer = self._lap("sensor", timer)
-            for message in messages:
-                self.address_filter.handle(message)
-            buffers = self.address_filter.fixation_events()
-            timer = self._lap("filter", timer)
-            windows = event_windows(buffers, eye_torsions(samples_pre), eye_torsions(samples))
+            windows = event_windows(buffers, eye_torsions(samples_pre), eye_torsions(samples),
+                                    post_slice_us=self.post_slice_us)
 
         x = input_vectors(*windows)
         timer = self._lap("encode", timer)
@@ -212,6 +307,7 @@ class EmbeddedTrainer:
                     if bar is None:
                         log(f"checkpoint {self.iteration} it: {self.quick_rmse()}")
         finally:
+            self.source.close()
             if bar is not None:
                 bar.close()
             self.wall_seconds += time.perf_counter() - started
@@ -230,7 +326,7 @@ class EmbeddedTrainer:
             "format": "aec-events-checkpoint/1",
             "config": self.config.to_dict(),
             "iteration": self.iteration,
-            "schedule": self.schedule.state_dict(),
+            "source": self.source.state_dict(),
             "gassoms": {s: g.state_dict() for s, g in self.gassoms.items()},
             "actors": {name: a.state_dict() for name, a in self.actors.items()},
             "torch_rng": self.torch_rng.get_state(),
@@ -242,13 +338,11 @@ class EmbeddedTrainer:
             "stage_seconds": dict(self.stage_seconds),
             "wall_seconds": self.wall_seconds,
             "snapshot_every": self.snapshot_every,
-            **({"sensor": self.sensor.state_dict(), "filter_counts": self.address_filter.dropped}
-               if self.config.input == "events" else {}),
         }
 
     def load_state_dict(self, state: dict) -> None:
         self.iteration = int(state["iteration"])
-        self.schedule.load_state_dict(state["schedule"])
+        self.source.load_state_dict(state["source"])
         self.gassoms = {s: Gassom.from_state_dict(g) for s, g in state["gassoms"].items()}
         for name, a in state["actors"].items():
             self.actors[name].load_state_dict(a)
@@ -258,12 +352,9 @@ class EmbeddedTrainer:
         snaps = state["snapshots"]
         self.snapshots = {"iteration": list(snaps["iteration"]),
                           **{n: list(snaps[n]) for n in POLICIES}}
-        self.stage_seconds = dict(state["stage_seconds"])
+        self.stage_seconds.update(state["stage_seconds"])
         self.wall_seconds = float(state["wall_seconds"])
         self.snapshot_every = state.get("snapshot_every")
-        if self.config.input == "events":
-            self.sensor.load_state_dict(state["sensor"])
-            self.address_filter.dropped.update(state["filter_counts"])
 
     def save(self, path: Path) -> None:
         write_checkpoint(path, self.state_dict())

@@ -59,16 +59,26 @@ def count_windows(events: np.ndarray, centre_px, torsions_deg, window_px: int = 
 
 
 def event_windows(fixation: FixationEvents, pre_torsions: tuple, post_torsions: tuple,
-                  principal_point=PRINCIPAL_POINT) -> np.ndarray:
+                  principal_point=PRINCIPAL_POINT, post_slice_us: int | None = None) -> np.ndarray:
     """(4, n, 110, 110) windows [L pre, L post, R pre, R post] of one fixation, for n torsion
     samples per eye: ``pre_torsions = (C_L, C_R)`` at the pre-saccadic gaze, ``post_torsions``
-    at the target; each a length-n array in degrees."""
+    at the target; each a length-n array in degrees. With ``post_slice_us``, sample i sees
+    only the i-th post-saccadic slice (the unpaired alternative); otherwise every sample sees
+    all post-saccadic events."""
     pp = principal_point
+    posts = []
+    for events, torsions in ((fixation.post_left, post_torsions[0]), (fixation.post_right, post_torsions[1])):
+        if post_slice_us is None:
+            posts.append(count_windows(events, pp, torsions, principal_point=pp))
+        else:
+            index = (events["t"] - fixation.post_start_us) // post_slice_us
+            posts.append(np.concatenate([count_windows(events[index == i], pp, [a], principal_point=pp)
+                                         for i, a in enumerate(np.ravel(torsions))]))
     return np.stack([
         count_windows(fixation.pre_left, fixation.target_left_px, pre_torsions[0], principal_point=pp),
-        count_windows(fixation.post_left, pp, post_torsions[0], principal_point=pp),
+        posts[0],
         count_windows(fixation.pre_right, fixation.target_right_px, pre_torsions[1], principal_point=pp),
-        count_windows(fixation.post_right, pp, post_torsions[1], principal_point=pp),
+        posts[1],
     ])
 
 

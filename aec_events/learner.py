@@ -155,6 +155,10 @@ def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()
     features span one direction per actor and state, dmu/dtheta; a w carried over from earlier
     fixations (``"lms"``, the lab's running estimate) keeps pushing along directions of states
     long gone, which made even a noise-free synthetic reward diverge (README).
+    ``estimator="fisher"``: the advantage left after removing the other actors' fitted effects is
+    folded into running averages of E[psi psi^T] and E[psi delta] (``fisher_horizon``
+    fixations), and w solves them: the natural gradient of the policy over many states at once,
+    which let the cyclovergence net learn V T / 2 (README). Each actor has its own estimator.
     """
     observations = [(tuple(range(len(actors))), state_deg, mus, actions), *more]
     delta = np.asarray(advantages, dtype=np.float64)
@@ -163,28 +167,10 @@ def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()
                for obs in observations for n, mu, acts in zip(obs[0], obs[2], obs[3])]
     z = np.stack([c[2] for c in columns], 1)
     grads = [actors[n].mean_gradient(state).numpy() for n, state, _ in columns]
-    if actors[0].params.estimator == "fixation":
-        # delta_i ~ sum_c z_ic u_c with u_c = g_c . w_n / sigma_n; w_n of minimum norm
-        u, *_ = np.linalg.lstsq(z, delta, rcond=None)
-        ws = []
-        for n, actor in enumerate(actors):
-            mine = [k for k, c in enumerate(columns) if c[0] == n]
-            G = np.stack([grads[k] for k in mine])                      # (states, params)
-            coef = np.linalg.lstsq(G @ G.T, u[mine] * actor.params.sigma_deg, rcond=None)[0]
-            ws.append(coef @ G)
-    elif actors[0].params.estimator == "fisher":
-        # the same joint fit removes the other actors' exploration from each actor's
-        # advantage; what is left is regressed on that actor's features over many fixations
-        u, *_ = np.linalg.lstsq(z, delta, rcond=None)
-        ws = []
-        for n, actor in enumerate(actors):
-            mine = [k for k, c in enumerate(columns) if c[0] == n]
-            others = [k for k in range(len(columns)) if k not in mine]
-            own_delta = delta - z[:, others] @ u[others]
-            sigma = actor.params.sigma_deg
-            features = sum(z[:, [k]] * grads[k][None, :] for k in mine) / sigma
-            ws.append(actor.fisher_solve(features, own_delta))
-    else:
+    estimators = {a.params.estimator for a in actors}
+    if "lms" in estimators:
+        if len(estimators) > 1:
+            raise ValueError("the running LMS estimator cannot be mixed with others")
         if more:
             raise ValueError("the running LMS estimator credits the post-saccadic action only")
         sigmas = [a.params.sigma_deg for a in actors]
@@ -196,6 +182,24 @@ def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()
             error = d - sum(float(psi[i] @ w) for psi, w in zip(psis, ws))
             for psi, w in zip(psis, ws):
                 w += rate * error * psi[i] / expected_norm
+    else:
+        # delta_i ~ sum_c z_ic u_c: one joint fit, so each actor's estimate has the others'
+        # exploration regressed out
+        u, *_ = np.linalg.lstsq(z, delta, rcond=None)
+        ws = []
+        for n, actor in enumerate(actors):
+            mine = [k for k, c in enumerate(columns) if c[0] == n]
+            sigma = actor.params.sigma_deg
+            if actor.params.estimator == "fixation":
+                # u_c = g_c . w_n / sigma_n at each of this actor's states; w_n of minimum norm
+                G = np.stack([grads[k] for k in mine])                  # (states, params)
+                coef = np.linalg.lstsq(G @ G.T, u[mine] * sigma, rcond=None)[0]
+                ws.append(coef @ G)
+            else:  # "fisher": what is left of the advantage, regressed over many fixations
+                others = [k for k in range(len(columns)) if k not in mine]
+                own_delta = delta - z[:, others] @ u[others]
+                features = sum(z[:, [k]] * grads[k][None, :] for k in mine) / sigma
+                ws.append(actor.fisher_solve(features, own_delta))
     for a, w in zip(actors, ws):
         a.w = torch.from_numpy(np.asarray(w)).float()
         a.step()

@@ -84,97 +84,127 @@ class DVS:
         self.last_event_us = np.full(n, np.iinfo(np.int64).min // 2, np.int64)
         self.counts = {"on": 0, "off": 0, "refractory_lost": 0, "shot_noise": 0}
 
-    def log_intensity(self, frame: np.ndarray) -> np.ndarray:
-        return np.log(frame.astype(np.float32, copy=False).ravel() + np.float32(self.log_eps))
+    def log_intensity(self, frames: np.ndarray) -> np.ndarray:
+        """log(I + eps) of frames (..., height, width), flattened per frame."""
+        flat = frames.astype(np.float32, copy=False).reshape(*frames.shape[:-2], self.width * self.height)
+        return np.log(flat + np.float32(self.log_eps))
 
     def reset(self, frame: np.ndarray, t_us: int) -> None:
         """Set the references to this frame (a pixel that has settled), emitting nothing."""
-        frame = self._check(frame)
-        self.log_previous = self.log_intensity(frame)
+        frame = self._check(np.asarray(frame)[None])[0]
+        self.reset_log(self.log_intensity(frame), t_us)
+
+    def reset_log(self, log_frame: np.ndarray, t_us: int) -> None:
+        """``reset`` from a log-intensity frame."""
+        self.log_previous = np.asarray(log_frame, dtype=np.float32).reshape(-1).copy()
         self.reference = self.log_previous.copy()
         self.t_previous = int(t_us)
 
     def emit(self, frame: np.ndarray, t_us: int) -> np.ndarray:
-        frame = self._check(frame)
-        t_us = int(t_us)
+        """Events since the previous call (see the class docstring)."""
+        return self.emit_many(np.asarray(frame)[None], [t_us])
+
+    def emit_many(self, frames: np.ndarray, times_us) -> np.ndarray:
+        """``emit`` for a stack of frames (n, height, width) at increasing times: the same
+        events as n calls, with the per-call overhead paid once."""
+        frames = self._check(np.asarray(frames))
+        return self.emit_log_many(self.log_intensity(frames), times_us)
+
+    def emit_log_many(self, log_frames: np.ndarray, times_us) -> np.ndarray:
+        """``emit_many`` from log-intensity frames log(I + log_eps): a renderer that warps a
+        log texture saves the logarithm of every pixel of every frame."""
+        logs = np.asarray(log_frames, dtype=np.float32).reshape(len(log_frames), -1)
+        if logs.shape[1] != self.width * self.height or not np.isfinite(logs).all():
+            raise ValueError(f"DVS: log frames must be finite and {self.height} x {self.width}")
+        times = np.asarray(times_us, dtype=np.int64).reshape(-1)
+        if len(times) != len(logs):
+            raise ValueError(f"DVS.emit_many: {len(logs)} frames but {len(times)} times")
         if self.t_previous is None:
-            self.reset(frame, t_us)
-            return empty_events()
-        if t_us <= self.t_previous:
-            raise ValueError(f"DVS.emit: time must increase, got {t_us} us after {self.t_previous} us")
-        t0, dt = self.t_previous, t_us - self.t_previous
-        log_now = self.log_intensity(frame)
-        leak = np.float32(self.leak_rate_hz * dt * 1e-6) * self.theta_on
-        d0 = self.log_previous - self.reference          # within (-theta_off, theta_on)
-        d1 = log_now - self.reference + leak              # the leak lowers the reference
-        on = d1 >= self.theta_on
-        off = d1 <= -self.theta_off
-        self.reference -= leak
-        columns = []
-        for polarity, mask, theta in ((True, on, self.theta_on), (False, off, self.theta_off)):
-            pixels = np.flatnonzero(mask)
+            self.reset_log(logs[0], int(times[0]))
+            logs, times = logs[1:], times[1:]
+        previous = np.r_[self.t_previous, times]
+        if np.any(np.diff(previous) <= 0):
+            bad = int(np.argmax(np.diff(previous) <= 0))
+            raise ValueError(f"DVS.emit: time must increase, got {previous[bad + 1]} us after "
+                             f"{previous[bad]} us")
+        leak_per_us = np.float32(self.leak_rate_hz * 1e-6) * self.theta_on
+        crossings = []
+        for log_now, t0, t1 in zip(logs, previous[:-1], previous[1:]):
+            dt = int(t1 - t0)
+            leak = leak_per_us * np.float32(dt)
+            d1 = log_now - self.reference + leak   # the leak lowers the reference
+            pixels = np.flatnonzero((d1 >= self.theta_on) | (d1 <= -self.theta_off))
+            self.reference -= leak
             if len(pixels):
-                columns.append(self._crossings(pixels, polarity, d0[pixels], d1[pixels],
-                                               theta[pixels], t0, dt))
-        self.log_previous = log_now
-        self.t_previous = t_us
-        columns.append(self._shot_noise(t0, dt))
+                d0 = self.log_previous[pixels] - self.reference[pixels] - leak[pixels]
+                crossings.append(self._crossings(pixels, d0, d1[pixels], int(t0), dt))
+            self.log_previous = log_now
+        self.t_previous = int(previous[-1])
+        columns = [self._events_of(c) for c in crossings]
+        columns.append(self._shot_noise(int(previous[0]), int(previous[-1] - previous[0])))
         t, where, polarity = (np.concatenate(c) for c in zip(*columns))
-        # times lie in [t0, t_us]: a stable sort of the small offsets (radix sort for 16 bits)
-        offsets = (t - t0).astype(np.uint16 if dt < 2 ** 16 else np.uint32)
-        order = np.argsort(offsets, kind="stable")
+        order = np.argsort(t)  # deterministic; equal times need no particular order
         return self._pack(t[order], where[order], polarity[order])
 
     # --- internals --------------------------------------------------------------------------
-    def _check(self, frame) -> np.ndarray:
-        frame = np.asarray(frame)
-        if frame.shape != (self.height, self.width):
+    def _check(self, frames) -> np.ndarray:
+        if frames.ndim != 3 or frames.shape[1:] != (self.height, self.width):
             raise ValueError(f"DVS: frame must be {self.height} x {self.width} (rows x columns), "
-                             f"got shape {frame.shape}")
-        if not np.issubdtype(frame.dtype, np.floating):
-            raise ValueError(f"DVS: frame must hold float linear intensity, got {frame.dtype}")
-        if not np.isfinite(frame).all() or frame.min() < 0:
+                             f"got shape {frames.shape[1:] if frames.ndim == 3 else frames.shape}")
+        if not np.issubdtype(frames.dtype, np.floating):
+            raise ValueError(f"DVS: frame must hold float linear intensity, got {frames.dtype}")
+        if not np.isfinite(frames).all() or frames.min() < 0:
             raise ValueError("DVS: frame must be finite and >= 0 (linear intensity)")
-        return frame
+        return frames
 
-    def _crossings(self, pixels, polarity: bool, d0, d1, theta, t0: int, dt: int) -> np.ndarray:
-        """Events of pixels whose difference goes from d0 to d1 (linear in time) past k >= 1
-        thresholds of one sign, with the refractory period applied."""
-        sign = 1.0 if polarity else -1.0
-        a, b = sign * d0.astype(np.float64), sign * d1.astype(np.float64)  # rising: a < theta <= b
-        theta = theta.astype(np.float64)
-        n = np.floor(b / theta).astype(np.int64)                          # crossings 1..n
-        slope = (b - a) / dt                                              # per microsecond
-        spacing = theta / slope                                           # us between crossings
+    def _crossings(self, pixels, d0, d1, t0: int, dt: int) -> tuple:
+        """Pixels whose difference goes from d0 to d1 (linear in time) past k >= 1 thresholds:
+        moves their references, applies the refractory period, returns what ``_events_of``
+        needs to write the events."""
+        rising = d1 > 0
+        sign = np.where(rising, 1.0, -1.0)
+        theta = np.where(rising, self.theta_on[pixels], self.theta_off[pixels]).astype(np.float64)
+        a, b = sign * d0, sign * d1                   # in the direction of the change: a < theta <= b
+        n = np.floor(b / theta).astype(np.int64)      # crossings 1..n
+        slope = (b - a) / dt                          # per microsecond
         # level j is met at t0 + (j theta - a) / slope; the first kept one is the first j whose
         # time is at or after the end of the refractory period (j >= 1), then every m-th one
         # with m spacing >= the period. A 1e-3 us margin keeps float error from turning into a
         # microsecond of violated dead time once times are floored to integers.
-        first_allowed = self.last_event_us[pixels] + (self.refractory_us + 1e-3)
-        j0 = np.maximum(np.ceil(((first_allowed - t0) * slope + a) / theta), 1).astype(np.int64)
-        every = np.maximum(np.ceil((self.refractory_us + 1e-3) / spacing), 1).astype(np.int64)
-        kept = np.where(j0 <= n, (n - j0) // every + 1, 0)
-        self.counts["refractory_lost"] += int(n.sum() - kept.sum())
+        dead = self.refractory_us + 1e-3
+        j0 = np.maximum(np.ceil(((self.last_event_us[pixels] + dead - t0) * slope + a) / theta), 1)
+        every = np.maximum(np.ceil(dead * slope / theta), 1)
+        kept = np.where(j0 <= n, (n - j0) // every + 1, 0).astype(np.int64)
         # the reference moves by every threshold crossed, the lost ones too (as in v2e)
-        self.reference[pixels] += sign * (n * theta).astype(np.float32)
+        self.reference[pixels] += (sign * n * theta).astype(np.float32)
+        fired = kept > 0
+        last_level = j0 + (kept - 1) * every
+        last_t = np.floor(t0 + (last_level * theta - a) / slope)
+        self.last_event_us[pixels[fired]] = np.clip(last_t[fired], t0, t0 + dt).astype(np.int64)
+        self.counts["refractory_lost"] += int(n.sum() - kept.sum())
+        self.counts["on"] += int(kept[rising].sum())
+        self.counts["off"] += int(kept[~rising].sum())
+        return pixels, rising, kept, j0, every, theta, a, slope, t0, dt
+
+    @staticmethod
+    def _events_of(crossing) -> tuple:
+        pixels, rising, kept, j0, every, theta, a, slope, t0, dt = crossing
         total = int(kept.sum())
-        self.counts["on" if polarity else "off"] += total
         owner = np.repeat(np.arange(len(pixels)), kept)
         rank = np.arange(total) - np.repeat(np.cumsum(kept) - kept, kept)
         level = j0[owner] + rank * every[owner]
         t = t0 + (level * theta[owner] - a[owner]) / slope[owner]
         # float32 rounding can leave a difference a hair past a threshold: keep times in range
         t = np.clip(np.floor(t).astype(np.int64), t0, t0 + dt)
-        fired = kept > 0
-        self.last_event_us[pixels[fired]] = t[np.cumsum(kept)[fired] - 1]
-        return t, pixels[owner], np.full(total, polarity)
+        return t, pixels[owner], rising[owner]
 
     def _shot_noise(self, t0: int, dt: int):
         n_pixels = self.width * self.height
-        count = self.rng.poisson(self.shot_noise_rate_hz * dt * 1e-6 * n_pixels) if self.shot_noise_rate_hz else 0
+        rate = self.shot_noise_rate_hz * dt * 1e-6 * n_pixels
+        count = self.rng.poisson(rate) if rate > 0 else 0
         self.counts["shot_noise"] += int(count)
         where = self.rng.integers(0, n_pixels, count)
-        t = t0 + self.rng.integers(0, dt, count)
+        t = t0 + self.rng.integers(0, max(dt, 1), count)
         return t, where, self.rng.random(count) < 0.5
 
     def _pack(self, t, flat_index, polarity) -> np.ndarray:

@@ -28,13 +28,15 @@ def plane_homography(scene: Scene, rotation: np.ndarray, centre_m: np.ndarray,
 
 
 def render(scene: Scene, rotation: np.ndarray, centre_m: np.ndarray, origin_px=(0.0, 0.0),
-           size_px=(SENSOR_WIDTH, SENSOR_HEIGHT), K: np.ndarray | None = None) -> np.ndarray:
+           size_px=(SENSOR_WIDTH, SENSOR_HEIGHT), K: np.ndarray | None = None,
+           texture: np.ndarray | None = None) -> np.ndarray:
     """Image (float32, linear intensity in [0, 1]) of the plane, or of a window of it whose
-    top-left pixel sits at ``origin_px`` (x, y) of the full image; size is (width, height)."""
+    top-left pixel sits at ``origin_px`` (x, y) of the full image; size is (width, height).
+    ``texture`` replaces the scene's own (e.g. its log texture, for a DVS)."""
     K = camera_matrix() if K is None else K
     shift = np.array([[1.0, 0.0, -origin_px[0]], [0.0, 1.0, -origin_px[1]], [0.0, 0.0, 1.0]])
     H = shift @ plane_homography(scene, rotation, centre_m, K)
-    return cv2.warpPerspective(scene.texture, H, (int(size_px[0]), int(size_px[1])),
+    return cv2.warpPerspective(scene.texture if texture is None else texture, H, (int(size_px[0]), int(size_px[1])),
                                flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
 
 

@@ -72,6 +72,13 @@ class Scene:
     origin_v: float
     texture_index: int = -1
 
+    def log_texture(self, eps: float) -> np.ndarray:
+        """log(texture + eps), computed once per scene and eps (a DVS renders log intensity)."""
+        cache = self.__dict__.setdefault("_log_textures", {})
+        if eps not in cache:
+            cache[eps] = np.log(self.texture.astype(np.float32) + np.float32(eps))
+        return cache[eps]
+
     def plane_to_head(self) -> np.ndarray:
         """3x3 matrix from homogeneous texture pixels to head-frame points on the plane."""
         s = self.texel_m

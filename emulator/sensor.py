@@ -38,12 +38,20 @@ class SensorConfig:
     fixational_radius_px: float = 2.0
     max_step_px: float = 1.0        # largest image motion between two saccade sub-frames
     roi: bool = True
+    # "emulate": the region's pixels see the whole saccade; "skip" (the training default,
+    # region of interest only): they start at the saccade's end, settled; the events the
+    # filter would suppress are not made, which saves ~2/3 of the sensor's time (README)
+    saccade: str = "skip"
+    # slices of fixational motion after the saccade: 1 (default) and the encoder scores every
+    # torsion sample on it; n and sample i is scored on slice i (the unpaired alternative)
+    post_slices: int = 1
     window_px: int = 110
     margin_px: int = 16             # around each window: room for the torsion remap
-    # emulator.DVS keyword overrides. The thresholds are a sensitive bias setting: at the
-    # DVS default of 0.25 the skimage textures give ~0.1 events per pixel per slice, at 0.1
-    # about 0.5 (DESIGN §8 found denser slices learn faster).
-    dvs: dict = field(default_factory=lambda: {"pos_threshold": 0.1, "neg_threshold": 0.1})
+    dvs: dict = field(default_factory=dict)   # emulator.DVS keyword overrides (default: DAVIS346)
+
+    def __post_init__(self):
+        if self.saccade not in ("emulate", "skip"):
+            raise ValueError(f"saccade must be 'emulate' or 'skip', got {self.saccade!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -67,6 +75,7 @@ class EventSensor:
         self.t_us = 0
         self.fixation_index = 0
         self._full = None  # persistent full-sensor DVS per eye (roi=False)
+        self.log_eps = DVS(width=1, height=1, **self.config.dvs).log_eps
         self.circle = fixational_offsets_deg(self.config.fixational_radius_px, self.config.subframes)
 
     # --- rendering + DVS ----------------------------------------------------------------------
@@ -75,28 +84,36 @@ class EventSensor:
         return DVS(width=x1 - x0, height=y1 - y0, origin=(x0, y0),
                    seed=int(self.rng.integers(2 ** 63)), **self.config.dvs)
 
-    def _frames(self, scene, gazes, boxes):
-        """Rendered (left, right) images of each gaze row, each eye cut to its box."""
-        for gaze in gazes:
-            (R_l, c_l), (R_r, c_r) = self.head.poses(Gaze(*gaze), 0.0, 0.0)
-            yield tuple(render(scene, R, c, origin_px=box[:2], size_px=(box[2] - box[0], box[3] - box[1]))
-                        for (R, c), box in zip(((R_l, c_l), (R_r, c_r)), boxes))
+    def _frames(self, scene, gazes, boxes) -> list[np.ndarray]:
+        """Log-intensity images (n, h, w) per eye of each gaze row, each eye cut to its box:
+        the log texture is warped, which spares a logarithm per pixel and frame (bilinear
+        interpolation of log instead of linear intensity: a sub-texel difference)."""
+        log_texture = scene.log_texture(self.log_eps)
+        stacks = [np.empty((len(gazes), y1 - y0, x1 - x0), np.float32) for x0, y0, x1, y1 in boxes]
+        for i, gaze in enumerate(gazes):
+            for stack, (R, c), box in zip(stacks, self.head.poses(Gaze(*gaze), 0.0, 0.0), boxes):
+                stack[i] = render(scene, R, c, origin_px=box[:2], size_px=(box[2] - box[0], box[3] - box[1]),
+                                  texture=log_texture)
+        return stacks
 
     def _run(self, scene, gazes, times_us, pair, fixation: int, scene_changed: bool = False):
         """Emit the events of a path of gazes through ``pair`` [(dvs, box), (dvs, box)]; one
         packet per eye. Poses a DVS has already seen (times up to its last) are not re-emitted;
         after a scene change a persistent DVS restarts from the new image."""
-        boxes = [box for _, box in pair]
-        chunks = ([], [])
-        for (frame_l, frame_r), t in zip(self._frames(scene, gazes, boxes), times_us):
-            for eye, ((dvs, _), frame) in enumerate(zip(pair, (frame_l, frame_r))):
-                if scene_changed and t == times_us[0]:
-                    dvs.reset(frame, int(t))
-                elif dvs.t_previous is None or t > dvs.t_previous:
-                    chunks[eye].append(dvs.emit(frame, int(t)))
-        return [EventPacket(name, int(times_us[0]), int(times_us[-1]),
-                            np.concatenate(c) if c else empty_events(), fixation)
-                for name, c in zip(("left", "right"), chunks)]
+        dvs_previous = pair[0][0].t_previous
+        t_start = int(times_us[0])
+        if dvs_previous is not None and not scene_changed:
+            fresh = times_us > dvs_previous
+            gazes, times_us = gazes[fresh], times_us[fresh]
+            t_start = min(t_start, dvs_previous)
+        stacks = self._frames(scene, gazes, [box for _, box in pair])
+        packets = []
+        for name, (dvs, _), frames in zip(("left", "right"), pair, stacks):
+            if scene_changed:
+                dvs.reset_log(frames[0], int(times_us[0]))
+            events = dvs.emit_log_many(frames[int(scene_changed):], times_us[int(scene_changed):])
+            packets.append(EventPacket(name, t_start, int(times_us[-1]), events, fixation))
+        return packets
 
     def _dvs_pair(self, centres):
         """(dvs, box) per eye: fresh ROI sensors around ``centres``, or the persistent full ones."""
@@ -141,19 +158,26 @@ class EventSensor:
         gazes, times = saccade_path(Gaze(*pre_path[-1]), Gaze(*post_path[0]), cfg.max_step_px,
                                     self.extent_px())
         dvs_post = self._dvs_pair((PRINCIPAL_POINT, PRINCIPAL_POINT))
-        messages += self._run(scene, gazes, self.t_us + times, dvs_post, k)
+        if cfg.saccade == "emulate" or not cfg.roi:
+            messages += self._run(scene, gazes, self.t_us + times, dvs_post, k)
+        else:  # "skip": the foveal pixels start settled on the saccade's last image
+            messages += self._run(scene, gazes[-1:], self.t_us + times[-1:], dvs_post, k)
         self.t_us += int(times[-1])
         messages.append(SaccadeMarker("offset", self.t_us, k))
         messages.append(Joints(self.t_us, *map(float, fixation.post_commanded.as_array())))
 
-        times = self._slice_times()  # the same pixels go on: the first pose is the saccade's end
-        messages += self._run(scene, post_path, times, dvs_post, k)
+        # the same pixels go on (the first pose is the saccade's end), one circle per slice
+        slices = cfg.post_slices
+        times = self._slice_times(slices)
+        path = np.concatenate([post_path[:1]] + [post_path[1:]] * slices)
+        messages += self._run(scene, path, times, dvs_post, k)
         self.t_us = int(times[-1])
         return messages
 
-    def _slice_times(self) -> np.ndarray:
+    def _slice_times(self, slices: int = 1) -> np.ndarray:
         cfg = self.config
-        return self.t_us + np.round(np.linspace(0, cfg.slice_us, cfg.subframes + 1)).astype(np.int64)
+        steps = np.linspace(0, slices * cfg.slice_us, slices * cfg.subframes + 1)
+        return self.t_us + np.round(steps).astype(np.int64)
 
     def state_dict(self) -> dict:
         return {"rng": self.rng.bit_generator.state, "t_us": self.t_us,

@@ -50,7 +50,7 @@ def test_saccades_follow_the_main_sequence_and_no_pixel_jumps_more_than_one():
 def test_a_fixation_streams_markers_and_events_in_order(textures):
     head = Head(offset_deg=5.0)
     schedule = Schedule(textures, head, np.random.default_rng(0))
-    sensor = EventSensor(head, SensorConfig(), seed=0)
+    sensor = EventSensor(head, SensorConfig(saccade="emulate"), seed=0)
     for _ in range(2):
         fixation = schedule.next_fixation()
         messages = sensor.fixation_stream(fixation)

@@ -33,7 +33,8 @@ def test_reward_improves(trained):
 
 
 def test_same_seed_same_result(trained):
-    again = EmbeddedTrainer(small_config(input=trained.config.input))
+    # for events, without the sensor thread: running the sensor ahead changes nothing
+    again = EmbeddedTrainer(small_config(input=trained.config.input, prefetch_fixations=0))
     again.train(progress=False)
     for name in trained.actors:
         assert torch.equal(trained.actors[name].average, again.actors[name].average)
