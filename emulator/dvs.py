@@ -10,8 +10,9 @@ sensor:
 - per-pixel threshold mismatch: theta ~ N(threshold, threshold_sigma), drawn once per sensor;
 - refractory period: a pixel that fired cannot fire again for ``refractory_us``; crossings in
   that time are lost (counted), while the reference still moves (as in v2e);
-- leak: junction leakage lowers the reference, so a static pixel emits ON events at
-  ``leak_rate_hz``;
+- leak: junction leakage lowers every reference by ``leak_rate_hz * pos_threshold`` per second,
+  so a static pixel of threshold theta emits ON events at ``leak_rate_hz * pos_threshold /
+  theta`` (``leak_rate_hz`` at the nominal threshold, spread by the mismatch as on a chip);
 - shot noise: Poisson ON/OFF events at ``shot_noise_rate_hz`` per pixel, independent of the
   signal and of the reference.
 
@@ -78,6 +79,8 @@ class DVS:
                                    MIN_THRESHOLD).astype(np.float32)
         self.theta_off = np.maximum(neg_threshold + threshold_sigma * self.rng.standard_normal(n),
                                     MIN_THRESHOLD).astype(np.float32)
+        self._minus_theta_off = -self.theta_off
+        self.nominal_threshold = float(pos_threshold)
         self.reference = None           # memorized log intensity per pixel
         self.log_previous = None        # log intensity of the previous frame
         self.t_previous = None
@@ -127,24 +130,36 @@ class DVS:
             bad = int(np.argmax(np.diff(previous) <= 0))
             raise ValueError(f"DVS.emit: time must increase, got {previous[bad + 1]} us after "
                              f"{previous[bad]} us")
-        leak_per_us = np.float32(self.leak_rate_hz * 1e-6) * self.theta_on
-        crossings = []
+        # the leak as one scalar offset of every reference, folded in once per call: three
+        # in-place passes over the array per sub-frame instead of eight allocating ones
+        leak_per_us = self.leak_rate_hz * 1e-6 * self.nominal_threshold
+        offset = 0.0
+        d1 = np.empty(self.width * self.height, np.float32)
+        fire, fire_off = np.empty(d1.shape, bool), np.empty(d1.shape, bool)
+        chunks = []
         for log_now, t0, t1 in zip(logs, previous[:-1], previous[1:]):
             dt = int(t1 - t0)
-            leak = leak_per_us * np.float32(dt)
-            d1 = log_now - self.reference + leak   # the leak lowers the reference
-            pixels = np.flatnonzero((d1 >= self.theta_on) | (d1 <= -self.theta_off))
-            self.reference -= leak
+            offset_end = offset + leak_per_us * dt
+            np.subtract(log_now, self.reference, out=d1)
+            d1 += np.float32(offset_end)                      # L - reference at t1
+            np.greater_equal(d1, self.theta_on, out=fire)
+            np.less_equal(d1, self._minus_theta_off, out=fire_off)
+            fire |= fire_off
+            pixels = np.flatnonzero(fire)
+            step = [self._shot_noise(int(t0), dt)]
             if len(pixels):
-                d0 = self.log_previous[pixels] - self.reference[pixels] - leak[pixels]
-                crossings.append(self._crossings(pixels, d0, d1[pixels], int(t0), dt))
+                d0 = self.log_previous[pixels] - self.reference[pixels] + np.float32(offset)
+                step.append(self._events_of(self._crossings(pixels, d0, d1[pixels], int(t0), dt)))
+            offset = offset_end
             self.log_previous = log_now
+            # one sub-frame's events lie in [t0, t1]: a radix sort of their 16-bit offsets,
+            # and the sub-frames follow each other, so the whole stack comes out sorted
+            t, where, polarity = (np.concatenate(c) for c in zip(*step))
+            order = np.argsort((t - t0).astype(np.uint16 if dt < 2 ** 16 else np.uint32), kind="stable")
+            chunks.append(self._pack(t[order], where[order], polarity[order]))
+        self.reference -= np.float32(offset)
         self.t_previous = int(previous[-1])
-        columns = [self._events_of(c) for c in crossings]
-        columns.append(self._shot_noise(int(previous[0]), int(previous[-1] - previous[0])))
-        t, where, polarity = (np.concatenate(c) for c in zip(*columns))
-        order = np.argsort(t)  # deterministic; equal times need no particular order
-        return self._pack(t[order], where[order], polarity[order])
+        return np.concatenate(chunks) if chunks else empty_events()
 
     # --- internals --------------------------------------------------------------------------
     def _check(self, frames) -> np.ndarray:

@@ -58,7 +58,8 @@ def test_a_static_scene_emits_only_noise_at_the_configured_rates():
     events = np.concatenate(events)
     pixels = 50 * 40
     on, off = int(events["p"].sum()), int((~events["p"]).sum())
-    expected_on = (leak_hz + shot_hz / 2) * seconds * pixels
+    leak_per_pixel_hz = leak_hz * 0.25 / dvs.theta_on  # the nominal threshold over each pixel's
+    expected_on = (leak_per_pixel_hz.sum() + shot_hz / 2 * pixels) * seconds
     expected_off = shot_hz / 2 * seconds * pixels
     assert abs(on - expected_on) < 0.05 * expected_on
     assert abs(off - expected_off) < 5 * np.sqrt(expected_off)
