@@ -46,3 +46,29 @@ class Joints:
 
     def as_array(self) -> np.ndarray:
         return np.array([self.version, self.tilt, self.vergence])
+
+
+@dataclass(frozen=True)
+class TorsionCommand:
+    """The torsion of one iteration (Eq. 4: C_L = Cs - Cg/2, C_R = Cs + Cg/2)."""
+    t_us: int
+    iteration: int
+    cycloversion: float
+    cyclovergence: float
+
+    @property
+    def left(self) -> float:
+        return self.cycloversion - self.cyclovergence / 2
+
+    @property
+    def right(self) -> float:
+        return self.cycloversion + self.cyclovergence / 2
+
+
+@dataclass(frozen=True)
+class Reward:
+    """Eq. 7 for one iteration, with the reconstruction error of each scale."""
+    t_us: int
+    iteration: int
+    reward: float
+    scale_errors: tuple[float, ...] = ()

@@ -1,12 +1,19 @@
 """Reward landscape around the current policy of a checkpoint: paired differences per fixation.
 
-For each fixation (frozen code), render the post-saccadic windows with the policy's torsion plus
-a set of deltas on Cg (or Cs), and report the mean paired reward difference to delta 0.
+For each fixation (frozen code), make the post-saccadic windows with the policy's torsion plus
+a set of deltas on Cg (or Cs), and report the mean paired reward difference to delta 0. Frames
+are rendered per delta; events are the fixation's own, remapped per delta.
+    python scripts/probe_reward.py CHECKPOINT cs|cg -2,-1,0,1,2 [FIXATIONS]
 """
-import sys, numpy as np, torch
-from aec_events.embedded import EmbeddedTrainer, POLICIES
-from aec_events.encoding import input_vectors, SCALES
-from aec_events.geometry import PRINCIPAL_POINT
+import sys
+
+import numpy as np
+import torch
+
+from aec_events.embedded import POLICIES, EmbeddedTrainer
+from aec_events.encoding import SCALES, input_vectors
+from aec_events.event_encoding import event_windows
+from aec_events.geometry import PRINCIPAL_POINT, eye_torsions
 from emulator import render_window
 from emulator.renderer import project_to_eye
 
@@ -16,22 +23,29 @@ n_fix = int(sys.argv[4]) if len(sys.argv) > 4 else 100
 tr = EmbeddedTrainer.resume(path)
 diffs = []
 for _ in range(n_fix):
-    f = tr.schedule.next_fixation()
+    f, buffers = tr.source.next()
     sp, so = f.pre_commanded.as_array(), f.post_commanded.as_array()
     tp = [tr.actors[n].mean(sp) for n in POLICIES]
-    to = [tr.actors[n].mean(so) for n in POLICIES]
-    (Rl, cl), (Rr, cr) = tr.head.poses(f.pre_actual, *tp)
-    lp = render_window(f.scene, Rl, cl, project_to_eye(f.target_m, Rl, cl))
-    rp = render_window(f.scene, Rr, cr, project_to_eye(f.target_m, Rr, cr))
-    lo, ro = [], []
-    for d in deltas:
-        cs, cg = to[0] + (d if which == "cs" else 0), to[1] + (d if which == "cg" else 0)
-        (Rl, cl), (Rr, cr) = tr.head.poses(f.post_actual, cs, cg)
-        lo.append(render_window(f.scene, Rl, cl, PRINCIPAL_POINT)); ro.append(render_window(f.scene, Rr, cr, PRINCIPAL_POINT))
-    x = input_vectors(lp, np.array(lo), rp, np.array(ro))
+    to = np.array([[tr.actors[n].mean(so) for n in POLICIES]] * len(deltas))
+    to[:, POLICIES.index("cycloversion" if which == "cs" else "cyclovergence")] += deltas
+    if buffers is not None:
+        pre = eye_torsions(np.full(len(deltas), tp[0]), np.full(len(deltas), tp[1]))
+        windows = event_windows(buffers, pre, eye_torsions(to[:, 0], to[:, 1]))
+        x = input_vectors(*windows)
+    else:
+        (Rl, cl), (Rr, cr) = tr.head.poses(f.pre_actual, *tp)
+        lp = render_window(f.scene, Rl, cl, project_to_eye(f.target_m, Rl, cl))
+        rp = render_window(f.scene, Rr, cr, project_to_eye(f.target_m, Rr, cr))
+        lo, ro = [], []
+        for cs, cg in to:
+            (Rl, cl), (Rr, cr) = tr.head.poses(f.post_actual, cs, cg)
+            lo.append(render_window(f.scene, Rl, cl, PRINCIPAL_POINT))
+            ro.append(render_window(f.scene, Rr, cr, PRINCIPAL_POINT))
+        x = input_vectors(lp, np.array(lo), rp, np.array(ro))
     err = sum(tr.gassoms[s].reconstruction_error(torch.from_numpy(x[s])).sum(-1) for s in SCALES) / 200
     r = -err.numpy()
     diffs.append(r - r[deltas == 0][0])
+tr.source.close()
 diffs = np.array(diffs)
 print("deltas", deltas.tolist())
 print("mean dR x1e3", np.round(diffs.mean(0) * 1e3, 2).tolist())

@@ -1,0 +1,5 @@
+# aec_msgs/msg/Gaze: commanded version, tilt, vergence (the efference copy), degrees.
+std_msgs/Header header
+float64 version_deg
+float64 tilt_deg
+float64 vergence_deg
