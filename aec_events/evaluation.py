@@ -1,6 +1,11 @@
 """Evaluation against Listing's law (paper §4.2-4.3; DESIGN §9), used by the CLI, tests and
 README alike.
 
+The evaluated policy of a run is the Polyak average of its second half: the mean of the
+averaged parameters at the snapshots taken over the last ``TAIL_FRACTION`` of training. The
+policies keep moving at the reward's noise level instead of settling (DESIGN §6: "evaluate
+averaged parameters"); over the second half the fluctuation averages out (README).
+
 Grid: pan and tilt -20..20 deg, vergence 3..15 deg, 100 points per axis (the paper's 10^6).
 RMSE (deg) of the policy mean to Eq. 1, offset-aware (Cg target = V T/2 - o), beside the
 zero-torsion RMSE; the same RMSE over the gaze states training visited; and the quadratic fit
@@ -24,6 +29,21 @@ POLICY_FORMAT = "aec-events-policy/1"
 PAN_RANGE = TILT_RANGE = (-20.0, 20.0)
 VERGENCE_RANGE = (3.0, 15.0)
 FIT_TERMS = ("a", "b", "c", "d", "e", "f")
+TAIL_FRACTION = 0.5
+
+
+def tail_average(snapshots: dict, name: str, fallback: torch.Tensor,
+                 fraction: float = TAIL_FRACTION) -> torch.Tensor:
+    """Mean parameters of policy ``name`` over the snapshots of the last ``fraction`` of
+    training; ``fallback`` (the running average) when the run kept no snapshots."""
+    stack = snapshots.get(name) if snapshots else None
+    iterations = list(snapshots.get("iteration", [])) if snapshots else []
+    if stack is None or len(stack) == 0:
+        return fallback
+    stack = torch.stack(list(stack)) if not isinstance(stack, torch.Tensor) else stack
+    last = iterations[-1] if iterations else len(stack)
+    tail = [k for k, it in enumerate(iterations) if it >= (1 - fraction) * last] or [len(stack) - 1]
+    return stack[tail].mean(0)
 
 
 def evaluation_grid(n: int = 100) -> np.ndarray:
@@ -104,7 +124,8 @@ def load_policy(path) -> Policy:
         if fmt == POLICY_FORMAT:
             averages = state["policies"]
         elif fmt == "aec-events-checkpoint/1":
-            averages = {name: a["average"] for name, a in state["actors"].items()}
+            averages = {name: tail_average(state.get("snapshots", {}), name, a["average"])
+                        for name, a in state["actors"].items()}
         else:
             raise CheckpointError(f"{path}: unknown format {fmt!r}")
         anchors = _anchors(state)
@@ -120,7 +141,8 @@ def policy_state(trainer) -> dict:
     """The small shippable file of a run: averaged policies, config, history, timing."""
     state = trainer.state_dict()
     return {"format": POLICY_FORMAT, "config": state["config"],
-            "policies": {n: a["average"] for n, a in state["actors"].items()},
+            "policies": {n: tail_average(state["snapshots"], n, a["average"])
+                         for n, a in state["actors"].items()},
             "actor_params": {n: a["params"] for n, a in state["actors"].items()},
             "visited_states": state["visited_states"].float(),
             "snapshots": state["snapshots"],
