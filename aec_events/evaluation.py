@@ -1,10 +1,10 @@
 """Evaluation against Listing's law (paper §4.2-4.3; DESIGN §9), used by the CLI, tests and
 README alike.
 
-The evaluated policy of a run is the Polyak average of its second half: the mean of the
+The evaluated policy of a run is the Polyak average of its last quarter: the mean of the
 averaged parameters at the snapshots taken over the last ``TAIL_FRACTION`` of training. The
 policies keep moving at the reward's noise level instead of settling (DESIGN §6: "evaluate
-averaged parameters"); over the second half the fluctuation averages out (README).
+averaged parameters"); over the last quarter the fluctuation averages out (README).
 
 Grid: pan and tilt -20..20 deg, vergence 3..15 deg, 100 points per axis (the paper's 10^6).
 RMSE (deg) of the policy mean to Eq. 1, offset-aware (Cg target = V T/2 - o), beside the
@@ -29,7 +29,7 @@ POLICY_FORMAT = "aec-events-policy/1"
 PAN_RANGE = TILT_RANGE = (-20.0, 20.0)
 VERGENCE_RANGE = (3.0, 15.0)
 FIT_TERMS = ("a", "b", "c", "d", "e", "f")
-TAIL_FRACTION = 0.5
+TAIL_FRACTION = 0.25
 
 
 def tail_average(snapshots: dict, name: str, fallback: torch.Tensor,

@@ -45,10 +45,10 @@ def test_quadratic_fit_recovers_listing(rng):
     assert all(abs(fit[k]) < 1e-9 for k in "bcde")
 
 
-def test_the_evaluated_policy_is_the_mean_of_the_second_half():
+def test_the_evaluated_policy_is_the_mean_of_the_last_snapshots():
     from aec_events.evaluation import tail_average
     snapshots = {"iteration": [10, 20, 30, 40], "cycloversion": torch.tensor([[0.0], [1.0], [2.0], [4.0]])}
-    assert np.isclose(tail_average(snapshots, "cycloversion", torch.tensor([9.0])).item(), 7 / 3)  # 20..40
+    assert np.isclose(tail_average(snapshots, "cycloversion", torch.tensor([9.0]), fraction=0.5).item(), 7 / 3)
     assert tail_average(snapshots, "cycloversion", torch.tensor([9.0]), fraction=0.25).item() == 3.0
     assert tail_average(snapshots, "cycloversion", torch.tensor([9.0]), fraction=0.1).item() == 4.0
     assert tail_average({}, "cycloversion", torch.tensor([9.0])).item() == 9.0  # no snapshots
