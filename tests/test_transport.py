@@ -1,0 +1,67 @@
+"""Real zenoh sessions on loopback carry the codec's messages; liveliness shows who is up."""
+
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from aec_events.events import make_events
+from aec_events.messages import EventPacket, Joints, SaccadeMarker
+from aec_events.transport import ALIVE, key_for, open_session, publish, sample_message
+
+
+def free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def wait_for(condition, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if condition():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.fixture
+def sessions():
+    endpoint = free_endpoint()
+    a = open_session(listen=[endpoint])
+    b = open_session(connect=[endpoint])
+    yield a, b
+    b.close()
+    a.close()
+
+
+def test_messages_cross_a_real_session_and_bad_payloads_are_reported(sessions):
+    a, b = sessions
+    got, bad = [], []
+
+    def on_sample(sample):
+        message, reason = sample_message(sample)
+        (got if message is not None else bad).append(message or reason)
+    subscriber = a.declare_subscriber("aec/**", on_sample)
+    events = make_events(np.array([10, 20]), np.array([1, 2]), np.array([3, 4]), np.array([True, False]))
+    sent = [Joints(5, 1.0, 2.0, 6.0), SaccadeMarker("plan", 6, 0, (80.0, 60.0), (70.0, 62.0)),
+            EventPacket("left", 0, 30, events, 0)]
+    assert wait_for(lambda: len(list(a.info.peers_zid())) > 0)
+    for message in sent:
+        publish(b, message, key_for(message))
+    b.put("aec/sensor/joints", b"\x01\x02", encoding="aec_msgs/msg/Gaze")  # malformed
+    assert wait_for(lambda: len(got) == 3 and len(bad) == 1)
+    assert got[0] == sent[0] and got[1] == sent[1]
+    assert np.array_equal(got[2].events, events)
+    assert "aec/sensor/joints" in bad[0] and "malformed" in bad[0]
+    subscriber.undeclare()
+
+
+def test_liveliness_tokens_show_which_nodes_are_up(sessions):
+    a, b = sessions
+    token = b.liveliness().declare_token(f"{ALIVE}/sensor")
+    alive = lambda: [str(r.ok.key_expr) for r in a.liveliness().get(f"{ALIVE}/**") if r.ok]  # noqa: E731
+    assert wait_for(lambda: alive() == [f"{ALIVE}/sensor"])
+    token.undeclare()
+    assert wait_for(lambda: alive() == [])
