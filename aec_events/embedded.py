@@ -30,43 +30,15 @@ from .address_filter import AddressFilter
 
 from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from .config import ConfigError, TrainConfig
+from .controller import POLICIES, Controller, actor_params, eye_torsions  # noqa: F401 (re-exported)
+from .encoder import Encoder, reward_from_errors  # noqa: F401 (re-exported)
+from .encoding import WINDOW_PX
 from .event_encoding import event_windows
-from .encoding import INPUT_DIM, PATCHES_PER_SCALE, SCALES, WINDOW_PX, input_vectors
-from .gassom import Gassom, GassomParams
-from .geometry import PRINCIPAL_POINT, eye_torsions as _eye_torsions
-from .learner import ActorParams, NaturalActor, fixation_advantages, natural_gradient_update
+from .geometry import PRINCIPAL_POINT
 
-POLICIES = ("cycloversion", "cyclovergence")
 # "sensor" and "filter" run in the fixation source's thread for events; "wait" is the learner
 # waiting for it
 STAGES = ("wait", "schedule", "render", "sensor", "filter", "encode", "gassom", "policy")
-
-
-# Per-policy defaults, measured (README, "How the defaults were chosen"): cyclovergence has a
-# strong signal and must travel 15 deg, and only the Fisher estimate over many fixations
-# learns its vergence dependence (V T / 2, not a mean-vergence c T); cycloversion has a weak
-# one, is anchored at the primary position and learned best from each fixation alone.
-POLICY_DEFAULTS = {"cycloversion": {"lr_actor": 20.0, "anchor_primary": True},
-                   "cyclovergence": {"lr_actor": 20.0, "estimator": "fisher"}}
-
-
-def actor_params(overrides: dict, policy: str) -> ActorParams:
-    """Per-policy defaults, then shared overrides ``key``, then per-policy ones ``policy.key``
-    (e.g. ``cycloversion.lr_actor``)."""
-    shared = {k: v for k, v in overrides.items() if "." not in k}
-    own = {k.split(".", 1)[1]: v for k, v in overrides.items() if k.startswith(policy + ".")}
-    return ActorParams(**{**POLICY_DEFAULTS[policy], **shared, **own})
-
-
-def eye_torsions(samples: dict) -> tuple[np.ndarray, np.ndarray]:
-    """(C_L, C_R) per sample from {policy: (mean, actions)} (Eq. 4)."""
-    return _eye_torsions(samples["cycloversion"][1], samples["cyclovergence"][1])
-
-
-def reward_from_errors(errors: dict[str, torch.Tensor]) -> np.ndarray:
-    """Eq. 7: R = -(1/2P) sum over scales and patches of E, per sample."""
-    total = sum(e.sum(-1) for e in errors.values())
-    return -(total / (len(errors) * PATCHES_PER_SCALE)).double().numpy()
 
 
 class FixationSource:
@@ -165,12 +137,8 @@ class EmbeddedTrainer:
         self.schedule = Schedule(self.textures, self.head, np.random.default_rng(seeds[1]),
                                  saccades_per_scene=config.saccades_per_scene,
                                  vergence_sampling=config.vergence_sampling)
-        gassom_params = GassomParams(n_subspaces=config.n_subspaces, dim=INPUT_DIM, **config.gassom)
-        gassom_seed = int(seeds[2].generate_state(1)[0])
-        self.gassoms = {s: Gassom(gassom_params, seed=gassom_seed + i) for i, s in enumerate(SCALES)}
-        self.torch_rng = torch.Generator().manual_seed(int(seeds[3].generate_state(1)[0]))
-        self.actors = {name: NaturalActor(actor_params(config.actor, name), generator=self.torch_rng)
-                       for name in POLICIES}
+        self.encoder = Encoder(config.n_subspaces, config.gassom, int(seeds[2].generate_state(1)[0]))
+        self.controller = Controller(config.actor, config.explore_pre, int(seeds[3].generate_state(1)[0]))
         self.sensor = self.address_filter = None
         if config.input == "events":
             sensor_config = SensorConfig(**config.sensor)
@@ -199,9 +167,7 @@ class EmbeddedTrainer:
         timer = self._lap("wait", timer)
         state_pre = fixation.pre_commanded.as_array()
         state_post = fixation.post_commanded.as_array()
-        samples = {name: self.actors[name].sample(state_post, n, self.torch_rng) for name in POLICIES}
-        explored = self.explored_pre
-        samples_pre = {name: self._pre_torsion(name, state_pre, n, name in explored) for name in POLICIES}
+        samples_pre, samples = self.controller.torsion_samples(state_pre, state_post, n)
         timer = self._lap("schedule", timer)
 
         if self.config.input == "frames":
@@ -210,21 +176,13 @@ class EmbeddedTrainer:
         else:
             windows = event_windows(buffers, eye_torsions(samples_pre), eye_torsions(samples),
                                     post_slice_us=self.post_slice_us)
-
-        x = input_vectors(*windows)
+        x = self.encoder.vectors(windows)
         timer = self._lap("encode", timer)
 
-        errors = {s: self.gassoms[s].step(torch.from_numpy(x[s])) for s in SCALES}
-        rewards = reward_from_errors(errors)
+        rewards = self.encoder.step(x)
         timer = self._lap("gassom", timer)
 
-        advantages = fixation_advantages(rewards)
-        # the explored pre-saccadic torsion is credited at its own state, in the same regression
-        pre = ((tuple(POLICIES.index(p) for p in explored), state_pre,
-                [samples_pre[p][0] for p in explored], [samples_pre[p][1] for p in explored]),)
-        natural_gradient_update([self.actors[p] for p in POLICIES], state_post,
-                                [samples[p][0] for p in POLICIES], [samples[p][1] for p in POLICIES],
-                                advantages, more=pre if explored else ())
+        self.controller.learn(state_pre, state_post, samples_pre, samples, rewards)
         self._lap("policy", timer)
 
         self.iteration += n
@@ -248,16 +206,13 @@ class EmbeddedTrainer:
             windows[3, i] = render_window(scene, R_r, c_r, PRINCIPAL_POINT, WINDOW_PX)
         return windows
 
-    def _pre_torsion(self, name: str, state_pre, n: int, explore: bool):
-        """(mean, n actions) at the pre-saccadic gaze: sampled when explored, else the mean."""
-        if explore:
-            return self.actors[name].sample(state_pre, n, self.torch_rng)
-        mu = self.actors[name].mean(state_pre)
-        return mu, np.full(n, mu)
+    @property
+    def actors(self) -> dict:
+        return self.controller.actors
 
     @property
-    def explored_pre(self) -> tuple[str, ...]:
-        return {"none": (), "cycloversion": ("cycloversion",), "both": POLICIES}[self.config.explore_pre]
+    def gassoms(self) -> dict:
+        return self.encoder.gassoms
 
     def _lap(self, stage: str, since: float) -> float:
         now = time.perf_counter()
@@ -327,9 +282,8 @@ class EmbeddedTrainer:
             "config": self.config.to_dict(),
             "iteration": self.iteration,
             "source": self.source.state_dict(),
-            "gassoms": {s: g.state_dict() for s, g in self.gassoms.items()},
-            "actors": {name: a.state_dict() for name, a in self.actors.items()},
-            "torch_rng": self.torch_rng.get_state(),
+            **self.encoder.state_dict(),
+            **self.controller.state_dict(),
             "visited_states": torch.tensor(np.array(self.visited_states).reshape(-1, 3)),
             "fixation_rewards": torch.tensor(self.fixation_rewards, dtype=torch.float64),
             "snapshots": {"iteration": list(self.snapshots["iteration"]),
@@ -342,11 +296,10 @@ class EmbeddedTrainer:
 
     def load_state_dict(self, state: dict) -> None:
         self.iteration = int(state["iteration"])
-        self.source.load_state_dict(state["source"])
-        self.gassoms = {s: Gassom.from_state_dict(g) for s, g in state["gassoms"].items()}
-        for name, a in state["actors"].items():
-            self.actors[name].load_state_dict(a)
-        self.torch_rng.set_state(state["torch_rng"])
+        # checkpoints of frame runs from before the fixation source hold the schedule alone
+        self.source.load_state_dict(state["source"] if "source" in state else {"schedule": state["schedule"]})
+        self.encoder.load_state_dict(state)
+        self.controller.load_state_dict(state)
         self.visited_states = list(state["visited_states"].numpy())
         self.fixation_rewards = state["fixation_rewards"].tolist()
         snaps = state["snapshots"]
