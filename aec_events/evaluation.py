@@ -185,6 +185,9 @@ def evaluate(policy: Policy, n: int = 100) -> dict:
         out["train"] = {k: policy.train_stats[k] for k in ("iterations", "wall_seconds",
                                                           "iterations_per_second")
                         if k in policy.train_stats}
+    if policy.snapshots:
+        # from which snapshot on both policies stay within 0.5 deg (21^3 grid)
+        out["iterations_to_rmse_0.5"] = iterations_to(rmse_history(policy), 0.5)
     return out
 
 
@@ -196,18 +199,32 @@ def coarse_rmse(cs_net: TorsionNet, cg_net: TorsionNet, offset_deg: float, n: in
 
 
 def rmse_history(policy: Policy, n: int = 21) -> dict:
-    """RMSE to L2 at each stored snapshot (coarser grid: the curve, not the headline)."""
+    """RMSE to L2 of the policy that evaluation would give had training stopped at each
+    snapshot (its last-quarter average), on a coarser grid: the curve, not the headline."""
     snaps = policy.snapshots
     if not snaps or not len(snaps.get("iteration", [])):
         return {"iteration": [], "cycloversion": [], "cyclovergence": []}
     grid = evaluation_grid(n)
     cs_l2, cg_l2 = listing_l2(*grid.T, policy.offset_deg)
-    hist = {"iteration": list(snaps["iteration"]), "cycloversion": [], "cyclovergence": []}
+    iterations = list(snaps["iteration"])
+    hist = {"iteration": iterations, "cycloversion": [], "cyclovergence": []}
     anchors = policy.anchors or {"cycloversion": False, "cyclovergence": False}
     for name, target in (("cycloversion", cs_l2), ("cyclovergence", cg_l2)):
-        for vec in snaps[name]:
+        stack = snaps[name] if isinstance(snaps[name], torch.Tensor) else torch.stack(list(snaps[name]))
+        for k in range(len(iterations)):
+            vec = tail_average({"iteration": iterations[:k + 1], name: stack[:k + 1]}, name, stack[k])
             hist[name].append(rmse(net_means(_net(vec, anchors[name]), grid), target))
     return hist
+
+
+def iterations_to(history: dict, threshold_deg: float = 0.5):
+    """First snapshot iteration from which both policies stay within ``threshold_deg`` RMSE."""
+    ok = np.logical_and(np.asarray(history["cycloversion"]) <= threshold_deg,
+                        np.asarray(history["cyclovergence"]) <= threshold_deg)
+    if not len(ok) or not ok[-1]:
+        return None
+    first = len(ok) - int(np.argmin(ok[::-1])) if not ok.all() else 0
+    return int(history["iteration"][first])
 
 
 def format_table(result: dict) -> str:
