@@ -26,11 +26,12 @@ for item in sys.argv[1:]:
     results[name] = evaluate(policy)
 (dest / "results.json").write_text(json.dumps(results, indent=2))
 
-print("| run | Cs RMSE (zero torsion, visited) | Cs f | Cg RMSE (zero torsion, visited) | Cg f | iterations | wall s | it/s |")
-print("|---|---|---|---|---|---|---|---|")
+print("| run | Cs RMSE (zero torsion, visited) | Cs f | Cg RMSE (zero torsion, visited) | Cg f | iterations | to 0.5 deg | wall s | it/s |")
+print("|---|---|---|---|---|---|---|---|---|")
 for name, r in results.items():
     cs, cg, t = r["cycloversion"], r["cyclovergence"], r.get("train", {})
     print(f"| `{name}` | {cs['rmse_deg']:.2f} ({cs['zero_torsion_rmse_deg']:.2f}, {cs.get('visited_rmse_deg', float('nan')):.2f}) "
           f"| {cs['fit']['f']:+.2f} | {cg['rmse_deg']:.2f} ({cg['zero_torsion_rmse_deg']:.2f}, {cg.get('visited_rmse_deg', float('nan')):.2f}) "
-          f"| {cg['fit']['f']:+.2f} | {t.get('iterations', '?')} | {t.get('wall_seconds', float('nan')):.0f} "
+          f"| {cg['fit']['f']:+.2f} | {t.get('iterations', '?')} | {r.get('iterations_to_rmse_0.5') or '-'} "
+          f"| {t.get('wall_seconds', float('nan')):.0f} "
           f"| {t.get('iterations_per_second', float('nan')):.0f} |")
