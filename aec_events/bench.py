@@ -54,7 +54,8 @@ def bench_train(iterations: int = 2000, n_subspaces: int = 900, threads: int = 2
             g.t = start_iteration
     while trainer.iteration < warmup:
         trainer.run_fixation()
-    trainer.stage_seconds = dict.fromkeys(STAGES, 0.0)
+    for stage in STAGES:  # in place: the fixation source's thread adds to the same dict
+        trainer.stage_seconds[stage] = 0.0
     done_before = trainer.iteration
     per_fixation = []
     while trainer.iteration < config.iterations:
