@@ -47,14 +47,18 @@ def test_messages_cross_a_real_session_and_bad_payloads_are_reported(sessions):
     events = make_events(np.array([10, 20]), np.array([1, 2]), np.array([3, 4]), np.array([True, False]))
     sent = [Joints(5, 1.0, 2.0, 6.0), SaccadeMarker("plan", 6, 0, (80.0, 60.0), (70.0, 62.0)),
             EventPacket("left", 0, 30, events, 0)]
-    assert wait_for(lambda: len(list(a.info.peers_zid())) > 0)
+    publishers = {key: b.declare_publisher(key) for key in {key_for(m) for m in sent}}
+    # a publisher knows when the subscriber's interest has reached it
+    assert wait_for(lambda: all(p.matching_status.matching for p in publishers.values()))
     for message in sent:
-        publish(b, message, key_for(message))
-    b.put("aec/sensor/joints", b"\x01\x02", encoding="aec_msgs/msg/Gaze")  # malformed
+        publish(publishers[key_for(message)], message)
+    publishers["aec/sensor/joints"].put(b"\x01\x02", encoding="aec_msgs/msg/Gaze")  # malformed
     assert wait_for(lambda: len(got) == 3 and len(bad) == 1)
     assert got[0] == sent[0] and got[1] == sent[1]
     assert np.array_equal(got[2].events, events)
     assert "aec/sensor/joints" in bad[0] and "malformed" in bad[0]
+    for p in publishers.values():
+        p.undeclare()
     subscriber.undeclare()
 
 
