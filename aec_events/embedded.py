@@ -81,15 +81,18 @@ class FixationSource:
     def _worker(self):
         try:
             while not self._stop.is_set():
-                item = self._produce()
-                while not self._stop.is_set():
-                    try:
-                        self._queue.put(item, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
+                self._hand_over(self._produce())
         except BaseException as exc:  # handed to the consumer, raised there
-            self._queue.put(exc)
+            self._hand_over(exc)
+
+    def _hand_over(self, item) -> None:
+        """Queue an item, giving up when the source is being closed (no consumer left)."""
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
 
     def next(self):
         """(fixation, FixationEvents or None)."""
