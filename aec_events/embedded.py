@@ -30,8 +30,8 @@ from .address_filter import AddressFilter
 
 from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from .config import ConfigError, TrainConfig
-from .controller import POLICIES, Controller, actor_params, eye_torsions  # noqa: F401 (re-exported)
-from .encoder import Encoder, reward_from_errors  # noqa: F401 (re-exported)
+from .controller import POLICIES, Controller, eye_torsions
+from .encoder import Encoder
 from .encoding import WINDOW_PX
 from .event_encoding import event_windows
 from .geometry import PRINCIPAL_POINT

@@ -26,7 +26,8 @@ import numpy as np
 from aec_events.events import EVENT_DTYPE, empty_events
 from aec_events.geometry import SENSOR_HEIGHT, SENSOR_WIDTH
 
-MIN_THRESHOLD = 0.01  # a mismatched threshold is clipped here: a zero threshold would fire forever
+MIN_THRESHOLD = 0.01
+DEFAULT_LOG_EPS = 0.02  # a mismatched threshold is clipped here: a zero threshold would fire forever
 
 
 class DVS:
@@ -56,7 +57,7 @@ class DVS:
                  pos_threshold: float = 0.25, neg_threshold: float = 0.25,
                  threshold_sigma: float = 0.03, refractory_us: int = 100,
                  leak_rate_hz: float = 0.1, shot_noise_rate_hz: float = 0.1,
-                 log_eps: float = 0.02, origin=(0, 0), seed: int = 0):
+                 log_eps: float = DEFAULT_LOG_EPS, origin=(0, 0), seed: int = 0):
         values = dict(pos_threshold=pos_threshold, neg_threshold=neg_threshold,
                       threshold_sigma=threshold_sigma, refractory_us=refractory_us,
                       leak_rate_hz=leak_rate_hz, shot_noise_rate_hz=shot_noise_rate_hz, log_eps=log_eps)

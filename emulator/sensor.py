@@ -20,11 +20,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from aec_events.events import empty_events
 from aec_events.geometry import PRINCIPAL_POINT, SENSOR_HEIGHT, SENSOR_WIDTH
 from aec_events.messages import EventPacket, Joints, SaccadeMarker
 
-from .dvs import DVS
+from .dvs import DEFAULT_LOG_EPS, DVS
 from .eye_movements import fixational_offsets_deg, saccade_path
 from .head import Gaze, Head
 from .renderer import project_to_eye, render
@@ -75,7 +74,7 @@ class EventSensor:
         self.t_us = 0
         self.fixation_index = 0
         self._full = None  # persistent full-sensor DVS per eye (roi=False)
-        self.log_eps = DVS(width=1, height=1, **self.config.dvs).log_eps
+        self.log_eps = float(self.config.dvs.get("log_eps", DEFAULT_LOG_EPS))
         self.circle = fixational_offsets_deg(self.config.fixational_radius_px, self.config.subframes)
 
     # --- rendering + DVS ----------------------------------------------------------------------

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import torch
 from aec_events.embedded import EmbeddedTrainer
+from aec_events.encoder import reward_from_errors
 from aec_events.encoding import input_vectors, SCALES
 from aec_events.geometry import PRINCIPAL_POINT, listing_l2
 from emulator import render_window
@@ -38,8 +39,7 @@ for _ in range(n_fix):
         lo = render_window(f.scene, Rl, cl, PRINCIPAL_POINT)
         ro = render_window(f.scene, Rr, cr, PRINCIPAL_POINT)
         x = input_vectors(lp, lo, rp, ro)
-        err = sum(tr.gassoms[s].reconstruction_error(torch.from_numpy(x[s])).sum() for s in SCALES) / 200
-        out[name].append(-float(err))
+        out[name].append(float(reward_from_errors({s: tr.gassoms[s].reconstruction_error(torch.from_numpy(x[s])) for s in SCALES})))
 base = np.array(out["policy"])
 for name, r in out.items():
     d = np.array(r) - base

@@ -12,7 +12,9 @@ import sys
 import numpy as np
 import torch
 
+from aec_events.address_filter import EventBuffer
 from aec_events.embedded import POLICIES, EmbeddedTrainer
+from aec_events.encoder import reward_from_errors
 from aec_events.encoding import SCALES, input_vectors
 from aec_events.event_encoding import event_windows
 from aec_events.geometry import eye_torsions
@@ -22,8 +24,7 @@ n_fix = int(sys.argv[2]) if len(sys.argv) > 2 else 40
 n = tr.config.iterations_per_fixation
 tr.source.prefetch = 0
 tr.sensor.config.post_slices = n
-for buffer in tr.address_filter.post.values():
-    buffer.__init__(1 << 20)  # room for n slices
+tr.address_filter.post = {eye: EventBuffer(1 << 20) for eye in tr.address_filter.post}  # n slices
 spread = []
 for _ in range(n_fix):
     fixation, buffers = tr.source.next()
@@ -33,7 +34,7 @@ for _ in range(n_fix):
                             eye_torsions(np.full(n, post[0]), np.full(n, post[1])),
                             post_slice_us=tr.sensor.config.slice_us)
     x = input_vectors(*windows)
-    error = sum(tr.gassoms[s].reconstruction_error(torch.from_numpy(x[s])).sum(-1) for s in SCALES) / 200
-    spread.append(float(error.std()))
+    rewards = reward_from_errors({s: tr.gassoms[s].reconstruction_error(torch.from_numpy(x[s])) for s in SCALES})
+    spread.append(float(rewards.std()))
 print(f"one slice per sample: reward sd within a fixation at fixed torsion x1e3: "
       f"median {np.median(spread) * 1e3:.2f}, mean {np.mean(spread) * 1e3:.2f} ({n_fix} fixations)")

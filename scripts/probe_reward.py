@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from aec_events.embedded import POLICIES, EmbeddedTrainer
+from aec_events.encoder import reward_from_errors
 from aec_events.encoding import SCALES, input_vectors
 from aec_events.event_encoding import event_windows
 from aec_events.geometry import PRINCIPAL_POINT, eye_torsions
@@ -42,8 +43,7 @@ for _ in range(n_fix):
             lo.append(render_window(f.scene, Rl, cl, PRINCIPAL_POINT))
             ro.append(render_window(f.scene, Rr, cr, PRINCIPAL_POINT))
         x = input_vectors(lp, np.array(lo), rp, np.array(ro))
-    err = sum(tr.gassoms[s].reconstruction_error(torch.from_numpy(x[s])).sum(-1) for s in SCALES) / 200
-    r = -err.numpy()
+    r = reward_from_errors({s: tr.gassoms[s].reconstruction_error(torch.from_numpy(x[s])) for s in SCALES})
     diffs.append(r - r[deltas == 0][0])
 tr.source.close()
 diffs = np.array(diffs)

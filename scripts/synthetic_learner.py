@@ -4,7 +4,7 @@ learn Listing-shaped policies at the reward's real scale (k ~ 2e-3 per deg^2, DE
 import sys
 import numpy as np
 import torch
-from aec_events.embedded import POLICIES, actor_params
+from aec_events.controller import POLICIES, actor_params
 from aec_events.geometry import listing_l2
 from aec_events.learner import NaturalActor, fixation_advantages, natural_gradient_update
 from aec_events.evaluation import evaluation_grid, net_means, rmse
