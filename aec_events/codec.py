@@ -130,13 +130,17 @@ def to_ros(message):
                              target_left_px=np.asarray(message.target_left_px, np.float64),
                              target_right_px=np.asarray(message.target_right_px, np.float64))
     if isinstance(message, Joints):
-        return typename, cls(header=_header(store, message.t_us), version_deg=float(message.version),
+        return typename, cls(header=_header(store, message.t_us), fixation=max(int(message.fixation), 0),
+                             phase=message.phase, version_deg=float(message.version),
                              tilt_deg=float(message.tilt), vergence_deg=float(message.vergence))
     if isinstance(message, TorsionCommand):
         return typename, cls(header=_header(store, message.t_us), iteration=int(message.iteration),
+                             fixation=max(int(message.fixation), 0),
                              cycloversion_deg=float(message.cycloversion),
                              cyclovergence_deg=float(message.cyclovergence),
-                             left_deg=float(message.left), right_deg=float(message.right))
+                             left_deg=float(message.left), right_deg=float(message.right),
+                             pre_cycloversion_deg=float(message.pre_cycloversion),
+                             pre_cyclovergence_deg=float(message.pre_cyclovergence))
     return typename, cls(header=_header(store, message.t_us), iteration=int(message.iteration),
                          reward=float(message.reward),
                          scale_errors=np.asarray(message.scale_errors, np.float64))
@@ -156,10 +160,12 @@ def from_ros(typename: str, msg):
         return SaccadeMarker(msg.kind, _t_us(msg.header), int(msg.fixation),
                              tuple(map(float, msg.target_left_px)), tuple(map(float, msg.target_right_px)))
     if typename == TYPES[Joints]:
-        return Joints(_t_us(msg.header), float(msg.version_deg), float(msg.tilt_deg), float(msg.vergence_deg))
+        return Joints(_t_us(msg.header), float(msg.version_deg), float(msg.tilt_deg), float(msg.vergence_deg),
+                      int(msg.fixation), msg.phase)
     if typename == TYPES[TorsionCommand]:
         return TorsionCommand(_t_us(msg.header), int(msg.iteration), float(msg.cycloversion_deg),
-                              float(msg.cyclovergence_deg))
+                              float(msg.cyclovergence_deg), float(msg.pre_cycloversion_deg),
+                              float(msg.pre_cyclovergence_deg), int(msg.fixation))
     if typename == TYPES[Reward]:
         return Reward(_t_us(msg.header), int(msg.iteration), float(msg.reward),
                       tuple(map(float, msg.scale_errors)))

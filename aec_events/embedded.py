@@ -14,144 +14,38 @@ sample, less the mean of the others, drives both natural-gradient actors.
 
 from __future__ import annotations
 
-import queue
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from emulator import Head, Schedule, load_textures, render_window
+from emulator import render_window
 from emulator.renderer import project_to_eye
-from emulator.sensor import EventSensor, SensorConfig
-
-from .address_filter import AddressFilter
 
 from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
-from .config import ConfigError, TrainConfig
-from .controller import POLICIES, Controller, eye_torsions
-from .encoder import Encoder
+from .config import TrainConfig
+from .controller import POLICIES, eye_torsions
 from .encoding import WINDOW_PX
 from .event_encoding import event_windows
 from .geometry import PRINCIPAL_POINT
+from .stages import (FixationSource, build_address_filter, build_controller, build_encoder,
+                     build_sensor_side, post_slice_us)
 
 # "sensor" and "filter" run in the fixation source's thread for events; "wait" is the learner
 # waiting for it
 STAGES = ("wait", "schedule", "render", "sensor", "filter", "encode", "gassom", "policy")
 
 
-class FixationSource:
-    """The schedule and, for events, the sensor and address filter: what the eyes deliver for
-    each fixation. None of it depends on the policies (torsion is applied downstream, by
-    rendering or by address remap), so for events a thread can run it ahead of the learner on
-    the second core; items come out in the same order either way, so results do not change.
-    ``state_dict`` is the state after the last item taken, which is what a checkpoint needs."""
-
-    def __init__(self, schedule: Schedule, sensor=None, address_filter=None, prefetch: int = 0,
-                 stage_seconds: dict | None = None):
-        self.schedule, self.sensor, self.address_filter = schedule, sensor, address_filter
-        self.prefetch = prefetch if sensor is not None else 0
-        self.stage_seconds = stage_seconds if stage_seconds is not None else {}
-        self._state = self._snapshot()
-        self._queue = None
-        self._thread = None
-        self._stop = threading.Event()
-
-    def _produce(self):
-        timer = time.perf_counter()
-        fixation = self.schedule.next_fixation()
-        buffers = None
-        if self.sensor is not None:
-            messages = self.sensor.fixation_stream(fixation)
-            now = time.perf_counter()
-            self.stage_seconds["sensor"] += now - timer
-            for message in messages:
-                self.address_filter.handle(message)
-            buffers = self.address_filter.fixation_events()
-            self.stage_seconds["filter"] += time.perf_counter() - now
-        return fixation, buffers, self._snapshot()
-
-    def _snapshot(self) -> dict:
-        state = {"schedule": self.schedule.state_dict()}
-        if self.sensor is not None:
-            state.update(sensor=self.sensor.state_dict(), filter=self.address_filter.state_dict())
-        return state
-
-    def _worker(self):
-        try:
-            while not self._stop.is_set():
-                self._hand_over(self._produce())
-        except BaseException as exc:  # handed to the consumer, raised there
-            self._hand_over(exc)
-
-    def _hand_over(self, item) -> None:
-        """Queue an item, giving up when the source is being closed (no consumer left)."""
-        while not self._stop.is_set():
-            try:
-                self._queue.put(item, timeout=0.1)
-                return
-            except queue.Full:
-                continue
-
-    def next(self):
-        """(fixation, FixationEvents or None)."""
-        if self.prefetch <= 0:
-            fixation, buffers, self._state = self._produce()
-            return fixation, buffers
-        if self._thread is None:
-            self._queue = queue.Queue(maxsize=self.prefetch)
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._worker, name="fixation-source", daemon=True)
-            self._thread.start()
-        item = self._queue.get()
-        if isinstance(item, BaseException):
-            raise item
-        fixation, buffers, self._state = item
-        return fixation, buffers
-
-    def close(self) -> None:
-        """Stop the thread; items it made ahead are dropped and the state rewinds to the last
-        item taken, so training can go on (or resume) exactly where it was."""
-        if self._thread is not None:
-            self._stop.set()
-            self._thread.join()
-            self._thread = None
-            self.load_state_dict(self._state)
-
-    def state_dict(self) -> dict:
-        return self._state
-
-    def load_state_dict(self, state: dict) -> None:
-        self.schedule.load_state_dict(state["schedule"])
-        if self.sensor is not None:
-            self.sensor.load_state_dict(state["sensor"])
-            self.address_filter.load_state_dict(state["filter"])
-        self._state = state
-
-
 class EmbeddedTrainer:
     def __init__(self, config: TrainConfig):
         self.config = config
         torch.set_num_threads(config.threads)
-        seeds = np.random.SeedSequence(config.seed).spawn(5)
-        self.textures = load_textures(config.textures)
-        self.head = Head(config.motor_noise_deg, config.offset_deg, rng=np.random.default_rng(seeds[0]))
-        self.schedule = Schedule(self.textures, self.head, np.random.default_rng(seeds[1]),
-                                 saccades_per_scene=config.saccades_per_scene,
-                                 vergence_sampling=config.vergence_sampling)
-        self.encoder = Encoder(config.n_subspaces, config.gassom, int(seeds[2].generate_state(1)[0]))
-        self.controller = Controller(config.actor, config.explore_pre, int(seeds[3].generate_state(1)[0]))
-        self.sensor = self.address_filter = None
-        if config.input == "events":
-            sensor_config = SensorConfig(**config.sensor)
-            self.sensor = EventSensor(self.head, sensor_config, seed=int(seeds[4].generate_state(1)[0]))
-            self.address_filter = AddressFilter(sensor_config.window_px, sensor_config.margin_px,
-                                                capacity=(1 << 17) * sensor_config.post_slices)
-            if sensor_config.post_slices not in (1, config.iterations_per_fixation):
-                raise ConfigError(f"post_slices must be 1 (paired) or the iterations per fixation "
-                                  f"({config.iterations_per_fixation}), got {sensor_config.post_slices}")
-            self.post_slice_us = sensor_config.slice_us if sensor_config.post_slices > 1 else None
+        self.head, self.schedule, self.sensor = build_sensor_side(config)
+        self.encoder = build_encoder(config)
+        self.controller = build_controller(config)
+        self.address_filter = build_address_filter(config) if self.sensor is not None else None
+        self.post_slice_us = post_slice_us(config)
         self.stage_seconds = dict.fromkeys(STAGES, 0.0)
         self.source = FixationSource(self.schedule, self.sensor, self.address_filter,
                                      config.prefetch_fixations, self.stage_seconds)

@@ -36,13 +36,19 @@ class SaccadeMarker:
     target_right_px: tuple[float, float] = (float("nan"), float("nan"))
 
 
+PHASES = ("pre", "post")
+
+
 @dataclass(frozen=True)
 class Joints:
-    """Commanded version, tilt, vergence (the efference copy) from ``t_us`` on."""
+    """Commanded version, tilt, vergence (the efference copy) from ``t_us`` on: ``phase`` "pre"
+    before saccade ``fixation``, "post" after it."""
     t_us: int
     version: float
     tilt: float
     vergence: float
+    fixation: int = -1
+    phase: str = "pre"
 
     def as_array(self) -> np.ndarray:
         return np.array([self.version, self.tilt, self.vergence])
@@ -50,11 +56,15 @@ class Joints:
 
 @dataclass(frozen=True)
 class TorsionCommand:
-    """The torsion of one iteration (Eq. 4: C_L = Cs - Cg/2, C_R = Cs + Cg/2)."""
+    """The torsion of one iteration (Eq. 4: C_L = Cs - Cg/2, C_R = Cs + Cg/2) after saccade
+    ``fixation``, and the torsion its pre-saccadic windows are seen with."""
     t_us: int
     iteration: int
     cycloversion: float
     cyclovergence: float
+    pre_cycloversion: float = 0.0
+    pre_cyclovergence: float = 0.0
+    fixation: int = -1
 
     @property
     def left(self) -> float:

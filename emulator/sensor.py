@@ -139,7 +139,7 @@ class EventSensor:
         self.fixation_index += 1
         scene = fixation.scene
         pre, post = fixation.pre_actual, fixation.post_actual
-        messages = [Joints(self.t_us, *map(float, fixation.pre_commanded.as_array()))]
+        messages = [Joints(self.t_us, *map(float, fixation.pre_commanded.as_array()), k, "pre")]
         (R_l, c_l), (R_r, c_r) = self.head.poses(pre, 0.0, 0.0)
         target_l = tuple(map(float, project_to_eye(fixation.target_m, R_l, c_l)))
         target_r = tuple(map(float, project_to_eye(fixation.target_m, R_r, c_r)))
@@ -163,7 +163,7 @@ class EventSensor:
             messages += self._run(scene, gazes[-1:], self.t_us + times[-1:], dvs_post, k)
         self.t_us += int(times[-1])
         messages.append(SaccadeMarker("offset", self.t_us, k))
-        messages.append(Joints(self.t_us, *map(float, fixation.post_commanded.as_array())))
+        messages.append(Joints(self.t_us, *map(float, fixation.post_commanded.as_array()), k, "post"))
 
         # the same pixels go on (the first pose is the saccade's end), one circle per slice
         slices = cfg.post_slices

@@ -34,8 +34,8 @@ def test_event_packets_round_trip_and_the_third_party_decoder_reads_them():
 
 def test_the_other_messages_round_trip():
     for message in (SaccadeMarker("plan", 123_456, 4, (81.5, 60.25), (70.0, 62.0)),
-                    SaccadeMarker("onset", 130_000, 4), Joints(77, 1.5, -2.25, 5.0),
-                    TorsionCommand(9, 2, 0.5, 1.0), Reward(9, 2, -0.91, (0.5, 0.41))):
+                    SaccadeMarker("onset", 130_000, 4), Joints(77, 1.5, -2.25, 5.0, 3, "post"),
+                    TorsionCommand(9, 2, 0.5, 1.0, -0.25, 2.0, 7), Reward(9, 2, -0.91, (0.5, 0.41))):
         back = codec.decode(*codec.encode(message))
         if isinstance(message, SaccadeMarker) and message.kind != "plan":
             assert np.isnan(back.target_left_px).all() and back.kind == message.kind

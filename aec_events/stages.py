@@ -1,0 +1,175 @@
+"""The stages of DESIGN §2 built from one run configuration, for every runner.
+
+Each stage gets its own child of the run seed's SeedSequence (head 0, schedule 1, encoder 2,
+controller 3, sensor 4), so the embedded runner and the zenoh nodes, each building only the
+stages it runs, draw the same numbers: same seed, same result, whatever the composition.
+
+``FixationSource`` is the sensor column's loop body: the schedule's next saccade and, for
+events, the sensor's messages for it, routed through the address filter when the filter runs
+in the same process (embedded) or handed over as messages (the sensor node).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+
+import numpy as np
+
+from emulator import Head, Schedule, load_textures
+from emulator.sensor import EventSensor, SensorConfig
+
+from .address_filter import AddressFilter
+from .config import ConfigError, TrainConfig
+from .controller import Controller
+from .encoder import Encoder
+
+SEED_CHILDREN = ("head", "schedule", "encoder", "controller", "sensor")
+
+
+def stage_seed(config: TrainConfig, stage: str) -> np.random.SeedSequence:
+    return np.random.SeedSequence(config.seed).spawn(len(SEED_CHILDREN))[SEED_CHILDREN.index(stage)]
+
+
+def _int_seed(config: TrainConfig, stage: str) -> int:
+    return int(stage_seed(config, stage).generate_state(1)[0])
+
+
+def sensor_config(config: TrainConfig) -> SensorConfig:
+    sensor = SensorConfig(**config.sensor)
+    if sensor.post_slices not in (1, config.iterations_per_fixation):
+        raise ConfigError(f"post_slices must be 1 (paired) or the iterations per fixation "
+                          f"({config.iterations_per_fixation}), got {sensor.post_slices}")
+    return sensor
+
+
+def build_sensor_side(config: TrainConfig):
+    """(head, schedule, event sensor or None for frames)."""
+    head = Head(config.motor_noise_deg, config.offset_deg, rng=np.random.default_rng(stage_seed(config, "head")))
+    schedule = Schedule(load_textures(config.textures), head, np.random.default_rng(stage_seed(config, "schedule")),
+                        saccades_per_scene=config.saccades_per_scene, vergence_sampling=config.vergence_sampling)
+    sensor = None
+    if config.input == "events":
+        sensor = EventSensor(head, sensor_config(config), seed=_int_seed(config, "sensor"))
+    return head, schedule, sensor
+
+
+def build_address_filter(config: TrainConfig) -> AddressFilter:
+    sensor = sensor_config(config)
+    return AddressFilter(sensor.window_px, sensor.margin_px, capacity=(1 << 17) * sensor.post_slices)
+
+
+def post_slice_us(config: TrainConfig) -> int | None:
+    """The slice each sample is scored on when the samples are unpaired, else None (all on one)."""
+    if config.input != "events":
+        return None
+    sensor = sensor_config(config)
+    return sensor.slice_us if sensor.post_slices > 1 else None
+
+
+def post_window_us(config: TrainConfig) -> int:
+    """How long after the saccade's offset the encoder looks (all post-saccadic slices)."""
+    sensor = sensor_config(config)
+    return sensor.slice_us * sensor.post_slices
+
+
+def build_encoder(config: TrainConfig) -> Encoder:
+    return Encoder(config.n_subspaces, config.gassom, _int_seed(config, "encoder"))
+
+
+def build_controller(config: TrainConfig) -> Controller:
+    return Controller(config.actor, config.explore_pre, _int_seed(config, "controller"))
+
+
+class FixationSource:
+    """The schedule and, for events, the sensor and address filter: what the eyes deliver for
+    each fixation. None of it depends on the policies (torsion is applied downstream, by
+    rendering or by address remap), so for events a thread can run it ahead of the learner on
+    the second core; items come out in the same order either way, so results do not change.
+    ``state_dict`` is the state after the last item taken, which is what a checkpoint needs."""
+
+    def __init__(self, schedule: Schedule, sensor=None, address_filter=None, prefetch: int = 0,
+                 stage_seconds: dict | None = None):
+        self.schedule, self.sensor, self.address_filter = schedule, sensor, address_filter
+        self.prefetch = prefetch if sensor is not None else 0
+        self.stage_seconds = stage_seconds if stage_seconds is not None else {}
+        self._state = self._snapshot()
+        self._queue = None
+        self._thread = None
+        self._stop = threading.Event()
+
+    def _produce(self):
+        timer = time.perf_counter()
+        fixation = self.schedule.next_fixation()
+        out = None
+        if self.sensor is not None:
+            out = self.sensor.fixation_stream(fixation)
+            now = time.perf_counter()
+            self.stage_seconds["sensor"] = self.stage_seconds.get("sensor", 0.0) + now - timer
+            if self.address_filter is not None:
+                for message in out:
+                    self.address_filter.handle(message)
+                out = self.address_filter.fixation_events()
+                self.stage_seconds["filter"] = self.stage_seconds.get("filter", 0.0) + time.perf_counter() - now
+        return fixation, out, self._snapshot()
+
+    def _snapshot(self) -> dict:
+        state = {"schedule": self.schedule.state_dict()}
+        if self.sensor is not None:
+            state["sensor"] = self.sensor.state_dict()
+        if self.address_filter is not None:
+            state["filter"] = self.address_filter.state_dict()
+        return state
+
+    def _worker(self):
+        try:
+            while not self._stop.is_set():
+                self._hand_over(self._produce())
+        except BaseException as exc:  # handed to the consumer, raised there
+            self._hand_over(exc)
+
+    def _hand_over(self, item) -> None:
+        """Queue an item, giving up when the source is being closed (no consumer left)."""
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def next(self):
+        """(fixation, FixationEvents with a filter, the sensor's messages without, None for frames)."""
+        if self.prefetch <= 0:
+            fixation, buffers, self._state = self._produce()
+            return fixation, buffers
+        if self._thread is None:
+            self._queue = queue.Queue(maxsize=self.prefetch)
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._worker, name="fixation-source", daemon=True)
+            self._thread.start()
+        item = self._queue.get()
+        if isinstance(item, BaseException):
+            raise item
+        fixation, buffers, self._state = item
+        return fixation, buffers
+
+    def close(self) -> None:
+        """Stop the thread; items it made ahead are dropped and the state rewinds to the last
+        item taken, so training can go on (or resume) exactly where it was."""
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
+            self.load_state_dict(self._state)
+
+    def state_dict(self) -> dict:
+        return self._state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.schedule.load_state_dict(state["schedule"])
+        if self.sensor is not None:
+            self.sensor.load_state_dict(state["sensor"])
+        if self.address_filter is not None:
+            self.address_filter.load_state_dict(state["filter"])
+        self._state = state
