@@ -1,4 +1,4 @@
-"""Command line: ``aec-events train | eval | bench``."""
+"""Command line: ``aec-events train | eval | bench | up | sensor | encoder | controller``."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from pathlib import Path
 
 from .checkpoint import CheckpointError
 from .config import EXPLORE_PRE, INPUTS, VERGENCE_SAMPLINGS, ConfigError, TrainConfig
+from .transport import NodeError
 
 
 def _parse_overrides(items: list[str] | None, what: str) -> dict:
@@ -66,6 +67,23 @@ def _sensor_overrides(sensor_items, dvs_items) -> dict:
     return sensor
 
 
+def config_from_args(args) -> TrainConfig:
+    """The run configuration of the ``train``/``up`` options, every override checked."""
+    from .gassom import GassomParams
+    from .learner import ActorParams
+    gassom = _parse_overrides(args.gassom, "gassom")
+    actor = _parse_overrides(args.actor, "actor")
+    _check_overrides(gassom, GassomParams, "gassom")
+    _check_overrides(actor, ActorParams, "actor")
+    sensor = _sensor_overrides(args.sensor, args.dvs)
+    return TrainConfig(input=args.input, iterations=args.iterations, offset_deg=args.offset,
+                       motor_noise_deg=args.motor_noise, seed=args.seed,
+                       n_subspaces=args.subspaces, vergence_sampling=args.vergence_sampling,
+                       textures=args.textures, threads=args.threads,
+                       checkpoint_every=args.checkpoint_every, gassom=gassom, actor=actor, sensor=sensor,
+                       explore_pre=args.explore_pre)
+
+
 def cmd_train(args) -> int:
     from .embedded import EmbeddedTrainer
     from .evaluation import evaluate, format_table, load_policy, plot_policies, save_policy
@@ -75,20 +93,7 @@ def cmd_train(args) -> int:
         trainer = EmbeddedTrainer.resume(Path(args.resume), args.iterations)
         print(f"resumed {args.resume} at iteration {trainer.iteration}", file=sys.stderr)
     else:
-        from .gassom import GassomParams
-        from .learner import ActorParams
-        gassom = _parse_overrides(args.gassom, "gassom")
-        actor = _parse_overrides(args.actor, "actor")
-        _check_overrides(gassom, GassomParams, "gassom")
-        _check_overrides(actor, ActorParams, "actor")
-        sensor = _sensor_overrides(args.sensor, args.dvs)
-        config = TrainConfig(input=args.input, iterations=args.iterations, offset_deg=args.offset,
-                             motor_noise_deg=args.motor_noise, seed=args.seed,
-                             n_subspaces=args.subspaces, vergence_sampling=args.vergence_sampling,
-                             textures=args.textures, threads=args.threads,
-                             checkpoint_every=args.checkpoint_every, gassom=gassom, actor=actor, sensor=sensor,
-                             explore_pre=args.explore_pre)
-        trainer = EmbeddedTrainer(config)
+        trainer = EmbeddedTrainer(config_from_args(args))
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(trainer.config.to_dict(), indent=2))
     trainer.train(out_dir=out, progress=not args.no_progress)
@@ -127,19 +132,35 @@ def cmd_bench(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="aec-events", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+def cmd_up(args) -> int:
+    from .launch import up
+    config = config_from_args(args)
+    if config.input != "events":
+        raise ConfigError("up runs the event camera path; frame input is embedded only (train)")
+    return up(config, Path(args.out), clock=args.clock, endpoint=args.listen, wait_s=args.wait_s)
 
-    t = sub.add_parser("train", help="train the agent (embedded runner)")
+
+def cmd_node(args) -> int:
+    from .nodes import run_node
+    config = TrainConfig.from_dict(json.loads(Path(args.config).read_text())) if args.config else TrainConfig()
+    if args.iterations is not None:
+        config.iterations = args.iterations
+    if args.seed is not None:
+        config.seed = args.seed
+    run_node(args.command, config, listen=args.listen or (), connect=args.connect or (), clock=args.clock,
+             wait_s=args.wait_s, out_dir=Path(args.out) if args.out else None,
+             stats_path=Path(args.stats) if args.stats else None)
+    return 0
+
+
+def add_run_options(t: argparse.ArgumentParser) -> None:
+    """The options of a run configuration (TrainConfig), shared by train and up."""
     t.add_argument("--input", choices=INPUTS, default="events",
                    help="what the eyes deliver: address events (default) or intensity frames (the paper)")
     t.add_argument("--iterations", type=int, default=20_000)
     t.add_argument("--offset", type=float, default=0.0, help="camera orientation offset o (deg)")
     t.add_argument("--motor-noise", type=float, default=0.0, help="motor noise sd (deg)")
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--out", default="runs/train")
-    t.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from its checkpoint.pt")
     t.add_argument("--subspaces", type=int, default=900, help="GASSOM subspaces per scale (square)")
     t.add_argument("--vergence-sampling", choices=VERGENCE_SAMPLINGS, default="uniform",
                    help="depth: plane depth U(0.3, 1.5) m (paper); uniform: vergence U(3, 15) deg")
@@ -158,6 +179,16 @@ def build_parser() -> argparse.ArgumentParser:
                    "fixational_radius_px, roi, ...)")
     t.add_argument("--dvs", nargs="*", metavar="KEY=VALUE",
                    help="DVS pixel overrides (emulator.DVS: pos_threshold, refractory_us, ...)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="aec-events", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train the agent (embedded runner)")
+    add_run_options(t)
+    t.add_argument("--out", default="runs/train")
+    t.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from its checkpoint.pt")
     t.add_argument("--no-progress", action="store_true", help="a line per checkpoint, no bar")
     t.set_defaults(func=cmd_train)
 
@@ -182,6 +213,36 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start the GASSOM's clock here to time late training (narrow neighbourhood)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
+
+    from .transport import CLOCKS, DEFAULT_ENDPOINT, NODES
+    u = sub.add_parser("up", help="sensor, encoder and controller as separate processes over zenoh")
+    add_run_options(u)
+    u.add_argument("--out", default="runs/up", help="config, policy, node stats")
+    u.add_argument("--clock", choices=CLOCKS, default="lockstep",
+                   help="lockstep: deterministic, as fast as compute goes; realtime: the sensor "
+                   "paces by the wall clock, late work is counted")
+    u.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
+                   help=f"where up routes zenoh traffic (default {DEFAULT_ENDPOINT})")
+    u.add_argument("--wait-s", type=float, default=60.0, help="how long a node waits for its peers")
+    u.set_defaults(func=cmd_up)
+
+    for name, what in zip(NODES, ("the emulated head and event camera", "address filter, encoding, "
+                                  "GASSOM: publishes rewards", "the torsion policies and learner")):
+        n = sub.add_parser(name, help=f"the {name} node: {what}")
+        n.add_argument("--config", metavar="JSON", help="run configuration (a run's config.json); "
+                       "default: the defaults")
+        n.add_argument("--iterations", type=int, help="override the config's")
+        n.add_argument("--seed", type=int, help="override the config's")
+        n.add_argument("--connect", action="append", metavar="ENDPOINT",
+                       help=f"a zenoh router to join (default {DEFAULT_ENDPOINT})")
+        n.add_argument("--listen", action="append", metavar="ENDPOINT",
+                       help="route here instead: this node is the router the others connect to")
+        n.add_argument("--clock", choices=CLOCKS, default="lockstep")
+        n.add_argument("--out", metavar="DIR", help="controller: policy.pt; encoder: encoder.pt")
+        n.add_argument("--stats", metavar="JSON", help="write counts and per-fixation timings here")
+        n.add_argument("--wait-s", type=float, default=60.0, help="how long to wait for the router "
+                       "and the peers")
+        n.set_defaults(func=cmd_node)
     return parser
 
 
@@ -190,7 +251,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, CheckpointError, FileNotFoundError) as exc:
+    except (ConfigError, CheckpointError, FileNotFoundError, NodeError) as exc:
         print(f"aec-events {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except ValueError as exc:  # e.g. a texture folder without images

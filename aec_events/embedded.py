@@ -25,10 +25,11 @@ from emulator.renderer import project_to_eye
 
 from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from .config import TrainConfig
-from .controller import POLICIES, eye_torsions
+from .controller import eye_torsions
 from .encoding import WINDOW_PX
 from .event_encoding import event_windows
 from .geometry import PRINCIPAL_POINT
+from .history import TrainingHistory
 from .stages import (FixationSource, build_address_filter, build_controller, build_encoder,
                      build_sensor_side, post_slice_us)
 
@@ -49,12 +50,9 @@ class EmbeddedTrainer:
         self.stage_seconds = dict.fromkeys(STAGES, 0.0)
         self.source = FixationSource(self.schedule, self.sensor, self.address_filter,
                                      config.prefetch_fixations, self.stage_seconds)
-        self.iteration = 0
-        self.visited_states: list[np.ndarray] = []
-        self.fixation_rewards: list[float] = []
-        self.snapshots = {"iteration": [], **{name: [] for name in POLICIES}}
+        self.history = TrainingHistory(config)
         self.wall_seconds = 0.0
-        self.snapshot_every: float | None = None
+        self.snapshots_taken = 0
 
     # --- one fixation -----------------------------------------------------------------------
     def run_fixation(self) -> np.ndarray:
@@ -82,9 +80,7 @@ class EmbeddedTrainer:
         self.controller.learn(state_pre, state_post, samples_pre, samples, rewards)
         self._lap("policy", timer)
 
-        self.iteration += n
-        self.visited_states.append(state_post)
-        self.fixation_rewards.append(float(rewards.mean()))
+        self.snapshots_taken = self.history.record_fixation(state_post, rewards, self.actors)
         return rewards
 
     def _render_windows(self, fixation, samples_pre, samples) -> np.ndarray:
@@ -116,22 +112,19 @@ class EmbeddedTrainer:
         self.stage_seconds[stage] += now - since
         return now
 
+    @property
+    def iteration(self) -> int:
+        return self.history.iteration
+
+    @property
+    def fixation_rewards(self) -> list:
+        return self.history.fixation_rewards
+
+    @property
+    def snapshots(self) -> dict:
+        return self.history.snapshots
+
     # --- the loop ---------------------------------------------------------------------------
-    def snapshot_due(self) -> bool:
-        cfg = self.config
-        if cfg.snapshots <= 0 or cfg.iterations <= 0:
-            return False
-        if self.snapshot_every is None:  # fixed at the first call, kept across resumes, so a
-            # run resumed with more iterations keeps the spacing and goes on taking snapshots
-            self.snapshot_every = max(cfg.iterations / cfg.snapshots, cfg.iterations_per_fixation)
-        done = len(self.snapshots["iteration"])
-        return self.iteration >= self.snapshot_every * (done + 1) - 1e-9
-
-    def take_snapshot(self) -> None:
-        self.snapshots["iteration"].append(self.iteration)
-        for name in POLICIES:
-            self.snapshots[name].append(self.actors[name].average.clone())
-
     def train(self, out_dir: Path | None = None, progress: bool = True, log=print) -> None:
         cfg = self.config
         bar = None
@@ -146,9 +139,7 @@ class EmbeddedTrainer:
                 self.run_fixation()
                 if bar is not None:
                     bar.update(cfg.iterations_per_fixation)
-                while self.snapshot_due():
-                    self.take_snapshot()
-                    if bar is not None:
+                    if self.snapshots_taken:
                         bar.set_postfix(reward=f"{np.mean(self.fixation_rewards[-100:]):.4f}",
                                         **self.quick_rmse(), refresh=False)
                 if out_dir is not None and self.iteration - last_checkpoint >= cfg.checkpoint_every:
@@ -177,34 +168,22 @@ class EmbeddedTrainer:
         return {
             "format": "aec-events-checkpoint/1",
             "config": self.config.to_dict(),
-            "iteration": self.iteration,
             "source": self.source.state_dict(),
             **self.encoder.state_dict(),
             **self.controller.state_dict(),
-            "visited_states": torch.tensor(np.array(self.visited_states).reshape(-1, 3)),
-            "fixation_rewards": torch.tensor(self.fixation_rewards, dtype=torch.float64),
-            "snapshots": {"iteration": list(self.snapshots["iteration"]),
-                          **{n: (torch.stack(self.snapshots[n]) if self.snapshots[n] else torch.zeros(0))
-                             for n in POLICIES}},
+            **self.history.state_dict(),
             "stage_seconds": dict(self.stage_seconds),
             "wall_seconds": self.wall_seconds,
-            "snapshot_every": self.snapshot_every,
         }
 
     def load_state_dict(self, state: dict) -> None:
-        self.iteration = int(state["iteration"])
         # checkpoints of frame runs from before the fixation source hold the schedule alone
         self.source.load_state_dict(state["source"] if "source" in state else {"schedule": state["schedule"]})
         self.encoder.load_state_dict(state)
         self.controller.load_state_dict(state)
-        self.visited_states = list(state["visited_states"].numpy())
-        self.fixation_rewards = state["fixation_rewards"].tolist()
-        snaps = state["snapshots"]
-        self.snapshots = {"iteration": list(snaps["iteration"]),
-                          **{n: list(snaps[n]) for n in POLICIES}}
+        self.history.load_state_dict(state)
         self.stage_seconds.update(state["stage_seconds"])
         self.wall_seconds = float(state["wall_seconds"])
-        self.snapshot_every = state.get("snapshot_every")
 
     def save(self, path: Path) -> None:
         write_checkpoint(path, self.state_dict())

@@ -22,6 +22,7 @@ class Encoder:
     def __init__(self, n_subspaces: int, overrides: dict, seed: int):
         params = GassomParams(n_subspaces=n_subspaces, dim=INPUT_DIM, **overrides)
         self.gassoms = {s: Gassom(params, seed=int(seed) + i) for i, s in enumerate(SCALES)}
+        self.scale_errors = np.zeros((0, len(SCALES)))  # of the last step: (samples, scales)
 
     def vectors(self, windows: np.ndarray) -> dict:
         """Eq. 2 for (4, n, 110, 110) windows [L pre, L post, R pre, R post]."""
@@ -29,7 +30,9 @@ class Encoder:
 
     def step(self, vectors: dict) -> np.ndarray:
         """Encode and learn one fixation's samples; their rewards."""
-        return reward_from_errors({s: self.gassoms[s].step(torch.from_numpy(vectors[s])) for s in SCALES})
+        errors = {s: self.gassoms[s].step(torch.from_numpy(vectors[s])) for s in SCALES}
+        self.scale_errors = torch.stack([e.mean(-1) for e in errors.values()], -1).double().numpy()
+        return reward_from_errors(errors)
 
     def state_dict(self) -> dict:
         return {"gassoms": {s: g.state_dict() for s, g in self.gassoms.items()}}

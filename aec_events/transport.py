@@ -1,9 +1,12 @@
 """Zenoh sessions for the distributed runner and recorder (DESIGN §7).
 
-Thin and explicit, after zenoh-python's examples: peer mode, explicit endpoints, multicast
-scouting off, so nothing leaves loopback unless asked. ``DEFAULT_ENDPOINT`` is where ``up``
-listens; any outside session that connects there sees all ``aec/**`` traffic. Payloads are the
-codec's CDR bytes; the ROS type name travels as the sample's encoding.
+Thin and explicit, after zenoh-python's examples: explicit endpoints, multicast scouting off,
+so nothing leaves loopback unless asked. Topology: one session listens and routes (``up``, or a
+node given ``--listen``: zenoh's router mode); the nodes are clients that connect to it. Any
+outside session, client or peer, that connects to ``DEFAULT_ENDPOINT`` sees all ``aec/**``
+traffic. (Peers connected to one listening peer do not forward for each other, measured: hence
+a router.) Payloads are the codec's CDR bytes; the ROS type name travels as the sample's
+encoding.
 """
 
 from __future__ import annotations
@@ -15,23 +18,38 @@ KEY_PREFIX = "aec"
 KEYS = {"left_events": "aec/sensor/left/events", "right_events": "aec/sensor/right/events",
         "joints": "aec/sensor/joints", "saccade": "aec/sensor/saccade",
         "torsion": "aec/controller/torsion", "reward": "aec/encoder/reward"}
-ALIVE = "aec/alive"
+ALIVE = "aec/alive"          # + "/<node>": each node's liveliness token
+NODES = ("sensor", "encoder", "controller")
+CLOCKS = ("lockstep", "realtime")
 
 
-def session_config(listen=(), connect=()):
-    """A zenoh Config: peer, the given endpoints, no multicast scouting."""
+class NodeError(RuntimeError):
+    """A node cannot go on: a peer is missing or went away, or nothing came for too long."""
+
+
+MODES = ("peer", "client", "router")
+
+
+def session_config(listen=(), connect=(), mode: str = "peer", connect_timeout_s: float | None = None):
+    """A zenoh Config: the mode, the given endpoints, no multicast scouting. A client waits up
+    to ``connect_timeout_s`` for its router (None: forever)."""
     import zenoh
+    if mode not in MODES:
+        raise ValueError(f"zenoh mode must be one of {', '.join(MODES)}, got {mode!r}")
     config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
+    config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     config.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        timeout_ms = -1 if connect_timeout_s is None else int(connect_timeout_s * 1000)
+        config.insert_json5("connect/timeout_ms", json.dumps(timeout_ms))
     return config
 
 
-def open_session(listen=(), connect=()):
+def open_session(listen=(), connect=(), mode: str = "peer", connect_timeout_s: float | None = None):
     import zenoh
-    return zenoh.open(session_config(listen, connect))
+    return zenoh.open(session_config(listen, connect, mode, connect_timeout_s))
 
 
 def publish(session_or_publisher, message, key: str | None = None) -> None:

@@ -10,7 +10,8 @@ import sys
 import numpy as np
 import torch
 
-from aec_events.embedded import POLICIES, EmbeddedTrainer
+from aec_events.controller import POLICIES
+from aec_events.embedded import EmbeddedTrainer
 from aec_events.encoder import reward_from_errors
 from aec_events.encoding import SCALES, input_vectors
 from aec_events.event_encoding import event_windows

@@ -45,7 +45,7 @@ def test_messages_cross_a_real_session_and_bad_payloads_are_reported(sessions):
         (got if message is not None else bad).append(message or reason)
     subscriber = a.declare_subscriber("aec/**", on_sample)
     events = make_events(np.array([10, 20]), np.array([1, 2]), np.array([3, 4]), np.array([True, False]))
-    sent = [Joints(5, 1.0, 2.0, 6.0), SaccadeMarker("plan", 6, 0, (80.0, 60.0), (70.0, 62.0)),
+    sent = [Joints(5, 1.0, 2.0, 6.0, 0, "pre"), SaccadeMarker("plan", 6, 0, (80.0, 60.0), (70.0, 62.0)),
             EventPacket("left", 0, 30, events, 0)]
     publishers = {key: b.declare_publisher(key) for key in {key_for(m) for m in sent}}
     # a publisher knows when the subscriber's interest has reached it

@@ -1,0 +1,97 @@
+"""``aec-events up``: the three nodes as separate OS processes, supervised (DESIGN §2, §7).
+
+``up`` hosts the zenoh router on its endpoint (default ``DEFAULT_ENDPOINT``: any outside session
+that connects there sees all ``aec/**`` traffic), starts ``sensor``, ``encoder`` and
+``controller`` with the run's config file, waits until each one's liveliness token is up, and
+supervises them: when all have finished it exits 0; when one dies it stops the others and exits
+non-zero naming it; Ctrl-C stops all.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from .config import TrainConfig
+from .transport import ALIVE, DEFAULT_ENDPOINT, NODES, open_session
+
+STOP_GRACE_S = 10.0  # after SIGINT, before SIGKILL
+
+
+def node_command(name: str, config_path: Path, endpoint: str, clock: str, out_dir: Path,
+                 wait_s: float) -> list[str]:
+    return [sys.executable, "-m", "aec_events.cli", name, "--config", str(config_path),
+            "--connect", endpoint, "--clock", clock, "--out", str(out_dir),
+            "--stats", str(out_dir / f"{name}_stats.json"), "--wait-s", str(wait_s)]
+
+
+def stop(processes: dict) -> None:
+    """SIGINT to every node still running, then SIGKILL what outlives the grace period."""
+    for process in processes.values():
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+    end = time.monotonic() + STOP_GRACE_S
+    for process in processes.values():
+        try:
+            process.wait(timeout=max(end - time.monotonic(), 0.1))
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: str = DEFAULT_ENDPOINT,
+       wait_s: float = 60.0, log=None) -> int:
+    log = log or (lambda line: print(f"aec-events up: {line}", file=sys.stderr, flush=True))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    config_path = out_dir / "config.json"
+    config_path.write_text(json.dumps(config.to_dict(), indent=2))
+    router = open_session(listen=[endpoint], mode="router")
+    alive: set[str] = set()
+
+    def on_alive(sample):
+        import zenoh
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        (alive.add if sample.kind == zenoh.SampleKind.PUT else alive.discard)(name)
+
+    watcher = router.liveliness().declare_subscriber(f"{ALIVE}/*", on_alive, history=True)
+    processes: dict[str, subprocess.Popen] = {}
+    try:
+        for name in NODES:
+            processes[name] = subprocess.Popen(node_command(name, config_path, endpoint, clock, out_dir, wait_s))
+            log(f"{name} started, pid {processes[name].pid}")
+        log(f"router on {endpoint}; waiting for {', '.join(NODES)}")
+        announced, started = False, time.monotonic()
+        finished: set[str] = set()
+        while True:
+            if not announced and alive >= set(NODES):
+                log("all nodes live")
+                announced = True
+            for name, process in processes.items():
+                code = process.poll()
+                if code is None or name in finished:
+                    continue
+                if code != 0:
+                    others = [n for n in NODES if n != name and processes[n].poll() is None]
+                    stop(processes)
+                    log(f"node {name!r} died (exit {code}); stopped {', '.join(others) or 'nothing'}")
+                    return 1
+                finished.add(name)
+            if finished == set(NODES):
+                log(f"all nodes finished; outputs in {out_dir}")
+                return 0
+            if not announced and time.monotonic() - started > wait_s + 30:
+                stop(processes)
+                log(f"nodes not live after {wait_s:.0f} s: {', '.join(sorted(set(NODES) - alive))}")
+                return 1
+            time.sleep(0.05)
+    except KeyboardInterrupt:
+        stop(processes)
+        log("interrupted; all nodes stopped")
+        return 130
+    finally:
+        watcher.undeclare()
+        router.close()

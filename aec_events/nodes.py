@@ -1,0 +1,461 @@
+"""The distributed runner (DESIGN §2, §7): sensor, encoder and torsion controller as zenoh nodes.
+
+Each node is one process with its own zenoh session. It builds only its own stages from the run
+config (``aec_events.stages``: the same objects and seeds as the embedded runner), declares the
+liveliness token ``aec/alive/<node>``, waits for its peers' tokens, and exchanges the codec's
+messages on the DESIGN §7 keys. Per fixation k (iterations k n ... k n + n - 1):
+
+    sensor     -> Joints(pre), plan, pre-saccadic packets, onset, saccade packets, offset,
+                  Joints(post), post-saccadic packets
+    controller -> on Joints(post): n TorsionCommands (each sample's post and pre torsion)
+    encoder    -> address filter on markers and packets; once both eyes' post-saccadic slices
+                  are in and the n commands too: windows, GASSOM step, n Rewards
+    controller -> on the n Rewards: the natural-gradient update
+
+Clocks. ``lockstep`` (training, tests): the sensor publishes fixation k + 1 once the rewards of
+k are back, and the controller samples k + 1 only after learning k, so every draw, hence the
+result, equals the embedded runner's. ``realtime``: the sensor publishes each message at its
+sensor time on the wall clock, like a camera; the encoder skips fixations it cannot catch up
+with, the controller drops samples whose rewards never come, all counted.
+
+Bad input never stops a node: a payload that does not decode, a message of the wrong type on a
+key, non-finite angles, ids out of sequence are dropped, counted by reason and logged (the first
+few of each reason). A peer whose token goes away is an error naming it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import sys
+import time
+from collections import Counter, deque
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .config import ConfigError, TrainConfig
+from .event_encoding import event_windows
+from .geometry import eye_torsions
+from .history import TrainingHistory
+from .messages import EYES, EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
+from .stages import (FixationSource, build_address_filter, build_controller, build_encoder,
+                     build_sensor_side, post_slice_us, post_window_us)
+from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, key_for, open_session,
+                        sample_message)
+
+LOGGED_PER_REASON = 5  # log lines per drop reason; the counts go on
+
+
+def connect_session(name: str, listen=(), connect=(), wait_s: float = 60.0):
+    """The node's session: a router where it listens, else a client of the router at
+    ``connect`` (default: DEFAULT_ENDPOINT), waiting up to ``wait_s`` for it."""
+    if listen:
+        return open_session(listen=listen, connect=connect, mode="router")
+    connect = list(connect) or [DEFAULT_ENDPOINT]
+    try:
+        return open_session(connect=connect, mode="client", connect_timeout_s=wait_s)
+    except Exception as exc:  # zenoh's own error, named
+        raise NodeError(f"{name}: no zenoh router at {', '.join(connect)} after {wait_s:.0f} s ({exc})") from None
+
+
+class Node:
+    name = ""
+    subscribes: tuple[str, ...] = ()
+    accepts: tuple[type, ...] = ()
+    peers: tuple[str, ...] = ()
+
+    def __init__(self, config: TrainConfig, session, clock: str = "lockstep", wait_s: float = 60.0,
+                 log=None):
+        if config.input != "events":
+            raise ConfigError("the distributed runner carries events; frame input is embedded only")
+        if clock not in CLOCKS:
+            raise ConfigError(f"unknown clock {clock!r}: choose one of {', '.join(CLOCKS)}")
+        self.config, self.session, self.clock, self.wait_s = config, session, clock, wait_s
+        self.log = log or (lambda line: print(f"aec-events {self.name}: {line}", file=sys.stderr, flush=True))
+        self.n = config.iterations_per_fixation
+        self.fixations = math.ceil(config.iterations / self.n)
+        self.inbox: queue.Queue = queue.Queue()
+        self.dropped: Counter = Counter()
+        self.timeline: dict[int, dict] = {}   # fixation -> monotonic ns stamps and stage seconds
+        self.decode_seconds = 0.0
+        self.alive: set[str] = set()
+        self._seen_peers: set[str] = set()
+        liveliness = session.liveliness()
+        self._token = liveliness.declare_token(f"{ALIVE}/{self.name}")
+        self._alive_sub = liveliness.declare_subscriber(f"{ALIVE}/*", self._on_alive, history=True)
+        self._subs = [session.declare_subscriber(key, self._on_sample) for key in self.subscribes]
+        self._publishers: dict[str, object] = {}
+
+    # --- inputs (zenoh's threads) -----------------------------------------------------------
+    def _on_alive(self, sample) -> None:
+        import zenoh
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.alive.add(name)
+            self._seen_peers.add(name)
+        else:
+            self.alive.discard(name)
+
+    def _on_sample(self, sample) -> None:
+        t0 = time.perf_counter()
+        message, reason = sample_message(sample)
+        self.decode_seconds += time.perf_counter() - t0
+        key = str(sample.key_expr)
+        if message is None:
+            self.drop("malformed", reason)
+        elif key_for(message) != key:
+            self.drop("wrong_type", f"{key}: a {type(message).__name__} does not belong here")
+        elif isinstance(message, self.accepts):  # others on the keys heard are not this node's
+            self.inbox.put((time.monotonic_ns(), message))
+
+    def drop(self, reason: str, detail: str) -> None:
+        self.dropped[reason] += 1
+        if self.dropped[reason] <= LOGGED_PER_REASON:
+            self.log(f"dropped ({reason}): {detail}")
+
+    # --- waiting ------------------------------------------------------------------------------
+    def wait_for_peers(self) -> None:
+        end = time.monotonic() + self.wait_s
+        while not set(self.peers) <= self.alive:
+            if time.monotonic() > end:
+                missing = sorted(set(self.peers) - self.alive)
+                raise NodeError(f"{self.name}: no {', '.join(missing)} after {self.wait_s:.0f} s")
+            time.sleep(0.02)
+
+    def next_message(self, timeout_s: float | None = None):
+        """(receive time ns, message); a peer that went away is a NodeError naming it."""
+        end = time.monotonic() + (self.wait_s if timeout_s is None else timeout_s)
+        while True:
+            try:
+                return self.inbox.get(timeout=0.1)
+            except queue.Empty:
+                gone = sorted((set(self.peers) & self._seen_peers) - self.alive)
+                if gone:
+                    raise NodeError(f"{self.name}: {', '.join(gone)} went away") from None
+                if time.monotonic() > end:
+                    raise NodeError(f"{self.name}: nothing from {', '.join(self.peers)} for "
+                                    f"{self.wait_s:.0f} s") from None
+
+    # --- outputs ------------------------------------------------------------------------------
+    def publish(self, message) -> None:
+        from .transport import publish
+        key = key_for(message)
+        if key not in self._publishers:
+            self._publishers[key] = self.session.declare_publisher(key)
+        publish(self._publishers[key], message)
+
+    def stamp(self, fixation: int, what: str, value=None) -> None:
+        self.timeline.setdefault(int(fixation), {})[what] = time.monotonic_ns() if value is None else value
+
+    def stats(self) -> dict:
+        return {"node": self.name, "clock": self.clock, "dropped": dict(self.dropped),
+                "decode_seconds": self.decode_seconds,
+                "timeline": {str(k): v for k, v in sorted(self.timeline.items())}}
+
+    def write_stats(self, path) -> None:
+        Path(path).write_text(json.dumps(self.stats(), indent=1))
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self._alive_sub.undeclare()
+        self._token.undeclare()
+
+
+class SensorNode(Node):
+    """The emulated head: the schedule, the event camera, and (lock-step) the pacing by rewards."""
+    name = "sensor"
+    subscribes = (KEYS["reward"],)
+    accepts = (Reward,)
+    peers = ("encoder", "controller")
+
+    def run(self) -> None:
+        _, schedule, sensor = build_sensor_side(self.config)
+        source = FixationSource(schedule, sensor, None, prefetch=self.config.prefetch_fixations)
+        self.wait_for_peers()
+        self.rewarded: dict[int, set] = {}
+        self.late_messages, self.late_us_max = 0, 0
+        wall_start, sensor_start = time.monotonic_ns(), None
+        try:
+            for k in range(self.fixations):
+                _, messages = source.next()
+                if self.clock == "lockstep":
+                    for message in messages:
+                        self.publish(message)
+                else:
+                    sensor_start = messages[0].t_us if sensor_start is None else sensor_start
+                    for message in messages:
+                        self._publish_on_time(message, wall_start, sensor_start)
+                self.stamp(k, "last_packet_ns")
+                self.stamp(k, "sensor_end_us", int(messages[-1].t_end_us))
+                if self.clock == "lockstep":
+                    self._wait_rewards(k)
+                else:
+                    self._take_rewards(block=False)
+            self._wait_rewards(self.fixations - 1)
+        finally:
+            source.close()
+        if self.clock == "realtime":
+            self.log(f"real time: {self.late_messages} message(s) published late, at most "
+                     f"{self.late_us_max / 1e3:.1f} ms")
+
+    def _publish_on_time(self, message, wall_start_ns: int, sensor_start_us: int) -> None:
+        t_us = message.t_end_us if isinstance(message, EventPacket) else message.t_us
+        due_ns = wall_start_ns + (t_us - sensor_start_us) * 1000
+        ahead_ns = due_ns - time.monotonic_ns()
+        if ahead_ns > 0:
+            time.sleep(ahead_ns * 1e-9)
+        elif ahead_ns < -1_000_000:  # more than 1 ms behind the camera's clock
+            self.late_messages += 1
+            self.late_us_max = max(self.late_us_max, -ahead_ns // 1000)
+        self.publish(message)
+
+    def _take_rewards(self, block: bool) -> None:
+        while True:
+            try:
+                _, reward = self.next_message() if block else self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            k = reward.iteration // self.n
+            self.rewarded.setdefault(k, set()).add(reward.iteration)
+            if block:
+                return
+
+    def _wait_rewards(self, k: int) -> None:
+        """Until the rewards of fixation k are back (the encoder skips none of them in
+        lock-step; in real time only the newest fixation is sure to be scored)."""
+        while len(self.rewarded.get(k, ())) < self.n:
+            self._take_rewards(block=True)
+
+
+class EncoderNode(Node):
+    """Address filter, event encoding and GASSOM: the middle column of DESIGN §2."""
+    name = "encoder"
+    # one subscriber for all the sensor's keys: zenoh may run the callbacks of different
+    # subscribers on different threads, and the address filter needs the sensor's order
+    subscribes = ("aec/sensor/**", KEYS["torsion"])
+    accepts = (EventPacket, SaccadeMarker, TorsionCommand)
+    peers = ("sensor", "controller")
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        torch.set_num_threads(self.config.threads)
+        self.address_filter = build_address_filter(self.config)
+        self.encoder = build_encoder(self.config)
+        self.post_window_us = post_window_us(self.config)
+        self.post_slice_us = post_slice_us(self.config)
+        self.commands: dict[int, dict[int, TorsionCommand]] = {}
+        self.ready: dict[int, object] = {}   # fixation -> FixationEvents with its post slices whole
+        self._post = None                    # (fixation, end of its post-saccadic window, {eye: reach})
+        self.scored = -1
+
+    def run(self) -> None:
+        self.wait_for_peers()
+        while self.scored < self.fixations - 1:
+            t_ns, message = self.next_message()
+            if isinstance(message, SaccadeMarker):
+                accepted = self.address_filter.on_marker(message)
+                if accepted and message.kind == "offset":
+                    self._post = (message.fixation, message.t_us + self.post_window_us, dict.fromkeys(EYES, -1))
+            elif isinstance(message, EventPacket):
+                self._on_packet(t_ns, message)
+            else:
+                self._on_command(message)
+            self._score_ready()
+
+    def _on_packet(self, t_ns: int, packet: EventPacket) -> None:
+        t0 = time.perf_counter()
+        self.address_filter.on_events(packet)
+        if self._post is not None and packet.eye in EYES:
+            k, end_us, reach = self._post
+            reach[packet.eye] = max(reach[packet.eye], packet.t_end_us)
+            if min(reach.values()) >= end_us:
+                self.ready[k] = self.address_filter.fixation_events()
+                self._post = None
+                self.stamp(k, "post_received_ns", t_ns)
+                self.stamp(k, "filter_s", time.perf_counter() - t0)
+
+    def _on_command(self, command: TorsionCommand) -> None:
+        values = (command.cycloversion, command.cyclovergence, command.pre_cycloversion, command.pre_cyclovergence)
+        if not np.all(np.isfinite(values)):
+            self.drop("non_finite", f"torsion command of iteration {command.iteration}: {values}")
+        elif command.iteration // self.n != command.fixation:
+            self.drop("bad_id", f"iteration {command.iteration} is not in fixation {command.fixation}")
+        elif command.fixation <= self.scored:
+            self.drop("stale", f"torsion command for fixation {command.fixation}, already scored")
+        else:
+            self.commands.setdefault(command.fixation, {})[command.iteration] = command
+
+    def _score_ready(self) -> None:
+        complete = sorted(k for k in self.ready if len(self.commands.get(k, ())) == self.n)
+        if not complete:
+            return
+        if self.clock == "realtime":  # catch up: the newest, the ones before it are skipped
+            for k in complete[:-1] + [k for k in self.ready if k < complete[-1] and k not in complete]:
+                self.drop("skipped_late", f"fixation {k}: a newer one is ready")
+                self.ready.pop(k, None)
+                self.commands.pop(k, None)
+            complete = complete[-1:]
+        for k in complete:
+            self._score(k, self.ready.pop(k), self.commands.pop(k))
+
+    def _score(self, k: int, buffers, commands: dict) -> None:
+        t0 = time.perf_counter()
+        ordered = [commands[k * self.n + i] for i in range(self.n)]
+        pre = eye_torsions(np.array([c.pre_cycloversion for c in ordered]),
+                           np.array([c.pre_cyclovergence for c in ordered]))
+        post = eye_torsions(np.array([c.cycloversion for c in ordered]), np.array([c.cyclovergence for c in ordered]))
+        windows = event_windows(buffers, pre, post, post_slice_us=self.post_slice_us)
+        x = self.encoder.vectors(windows)
+        t1 = time.perf_counter()
+        rewards = self.encoder.step(x)
+        t2 = time.perf_counter()
+        t_us = buffers.post_start_us + self.post_window_us
+        for command, reward, errors in zip(ordered, rewards, self.encoder.scale_errors):
+            self.publish(Reward(t_us, command.iteration, float(reward), tuple(map(float, errors))))
+        self.stamp(k, "rewards_published_ns")
+        self.stamp(k, "encode_s", t1 - t0)
+        self.stamp(k, "gassom_s", t2 - t1)
+        self.scored = k
+
+    def stats(self) -> dict:
+        return {**super().stats(), "address_filter": self.address_filter.counts()}
+
+
+class ControllerNode(Node):
+    """The two torsion policies and their natural-gradient learner: the right column."""
+    name = "controller"
+    subscribes = (KEYS["joints"], KEYS["reward"])
+    accepts = (Joints, Reward)
+    peers = ("sensor", "encoder")
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        torch.set_num_threads(1)  # two 3-input MLPs: a thread pool would only add latency
+        self.controller = build_controller(self.config)
+        self.history = TrainingHistory(self.config)
+        self.pre_states: dict[int, np.ndarray] = {}
+        self.waiting: deque = deque()       # post-saccadic Joints not yet sampled
+        self.pending: dict[int, dict] = {}  # fixation -> samples and rewards so far
+        self.learned = -1
+        self.wall_seconds = 0.0
+        self.stage_seconds = {"sample": 0.0, "policy": 0.0}
+
+    @property
+    def iteration(self) -> int:
+        return self.history.iteration
+
+    @property
+    def fixation_rewards(self) -> list:
+        return self.history.fixation_rewards
+
+    def run(self) -> None:
+        self.wait_for_peers()
+        started = time.perf_counter()
+        while self.learned < self.fixations - 1:
+            _, message = self.next_message()
+            if isinstance(message, Joints):
+                self._on_joints(message)
+            else:
+                self._on_reward(message)
+            # lock-step: sample k + 1 only after learning k, as the embedded loop does
+            while self.waiting and (self.clock == "realtime" or not self.pending):
+                self._sample(self.waiting.popleft())
+        self.wall_seconds = time.perf_counter() - started
+
+    def _on_joints(self, joints: Joints) -> None:
+        state = np.array([joints.version, joints.tilt, joints.vergence])
+        if not np.all(np.isfinite(state)):
+            self.drop("non_finite", f"joints of fixation {joints.fixation}: {state}")
+        elif joints.phase == "pre":
+            self.pre_states[joints.fixation] = state
+        elif joints.phase != "post" or joints.fixation not in self.pre_states:
+            self.drop("bad_joints", f"{joints.phase!r} joints of fixation {joints.fixation} "
+                                    "without the pre-saccadic ones")
+        else:
+            self.waiting.append(joints)
+
+    def _sample(self, joints: Joints) -> None:
+        t0 = time.perf_counter()
+        k = joints.fixation
+        state_pre, state_post = self.pre_states.pop(k), joints.as_array()
+        samples_pre, samples = self.controller.torsion_samples(state_pre, state_post, self.n)
+        (cs_pre, cg_pre), (cs, cg) = ([s[p][1] for p in ("cycloversion", "cyclovergence")]
+                                      for s in (samples_pre, samples))
+        for i in range(self.n):
+            self.publish(TorsionCommand(joints.t_us, k * self.n + i, float(cs[i]), float(cg[i]),
+                                        float(cs_pre[i]), float(cg_pre[i]), k))
+        self.pending[k] = {"states": (state_pre, state_post), "samples": (samples_pre, samples),
+                           "rewards": {}}
+        self.stage_seconds["sample"] += time.perf_counter() - t0
+
+    def _on_reward(self, reward: Reward) -> None:
+        k = reward.iteration // self.n
+        if not math.isfinite(reward.reward):
+            self.drop("non_finite", f"reward of iteration {reward.iteration}: {reward.reward}")
+        elif k not in self.pending:
+            self.drop("unknown_iteration", f"reward for iteration {reward.iteration}: no samples pending")
+        else:
+            rewards = self.pending[k]["rewards"]
+            rewards[reward.iteration - k * self.n] = reward.reward
+            if len(rewards) == self.n:
+                self.stamp(k, "rewards_received_ns")
+                self._learn(k, self.pending.pop(k))
+
+    def _learn(self, k: int, fixation: dict) -> None:
+        t0 = time.perf_counter()
+        rewards = np.array([fixation["rewards"][i] for i in range(self.n)])
+        (state_pre, state_post), (samples_pre, samples) = fixation["states"], fixation["samples"]
+        self.controller.learn(state_pre, state_post, samples_pre, samples, rewards)
+        self.history.record_fixation(state_post, rewards, self.controller.actors)
+        dt = time.perf_counter() - t0
+        self.stage_seconds["policy"] += dt
+        self.stamp(k, "updated_ns")
+        self.stamp(k, "policy_s", dt)
+        self.learned = k
+        for older in [j for j in self.pending if j < k]:  # real time: their rewards were skipped
+            self.drop("unrewarded", f"fixation {older}: the encoder skipped it")
+            del self.pending[older]
+
+    def state_dict(self) -> dict:
+        """As the embedded trainer's, less the stages this node does not run."""
+        return {"format": "aec-events-controller/1", "config": self.config.to_dict(),
+                **self.controller.state_dict(), **self.history.state_dict(),
+                "stage_seconds": dict(self.stage_seconds), "wall_seconds": self.wall_seconds}
+
+
+NODE_CLASSES = {"sensor": SensorNode, "encoder": EncoderNode, "controller": ControllerNode}
+
+
+def run_node(name: str, config: TrainConfig, *, listen=(), connect=(), clock: str = "lockstep",
+             wait_s: float = 60.0, out_dir: Path | None = None, stats_path: Path | None = None) -> dict:
+    """Open the session, run the node to the end of the run, write its outputs; its stats."""
+    session = connect_session(name, listen, connect, wait_s)
+    node = NODE_CLASSES[name](config, session, clock=clock, wait_s=wait_s)
+    try:
+        node.log(f"up ({clock}), waiting for {', '.join(node.peers)}")
+        node.run()
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            _write_outputs(node, out_dir)
+        dropped = ", ".join(f"{k} {v}" for k, v in sorted(node.dropped.items())) or "none"
+        node.log(f"done: {node.fixations} fixations; dropped: {dropped}")
+        return node.stats()
+    finally:
+        if stats_path is not None:
+            node.write_stats(stats_path)
+        node.close()
+        session.close()
+
+
+def _write_outputs(node: Node, out_dir: Path) -> None:
+    from .checkpoint import write_checkpoint
+    from .evaluation import save_policy
+    if isinstance(node, ControllerNode):
+        save_policy(node, out_dir / "policy.pt")
+    elif isinstance(node, EncoderNode):
+        write_checkpoint(out_dir / "encoder.pt", {"format": "aec-events-encoder/1",
+                                                  "config": node.config.to_dict(), **node.encoder.state_dict()})
