@@ -83,10 +83,11 @@ class Node:
         self.decode_seconds = 0.0
         self.alive: set[str] = set()
         self._seen_peers: set[str] = set()
-        liveliness = session.liveliness()
-        self._token = liveliness.declare_token(f"{ALIVE}/{self.name}")
-        self._alive_sub = liveliness.declare_subscriber(f"{ALIVE}/*", self._on_alive, history=True)
+        # subscribers before the token: whoever sees the token finds them declared
         self._subs = [session.declare_subscriber(key, self._on_sample) for key in self.subscribes]
+        liveliness = session.liveliness()
+        self._alive_sub = liveliness.declare_subscriber(f"{ALIVE}/*", self._on_alive, history=True)
+        self._token = liveliness.declare_token(f"{ALIVE}/{self.name}")
         self._publishers: dict[str, object] = {}
 
     # --- inputs (zenoh's threads) -----------------------------------------------------------
@@ -172,12 +173,15 @@ class SensorNode(Node):
     accepts = (Reward,)
     peers = ("encoder", "controller")
 
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.rewarded: dict[int, set] = {}
+        self.late_messages, self.late_us_max = 0, 0
+
     def run(self) -> None:
         _, schedule, sensor = build_sensor_side(self.config)
         source = FixationSource(schedule, sensor, None, prefetch=self.config.prefetch_fixations)
         self.wait_for_peers()
-        self.rewarded: dict[int, set] = {}
-        self.late_messages, self.late_us_max = 0, 0
         wall_start, sensor_start = time.monotonic_ns(), None
         try:
             for k in range(self.fixations):
@@ -201,6 +205,9 @@ class SensorNode(Node):
         if self.clock == "realtime":
             self.log(f"real time: {self.late_messages} message(s) published late, at most "
                      f"{self.late_us_max / 1e3:.1f} ms")
+
+    def stats(self) -> dict:
+        return {**super().stats(), "late_messages": self.late_messages, "late_ms_max": self.late_us_max / 1e3}
 
     def _publish_on_time(self, message, wall_start_ns: int, sensor_start_us: int) -> None:
         t_us = message.t_end_us if isinstance(message, EventPacket) else message.t_us

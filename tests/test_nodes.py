@@ -1,0 +1,131 @@
+"""The distributed runner: real node processes, real zenoh sessions on loopback."""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from aec_events.checkpoint import read_checkpoint
+from aec_events.config import TrainConfig
+from aec_events.embedded import EmbeddedTrainer
+from aec_events.evaluation import policy_state
+from aec_events.messages import Joints, Reward
+from aec_events.transport import KEYS, open_session, publish
+
+from test_transport import free_endpoint, wait_for
+
+CONFIG = TrainConfig(iterations=30, n_subspaces=16, threads=1, seed=3)
+
+
+def node(name, config_path, endpoint, tmp_path, *extra):
+    err = open(tmp_path / f"{name}.err", "w")
+    command = [sys.executable, "-m", "aec_events.cli", name, "--config", str(config_path),
+               "--connect", endpoint, "--out", str(tmp_path), "--stats", str(tmp_path / f"{name}.json"),
+               "--wait-s", "60", *extra]
+    return subprocess.Popen(command, stderr=err)
+
+
+def log_of(tmp_path, name) -> str:
+    return (tmp_path / f"{name}.err").read_text()
+
+
+def test_lockstep_nodes_learn_what_embedded_learns_and_drop_bad_payloads(tmp_path):
+    config_path = tmp_path / "config.json"
+    config_path.write_text(json.dumps(CONFIG.to_dict()))
+    endpoint = free_endpoint()
+    router = open_session(listen=[endpoint], mode="router")
+    processes = {}
+    try:
+        # the encoder and controller start first and wait for the sensor
+        for name in ("encoder", "controller"):
+            processes[name] = node(name, config_path, endpoint, tmp_path)
+        liveliness = router.liveliness()
+        assert wait_for(lambda: len(list(liveliness.get("aec/alive/*"))) == 2, timeout=60)
+        # bad input on every key: undecodable bytes, a message on the wrong key, NaN angles
+        for key in KEYS.values():
+            router.put(key, b"\x00\x01\x02", encoding="aec_msgs/msg/Gaze")
+        publish(router, Reward(0, 0, -1.0), KEYS["joints"])
+        publish(router, Joints(0, float("nan"), 0.0, 5.0, 0, "pre"), KEYS["joints"])
+        assert wait_for(lambda: all("malformed" in log_of(tmp_path, n) for n in processes), timeout=20)
+        processes["sensor"] = node("sensor", config_path, endpoint, tmp_path)
+        for name, process in processes.items():
+            assert process.wait(timeout=120) == 0, log_of(tmp_path, name)
+    finally:
+        for process in processes.values():
+            if process.poll() is None:
+                process.kill()
+        router.close()
+
+    stats = {name: json.loads((tmp_path / f"{name}.json").read_text()) for name in processes}
+    # five keys the encoder hears (the sensor's four, torsion), two the controller hears; both
+    # hear the joints key the Reward was put on
+    assert stats["encoder"]["dropped"] == {"malformed": 5, "wrong_type": 1}
+    assert stats["controller"]["dropped"] == {"malformed": 2, "wrong_type": 1, "non_finite": 1}
+    assert "aec/sensor/joints" in log_of(tmp_path, "controller")
+    assert len(stats["controller"]["timeline"]) == CONFIG.iterations // CONFIG.iterations_per_fixation
+
+    embedded = EmbeddedTrainer(CONFIG)
+    embedded.train(progress=False)
+    expected = policy_state(embedded)
+    distributed = read_checkpoint(tmp_path / "policy.pt")
+    for name, parameters in expected["policies"].items():
+        assert torch.allclose(distributed["policies"][name], parameters, atol=1e-6), name
+    assert distributed["train_stats"]["final_reward"] == pytest.approx(expected["train_stats"]["final_reward"])
+    gassoms = read_checkpoint(tmp_path / "encoder.pt")["gassoms"]
+    for scale, gassom in embedded.gassoms.items():
+        assert torch.allclose(gassoms[scale]["bases"], gassom.state_dict()["bases"], atol=1e-6)
+
+
+def test_up_stops_everything_and_names_the_node_that_died(tmp_path):
+    endpoint = free_endpoint()
+    err = open(tmp_path / "up.err", "w")
+    up = subprocess.Popen([sys.executable, "-m", "aec_events.cli", "up", "--iterations", "1000000",
+                           "--subspaces", "16", "--threads", "1", "--out", str(tmp_path),
+                           "--listen", endpoint], stderr=err)
+    try:
+        assert wait_for(lambda: "all nodes live" in (tmp_path / "up.err").read_text(), timeout=90)
+        pids = dict(re.findall(r"(\w+) started, pid (\d+)", (tmp_path / "up.err").read_text()))
+        os.kill(int(pids["encoder"]), signal.SIGKILL)
+        assert up.wait(timeout=60) == 1
+    finally:
+        if up.poll() is None:
+            up.kill()
+    text = (tmp_path / "up.err").read_text()
+    assert "node 'encoder' died" in text
+    for name in ("sensor", "controller"):  # stopped and reaped by up
+        assert not os.path.exists(f"/proc/{pids[name]}") or "zombie" in open(f"/proc/{pids[name]}/status").read()
+
+
+def test_a_node_without_a_router_says_so(tmp_path):
+    endpoint = free_endpoint()
+    result = subprocess.run([sys.executable, "-m", "aec_events.cli", "controller", "--connect", endpoint,
+                             "--wait-s", "1"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert f"no zenoh router at {endpoint}" in result.stderr
+
+
+def test_real_time_clock_runs_and_counts_late_work(tmp_path):
+    endpoint = free_endpoint()
+    result = subprocess.run([sys.executable, "-m", "aec_events.cli", "up", "--iterations", "60",
+                             "--subspaces", "16", "--threads", "1", "--clock", "realtime",
+                             "--out", str(tmp_path), "--listen", endpoint],
+                            capture_output=True, text=True, timeout=180)
+    assert result.returncode == 0, result.stderr
+    assert "real time:" in result.stderr
+    stats = {name: json.loads((tmp_path / f"{name}_stats.json").read_text())
+             for name in ("sensor", "encoder", "controller")}
+    assert stats["sensor"]["clock"] == "realtime" and len(stats["sensor"]["timeline"]) == 6
+    assert stats["sensor"]["late_messages"] >= 0
+    # every fixation is scored or counted as skipped, learned or counted as unrewarded
+    scored = sum("rewards_published_ns" in f for f in stats["encoder"]["timeline"].values())
+    assert scored + stats["encoder"]["dropped"].get("skipped_late", 0) == 6
+    learned = len(stats["controller"]["timeline"])
+    assert learned == scored and learned + stats["controller"]["dropped"].get("unrewarded", 0) == 6
+    assert np.isfinite(read_checkpoint(tmp_path / "policy.pt")["train_stats"]["final_reward"])
