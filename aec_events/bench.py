@@ -5,11 +5,13 @@ floor of this CPU: the two dense products per scale and fixation that a GASSOM a
 cannot avoid (projections X W and, while the neighbourhood is wide, the update X^T Y).
 ``bench_emulator`` times the event camera on the whole 346 x 260 array, during fixational
 motion and during a saccade: sensor time emulated per wall second, events per second, and
-milliseconds per frame for rendering and for the DVS pixel model.
+milliseconds per frame for rendering and for the DVS pixel model. ``bench_latency`` times a
+fixation from its last event packet to the policy update, embedded and over zenoh.
 """
 
 from __future__ import annotations
 
+import json
 import platform
 import time
 
@@ -145,5 +147,110 @@ def bench_emulator(fixations: int = 20, seed: int = 0) -> dict:
                     f"{r['events_per_second'] / 1e6:.2f} M events/s; per eye frame: render "
                     f"{r['render_ms_per_frame']:.3f} ms, DVS {r['dvs_ms_per_frame']:.3f} ms, "
                     f"{r['events_per_frame']:.0f} events")
+    result["table"] = "\n".join(rows)
+    return result
+
+
+LATENCY_STAGES = ("filter", "encode", "gassom", "policy")
+
+
+def _percentiles(values) -> dict:
+    v = np.asarray(values, dtype=float)
+    return {"p50": float(np.percentile(v, 50)), "p95": float(np.percentile(v, 95)),
+            "p99": float(np.percentile(v, 99)), "mean": float(v.mean())}
+
+
+def bench_latency(iterations: int = 1000, warmup: int = 200, n_subspaces: int = 900, threads: int = 2,
+                  seed: int = 0, endpoint: str | None = None, out_dir=None) -> dict:
+    """Latency per fixation (DESIGN §7): from the sensor's last event packet of a fixation to
+    the controller having applied its update, embedded and distributed (lock-step, the three
+    node processes of ``up``), with the stage breakdown. Neither composition prefetches the
+    next fixation here, so the sensor's emulation never competes with the measured work; the
+    latency does not include the emulation, which happens before the last packet."""
+    import tempfile
+    from pathlib import Path
+
+    from .launch import up
+
+    config = TrainConfig(iterations=warmup + iterations, n_subspaces=n_subspaces, threads=threads,
+                         seed=seed, snapshots=0, prefetch_fixations=0)
+    n = config.iterations_per_fixation
+    skip = warmup // n
+
+    # embedded: the stage times of each fixation, in one process
+    trainer = EmbeddedTrainer(config)
+    embedded = {s: [] for s in (*LATENCY_STAGES, "sample")}
+    trainer.stage_seconds["filter_post"] = 0.0
+    while trainer.iteration < config.iterations:
+        before = dict(trainer.stage_seconds)
+        trainer.run_fixation()
+        diff = {s: trainer.stage_seconds[s] - before[s] for s in trainer.stage_seconds}
+        diff["filter"] = diff["filter_post"]  # the messages after the offset: the latency's
+        for s in LATENCY_STAGES:
+            embedded[s].append(diff[s])
+        embedded["sample"].append(diff["schedule"])  # the controller's sampling, timed with the schedule's
+    trainer.source.close()
+    embedded = {s: np.array(v[skip:]) * 1e3 for s, v in embedded.items()}
+    embedded_ms = sum(embedded.values())
+
+    # distributed: three processes, timelines stamped on the host's monotonic clock
+    if endpoint is None:
+        import socket
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(out_dir) if out_dir is not None else Path(tmp)
+        code = up(config, out, endpoint=endpoint, log=lambda line: None)
+        if code != 0:
+            raise RuntimeError(f"bench latency: the distributed run failed (exit {code})")
+        timelines = {name: json.loads((out / f"{name}_stats.json").read_text())["timeline"]
+                     for name in ("sensor", "encoder", "controller")}
+    sensor, encoder, controller = (timelines[k] for k in ("sensor", "encoder", "controller"))
+    fixations = [k for k in sorted(controller, key=int) if int(k) >= skip]
+    ms = lambda ns: ns / 1e6  # noqa: E731
+    distributed = {
+        "latency": np.array([ms(controller[k]["updated_ns"] - sensor[k]["last_packet_ns"]) for k in fixations]),
+        "filter": np.array([encoder[k]["filter_s"] * 1e3 for k in fixations]),
+        "encode": np.array([encoder[k]["encode_s"] * 1e3 for k in fixations]),
+        "gassom": np.array([encoder[k]["gassom_s"] * 1e3 for k in fixations]),
+        "policy": np.array([controller[k]["policy_s"] * 1e3 for k in fixations]),
+        "to_encoder": np.array([ms(encoder[k]["post_received_ns"] - sensor[k]["last_packet_ns"]) for k in fixations]),
+        "to_controller": np.array([ms(controller[k]["rewards_received_ns"] - encoder[k]["rewards_published_ns"])
+                                   for k in fixations]),
+    }
+    compute = sum(distributed[s] for s in LATENCY_STAGES)
+    distributed["transport"] = distributed["latency"] - compute
+
+    floor = matmul_floor(n_subspaces, n)
+    floor_ms = 1e3 / floor["floor_iterations_per_second"]  # per iteration
+    emb = _percentiles(embedded_ms)
+    dist = _percentiles(distributed["latency"])
+    result = {
+        "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
+                   f"{threads} thread(s)",
+        "n_subspaces": n_subspaces, "iterations": len(fixations) * n, "warmup_iterations": warmup,
+        "iterations_per_fixation": n,
+        "embedded_fixation_ms": emb, "distributed_fixation_ms": dist,
+        "embedded_stage_ms": {s: _percentiles(v) for s, v in embedded.items()},
+        "distributed_stage_ms": {s: _percentiles(v) for s, v in distributed.items() if s != "latency"},
+        "transport_added_per_iteration_ms": {p: (dist[p] - emb[p]) / n for p in ("p50", "p95", "p99")},
+        "matmul_floor": floor,
+        "embedded_compute_to_floor": emb["p50"] / n / floor_ms,
+    }
+    rows = [f"latency per fixation ({n} iterations), lock-step, N = {n_subspaces}, {threads} thread(s), "
+            f"{len(fixations)} fixations after {warmup} warm-up iterations; ms p50 / p95 / p99",
+            f"  {'':<22}{'fixation':>26}{'per iteration':>26}"]
+    for name, p in (("embedded", emb), ("distributed (zenoh)", dist)):
+        rows.append(f"  {name:<22}{p['p50']:>8.1f} {p['p95']:>8.1f} {p['p99']:>8.1f}"
+                    f"{p['p50'] / n:>10.2f} {p['p95'] / n:>7.2f} {p['p99'] / n:>7.2f}")
+    added = result["transport_added_per_iteration_ms"]
+    rows.append(f"  transport adds per iteration: p50 {added['p50']:.2f} ms, p95 {added['p95']:.2f} ms, "
+                f"p99 {added['p99']:.2f} ms (goal <= 1 / - / 5)")
+    rows.append("  stages, p50 ms per fixation: embedded " +
+                ", ".join(f"{s} {result['embedded_stage_ms'][s]['p50']:.1f}" for s in embedded) +
+                "; distributed " + ", ".join(f"{s} {v['p50']:.1f}" for s, v in result["distributed_stage_ms"].items()))
+    rows.append(f"  matrix-product floor {floor_ms:.2f} ms per iteration; embedded compute "
+                f"{emb['p50'] / n:.2f} ms = {result['embedded_compute_to_floor']:.2f}x the floor (goal <= 3x)")
     result["table"] = "\n".join(rows)
     return result

@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 
 from .checkpoint import CheckpointError
-from .config import EXPLORE_PRE, INPUTS, VERGENCE_SAMPLINGS, ConfigError, TrainConfig
+from .config import (EVENT_INTERPOLATIONS, EXPLORE_PRE, INPUTS, VERGENCE_SAMPLINGS, ConfigError,
+                     TrainConfig)
 from .transport import NodeError
 
 
@@ -81,7 +82,7 @@ def config_from_args(args) -> TrainConfig:
                        n_subspaces=args.subspaces, vergence_sampling=args.vergence_sampling,
                        textures=args.textures, threads=args.threads,
                        checkpoint_every=args.checkpoint_every, gassom=gassom, actor=actor, sensor=sensor,
-                       explore_pre=args.explore_pre)
+                       explore_pre=args.explore_pre, event_interpolation=args.event_interpolation)
 
 
 def cmd_train(args) -> int:
@@ -120,9 +121,12 @@ def cmd_eval(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import bench_emulator, bench_train
+    from .bench import bench_emulator, bench_latency, bench_train
     if args.what == "emulator":
         result = bench_emulator(fixations=args.fixations, seed=args.seed)
+    elif args.what == "latency":
+        result = bench_latency(iterations=args.iterations, n_subspaces=args.subspaces,
+                               threads=args.threads, seed=args.seed)
     else:
         sensor = _sensor_overrides(args.sensor, None)
         result = bench_train(iterations=args.iterations, n_subspaces=args.subspaces,
@@ -179,6 +183,9 @@ def add_run_options(t: argparse.ArgumentParser) -> None:
                    "fixational_radius_px, roi, ...)")
     t.add_argument("--dvs", nargs="*", metavar="KEY=VALUE",
                    help="DVS pixel overrides (emulator.DVS: pos_threshold, refractory_us, ...)")
+    t.add_argument("--event-interpolation", choices=EVENT_INTERPOLATIONS, default="nearest",
+                   help="how a torsion-remapped event address is counted: at the nearest pixel, "
+                   "or shared among the four around it")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -200,8 +207,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_eval)
 
     b = sub.add_parser("bench", help="train: iterations per second of the embedded loop, per "
-                       "stage; emulator: the event camera's speed")
-    b.add_argument("what", nargs="?", choices=("train", "emulator"), default="train")
+                       "stage; emulator: the event camera's speed; latency: per fixation, "
+                       "embedded and distributed")
+    b.add_argument("what", nargs="?", choices=("train", "emulator", "latency"), default="train")
     b.add_argument("--input", choices=INPUTS, default="events")
     b.add_argument("--sensor", nargs="*", metavar="KEY=VALUE", help="as for train")
     b.add_argument("--fixations", type=int, default=20, help="emulator: saccades to time")

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 
 INPUTS = ("events", "frames")
+EVENT_INTERPOLATIONS = ("nearest", "bilinear")  # event_encoding.count_windows
 VERGENCE_SAMPLINGS = ("depth", "uniform")
 EXPLORE_PRE = ("none", "cycloversion", "both")
 
@@ -35,6 +36,7 @@ class TrainConfig:
     gassom: dict = field(default_factory=dict)  # overrides of GassomParams
     actor: dict = field(default_factory=dict)   # overrides of ActorParams
     sensor: dict = field(default_factory=dict)  # overrides of emulator.sensor.SensorConfig (events)
+    event_interpolation: str = "nearest"  # how a remapped event address is counted (events)
 
     def __post_init__(self):
         if self.input not in INPUTS:
@@ -42,6 +44,9 @@ class TrainConfig:
         if self.vergence_sampling not in VERGENCE_SAMPLINGS:
             raise ConfigError(f"unknown vergence sampling {self.vergence_sampling!r}: "
                               f"choose one of {', '.join(VERGENCE_SAMPLINGS)}")
+        if self.event_interpolation not in EVENT_INTERPOLATIONS:
+            raise ConfigError(f"unknown event interpolation {self.event_interpolation!r}: "
+                              f"choose one of {', '.join(EVENT_INTERPOLATIONS)}")
         if self.explore_pre not in EXPLORE_PRE:
             raise ConfigError(f"unknown explore_pre {self.explore_pre!r}: choose one of {', '.join(EXPLORE_PRE)}")
         for name in ("offset_deg", "motor_noise_deg"):

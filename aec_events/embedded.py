@@ -70,7 +70,8 @@ class EmbeddedTrainer:
             timer = self._lap("render", timer)
         else:
             windows = event_windows(buffers, eye_torsions(samples_pre), eye_torsions(samples),
-                                    post_slice_us=self.post_slice_us)
+                                    post_slice_us=self.post_slice_us,
+                                    interpolation=self.config.event_interpolation)
         x = self.encoder.vectors(windows)
         timer = self._lap("encode", timer)
 

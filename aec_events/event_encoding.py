@@ -11,6 +11,8 @@ fixation are scored on the same events, so they differ only in torsion (DESIGN Â
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from .address_filter import FixationEvents
@@ -36,11 +38,18 @@ def pixel_counts(events: np.ndarray):
     return pixels % SENSOR_WIDTH, pixels // SENSOR_WIDTH, counts[pixels].astype(np.float32)
 
 
+INTERPOLATIONS = ("nearest", "bilinear")
+
+
 def count_windows(events: np.ndarray, centre_px, torsions_deg, window_px: int = WINDOW_PX,
-                  principal_point=PRINCIPAL_POINT) -> np.ndarray:
+                  principal_point=PRINCIPAL_POINT, interpolation: str = "nearest") -> np.ndarray:
     """(n, window, window) float32 event counts of the window centred at ``centre_px`` (before
     torsion), for each of n torsions: events and centre are remapped together, so the window
-    follows its target as the eye turns about its line of sight."""
+    follows its target as the eye turns about its line of sight. A remapped address falls
+    between pixels: ``nearest`` counts it at the closest one (a moire of holes and doubles
+    whose period shrinks as torsion grows); ``bilinear`` shares it among the four around it."""
+    if interpolation not in INTERPOLATIONS:
+        raise ValueError(f"interpolation must be one of {', '.join(INTERPOLATIONS)}, got {interpolation!r}")
     torsions = np.asarray(torsions_deg, dtype=np.float64).reshape(-1, 1)
     n = len(torsions)
     out = np.zeros(n * window_px * window_px, np.float32)
@@ -49,35 +58,46 @@ def count_windows(events: np.ndarray, centre_px, torsions_deg, window_px: int = 
         xr, yr = remap_torsion(x, y, torsions, principal_point)
         cx, cy = remap_torsion(centre_px[0], centre_px[1], torsions, principal_point)
         half = (window_px - 1) / 2.0
-        col = np.rint(xr - (cx - half)).astype(np.int64)
-        row = np.rint(yr - (cy - half)).astype(np.int64)
-        keep = (col >= 0) & (col < window_px) & (row >= 0) & (row < window_px)
-        index = (np.arange(n)[:, None] * window_px + row) * window_px + col
-        out += np.bincount(index[keep], weights=np.broadcast_to(counts, keep.shape)[keep],
-                           minlength=len(out)).astype(np.float32)
+        col_f, row_f = xr - (cx - half), yr - (cy - half)
+        if interpolation == "nearest":
+            corners = ((np.rint(col_f), np.rint(row_f), 1.0),)
+        else:
+            col0, row0 = np.floor(col_f), np.floor(row_f)
+            fc, fr = col_f - col0, row_f - row0
+            corners = ((col0, row0, (1 - fc) * (1 - fr)), (col0 + 1, row0, fc * (1 - fr)),
+                       (col0, row0 + 1, (1 - fc) * fr), (col0 + 1, row0 + 1, fc * fr))
+        sample = np.arange(n)[:, None] * window_px
+        for col, row, weight in corners:
+            col, row = col.astype(np.int64), row.astype(np.int64)
+            keep = (col >= 0) & (col < window_px) & (row >= 0) & (row < window_px)
+            index = (sample + row) * window_px + col
+            out += np.bincount(index[keep], weights=np.broadcast_to(counts * weight, keep.shape)[keep],
+                               minlength=len(out)).astype(np.float32)
     return out.reshape(n, window_px, window_px)
 
 
 def event_windows(fixation: FixationEvents, pre_torsions: tuple, post_torsions: tuple,
-                  principal_point=PRINCIPAL_POINT, post_slice_us: int | None = None) -> np.ndarray:
+                  principal_point=PRINCIPAL_POINT, post_slice_us: int | None = None,
+                  interpolation: str = "nearest") -> np.ndarray:
     """(4, n, 110, 110) windows [L pre, L post, R pre, R post] of one fixation, for n torsion
     samples per eye: ``pre_torsions = (C_L, C_R)`` at the pre-saccadic gaze, ``post_torsions``
     at the target; each a length-n array in degrees. With ``post_slice_us``, sample i sees
     only the i-th post-saccadic slice (the unpaired alternative); otherwise every sample sees
     all post-saccadic events."""
     pp = principal_point
+    counts = partial(count_windows, principal_point=pp, interpolation=interpolation)
     posts = []
     for events, torsions in ((fixation.post_left, post_torsions[0]), (fixation.post_right, post_torsions[1])):
         if post_slice_us is None:
-            posts.append(count_windows(events, pp, torsions, principal_point=pp))
+            posts.append(counts(events, pp, torsions))
         else:
             index = (events["t"] - fixation.post_start_us) // post_slice_us
-            posts.append(np.concatenate([count_windows(events[index == i], pp, [a], principal_point=pp)
+            posts.append(np.concatenate([counts(events[index == i], pp, [a])
                                          for i, a in enumerate(np.ravel(torsions))]))
     return np.stack([
-        count_windows(fixation.pre_left, fixation.target_left_px, pre_torsions[0], principal_point=pp),
+        counts(fixation.pre_left, fixation.target_left_px, pre_torsions[0]),
         posts[0],
-        count_windows(fixation.pre_right, fixation.target_right_px, pre_torsions[1], principal_point=pp),
+        counts(fixation.pre_right, fixation.target_right_px, pre_torsions[1]),
         posts[1],
     ])
 

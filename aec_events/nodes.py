@@ -315,7 +315,8 @@ class EncoderNode(Node):
         pre = eye_torsions(np.array([c.pre_cycloversion for c in ordered]),
                            np.array([c.pre_cyclovergence for c in ordered]))
         post = eye_torsions(np.array([c.cycloversion for c in ordered]), np.array([c.cyclovergence for c in ordered]))
-        windows = event_windows(buffers, pre, post, post_slice_us=self.post_slice_us)
+        windows = event_windows(buffers, pre, post, post_slice_us=self.post_slice_us,
+                                interpolation=self.config.event_interpolation)
         x = self.encoder.vectors(windows)
         t1 = time.perf_counter()
         rewards = self.encoder.step(x)

@@ -24,6 +24,7 @@ from .address_filter import AddressFilter
 from .config import ConfigError, TrainConfig
 from .controller import Controller
 from .encoder import Encoder
+from .messages import SaccadeMarker
 
 SEED_CHILDREN = ("head", "schedule", "encoder", "controller", "sensor")
 
@@ -108,10 +109,16 @@ class FixationSource:
             now = time.perf_counter()
             self.stage_seconds["sensor"] = self.stage_seconds.get("sensor", 0.0) + now - timer
             if self.address_filter is not None:
-                for message in out:
+                offset = max(i for i, m in enumerate(out) if isinstance(m, SaccadeMarker) and m.kind == "offset")
+                for message in out[:offset]:
+                    self.address_filter.handle(message)
+                post = time.perf_counter()  # what follows the offset is on the latency path
+                for message in out[offset:]:
                     self.address_filter.handle(message)
                 out = self.address_filter.fixation_events()
-                self.stage_seconds["filter"] = self.stage_seconds.get("filter", 0.0) + time.perf_counter() - now
+                end = time.perf_counter()
+                self.stage_seconds["filter"] = self.stage_seconds.get("filter", 0.0) + end - now
+                self.stage_seconds["filter_post"] = self.stage_seconds.get("filter_post", 0.0) + end - post
         return fixation, out, self._snapshot()
 
     def _snapshot(self) -> dict:

@@ -3,7 +3,7 @@
 For each fixation (frozen code), make the post-saccadic windows with the policy's torsion plus
 a set of deltas on Cg (or Cs), and report the mean paired reward difference to delta 0. Frames
 are rendered per delta; events are the fixation's own, remapped per delta.
-    python scripts/probe_reward.py CHECKPOINT cs|cg -2,-1,0,1,2 [FIXATIONS]
+    python scripts/probe_reward.py CHECKPOINT cs|cg -2,-1,0,1,2 [FIXATIONS [nearest|bilinear]]
 """
 import sys
 
@@ -23,6 +23,7 @@ path, which = sys.argv[1], sys.argv[2]
 deltas = np.array([float(d) for d in sys.argv[3].split(",")])
 n_fix = int(sys.argv[4]) if len(sys.argv) > 4 else 100
 tr = EmbeddedTrainer.resume(path)
+interpolation = sys.argv[5] if len(sys.argv) > 5 else tr.config.event_interpolation
 diffs = []
 for _ in range(n_fix):
     f, buffers = tr.source.next()
@@ -32,7 +33,7 @@ for _ in range(n_fix):
     to[:, POLICIES.index("cycloversion" if which == "cs" else "cyclovergence")] += deltas
     if buffers is not None:
         pre = eye_torsions(np.full(len(deltas), tp[0]), np.full(len(deltas), tp[1]))
-        windows = event_windows(buffers, pre, eye_torsions(to[:, 0], to[:, 1]))
+        windows = event_windows(buffers, pre, eye_torsions(to[:, 0], to[:, 1]), interpolation=interpolation)
         x = input_vectors(*windows)
     else:
         (Rl, cl), (Rr, cr) = tr.head.poses(f.pre_actual, *tp)
