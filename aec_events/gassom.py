@@ -94,15 +94,15 @@ class Gassom:
         p = self.params
         # log e = -P/(2 sw^2) - (1-P)/(2 sn^2) = const + P (1/(2 sn^2) - 1/(2 sw^2))
         gain = 1 / (2 * p.sigma_n ** 2) - 1 / (2 * p.sigma_w ** 2)
+        # the emissions of all steps at once; each step then only filters
+        log_e = energies * gain
+        emissions = torch.exp(log_e - log_e.max(-1, keepdim=True).values)
         winners = []
-        prior = None
-        for step in range(energies.shape[0]):  # the sequence is one fixation: 10 steps
-            log_e = energies[step] * gain
-            e = torch.exp(log_e - log_e.max(-1, keepdim=True).values)
-            post = e if prior is None else self._transition(prior) * e
+        post = None
+        for e in emissions:  # the sequence is one fixation: 10 steps
+            post = e if post is None else self._transition(post).mul_(e)
             post = post / post.sum(-1, keepdim=True)
             winners.append(post.argmax(-1))
-            prior = post
         return torch.stack(winners)
 
     def learn(self, x: torch.Tensor, projections: torch.Tensor, winners: torch.Tensor,
@@ -118,16 +118,18 @@ class Gassom:
         if reach ** 2 <= p.n_subspaces // 50:
             self._learn_sparse(x, projections, winners, table, lr)
             return
-        h = (table[winners // self.side][:, :, None] * table[winners % self.side][:, None, :])
-        h = h.reshape(len(winners), -1)                                   # (M, N)
-        c0, c1 = projections[:, 0], projections[:, 1]
-        weight = h / (torch.sqrt(energies) + 1e-6)
+        rows, cols = table[winners // self.side], table[winners % self.side]  # (M, side) each
+        mass = (rows.T @ cols).reshape(-1)                               # sum_b h_bk
+        weight = (rows[:, :, None] * cols[:, None, :]).reshape(len(winners), -1)  # h: (M, N)
+        weight.mul_(energies.sqrt().add_(1e-6).reciprocal_())            # h / ||c||
         wc = torch.empty_like(projections)                                # (M, 2, N)
-        torch.mul(weight, c0, out=wc[:, 0])
-        torch.mul(weight, c1, out=wc[:, 1])
+        torch.mul(weight, projections[:, 0], out=wc[:, 0])
+        torch.mul(weight, projections[:, 1], out=wc[:, 1])
         toward_x = (x.T @ wc.reshape(len(x), -1)).reshape(p.dim, 2, -1)  # sum_b w x c^T
-        moments = ((wc[:, 0] * c0).sum(0), (wc[:, 0] * c1).sum(0), (wc[:, 1] * c1).sum(0))
-        self._apply(slice(None), toward_x, moments, h.sum(0), lr)
+        # c = B^T x, so sum_b w c c^T = B^T sum_b w x c^T: 400 x 900 products, not 1000 x 900
+        b0, b1 = self.bases[:, 0], self.bases[:, 1]
+        moments = ((b0 * toward_x[:, 0]).sum(0), (b1 * toward_x[:, 0]).sum(0), (b1 * toward_x[:, 1]).sum(0))
+        self._apply(slice(None), toward_x, moments, mass, lr)
 
     def _learn_sparse(self, x, projections, winners, table, lr) -> None:
         """Late in training a winner's neighbourhood is a few subspaces: the same update over
