@@ -141,7 +141,16 @@ def cmd_up(args) -> int:
     config = config_from_args(args)
     if config.input != "events":
         raise ConfigError("up runs the event camera path; frame input is embedded only (train)")
-    return up(config, Path(args.out), clock=args.clock, endpoint=args.listen, wait_s=args.wait_s)
+    out = Path(args.out)
+    code = up(config, out, clock=args.clock, endpoint=args.listen, wait_s=args.wait_s)
+    if code == 0:
+        from .evaluation import evaluate, format_table, load_policy, plot_policies
+        policy = load_policy(out / "policy.pt")
+        result = evaluate(policy)
+        (out / "eval.json").write_text(json.dumps(result, indent=2))
+        plot_policies(policy, out / "policies.png")
+        print(format_table(result))
+    return code
 
 
 def cmd_node(args) -> int:

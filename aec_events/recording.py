@@ -1,0 +1,231 @@
+"""Recordings (DESIGN §2, §7): the message stream persisted in MCAP, and read back.
+
+After the mcap package, a writer and a reader kept apart. A recording is MCAP with the ``ros2``
+profile: one channel per DESIGN §7 key (topic ``/`` + key, as zenoh-bridge-ros2dds names
+them), ``ros2msg`` schemas (each type's definition with its dependencies, from the codec's
+typestore), ``cdr`` messages (the codec's bytes: the same bytes zenoh carries), in zstd chunks.
+``log_time`` is the sensor clock (ns), ``publish_time`` the wall clock when it was written.
+A metadata record ``aec-events`` says what made the file: the run config, seed, versions, and
+which channels an imported file lacks.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from dataclasses import dataclass
+from importlib import metadata as package_metadata
+from pathlib import Path
+
+from .codec import TYPES, CodecError, decode, encode, typestore
+from .messages import EventPacket
+from .transport import KEYS, key_for
+
+METADATA_NAME = "aec-events"
+SENSOR_KEYS = (KEYS["joints"], KEYS["saccade"], KEYS["left_events"], KEYS["right_events"])
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be read as asked: named with its file and the problem."""
+
+
+def topic_of(key: str) -> str:
+    return "/" + key
+
+
+def key_of(topic: str) -> str:
+    return topic.lstrip("/")
+
+
+def message_time_ns(message) -> int:
+    """The sensor-clock time of a message (an event packet is complete at its end)."""
+    return 1000 * int(message.t_end_us if isinstance(message, EventPacket) else message.t_us)
+
+
+def versions() -> dict:
+    out = {"python": platform.python_version()}
+    for name in ("aec-events", "mcap", "rosbags", "eclipse-zenoh", "torch", "numpy"):
+        try:
+            out[name] = package_metadata.version(name)
+        except package_metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+class RecordingWriter:
+    """Write messages (ours, or CDR bytes as they came off zenoh) to an MCAP file."""
+
+    def __init__(self, path, info: dict | None = None, chunk_size: int = 1 << 20):
+        from mcap.well_known import MessageEncoding, Profile
+        from mcap.writer import CompressionType, Writer
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile=Profile.ROS2, library=f"aec-events {versions()['aec-events']}")
+        self._message_encoding = MessageEncoding.CDR
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence = 0
+        self.counts: dict[str, int] = {}
+        self.bytes_written = 0
+        self._writer.add_metadata(METADATA_NAME, {k: json.dumps(v) for k, v in
+                                                  {"versions": versions(), **(info or {})}.items()})
+
+    def _channel(self, key: str, typename: str) -> int:
+        from mcap.well_known import SchemaEncoding
+        if key not in self._channels:
+            if typename not in self._schemas:
+                text, _ = typestore().generate_msgdef(typename, ros_version=2)
+                self._schemas[typename] = self._writer.register_schema(typename, SchemaEncoding.ROS2,
+                                                                       text.encode())
+            self._channels[key] = self._writer.register_channel(topic_of(key), self._message_encoding,
+                                                                self._schemas[typename])
+        return self._channels[key]
+
+    def write_payload(self, key: str, typename: str, payload: bytes, log_time_ns: int,
+                      publish_time_ns: int | None = None) -> None:
+        channel = self._channel(key, typename)
+        self._writer.add_message(channel, log_time=int(log_time_ns), data=payload,
+                                 publish_time=time.time_ns() if publish_time_ns is None else int(publish_time_ns),
+                                 sequence=self._sequence)
+        self._sequence += 1
+        self.counts[key] = self.counts.get(key, 0) + 1
+        self.bytes_written += len(payload)
+
+    def write(self, message) -> None:
+        typename, payload = encode(message)
+        self.write_payload(key_for(message), typename, payload, message_time_ns(message))
+
+    def close(self) -> None:
+        if self._file.closed:
+            return
+        self._writer.finish()
+        self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+@dataclass(frozen=True)
+class Record:
+    key: str
+    typename: str
+    payload: bytes
+    log_time_ns: int
+    publish_time_ns: int
+
+
+class RecordingReader:
+    """Read a recording; every problem is a RecordingError that names the file."""
+
+    def __init__(self, path):
+        from mcap.reader import make_reader
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise RecordingError(f"{self.path}: no such file")
+        self._file = open(self.path, "rb")
+        try:
+            header = self._read_header()
+            try:
+                self._file.seek(0)
+                self.summary = make_reader(self._file).get_summary()
+            except Exception:  # no readable footer: cut short, or never finished
+                self.summary = None
+        except RecordingError:
+            self._file.close()
+            raise
+        if header.profile != "ros2":
+            self._file.close()
+            raise RecordingError(f"{self.path}: MCAP profile {header.profile!r}, expected 'ros2'")
+        self.truncated = self.summary is None
+        self.info = self._read_info()
+
+    def _read_header(self):
+        from mcap.records import Header
+        from mcap.stream_reader import StreamReader
+        self._file.seek(0)
+        try:
+            first = next(iter(StreamReader(self._file, skip_magic=False).records))
+        except Exception as exc:
+            raise RecordingError(f"{self.path}: not an MCAP file ({type(exc).__name__}: {exc})") from None
+        if not isinstance(first, Header):
+            raise RecordingError(f"{self.path}: not an MCAP file (no header record)")
+        return first
+
+    def _read_info(self) -> dict:
+        """The ``aec-events`` metadata record (written first, so a truncated file has it too)."""
+        from mcap.records import Metadata
+        from mcap.stream_reader import StreamReader
+        self._file.seek(0)
+        try:
+            for record in StreamReader(self._file, skip_magic=False).records:
+                if isinstance(record, Metadata) and record.name == METADATA_NAME:
+                    return {k: json.loads(v) for k, v in record.metadata.items()}
+        except Exception:
+            pass  # a file cut before or inside its metadata has none
+        return {}
+
+    def channels(self) -> dict[str, tuple[str, int]]:
+        """{key: (type name, message count)} from the summary."""
+        if self.truncated:
+            raise RecordingError(f"{self.path}: no summary (truncated?); read it with allow_truncated=True")
+        counts = self.summary.statistics.channel_message_counts if self.summary.statistics else {}
+        return {key_of(c.topic): (self.summary.schemas[c.schema_id].name, counts.get(cid, 0))
+                for cid, c in self.summary.channels.items()}
+
+    def require(self, keys) -> None:
+        """A clear error if the recording lacks channels a consumer needs."""
+        have = set(self.channels())
+        missing = [k for k in keys if k not in have]
+        if missing:
+            absent = self.info.get("absent", [])
+            why = f" (the importer marked them absent: {', '.join(absent)})" if absent else ""
+            raise RecordingError(f"{self.path}: no channel {', '.join(topic_of(k) for k in missing)}{why}")
+
+    def records(self, keys=None, start_ns: int | None = None, end_ns: int | None = None,
+                allow_truncated: bool = False):
+        """Records in file order (the order they were written), optionally only some keys and
+        a log-time range [start_ns, end_ns). A truncated or corrupt file is an error, or with
+        ``allow_truncated`` ends at its last whole message."""
+        from mcap.reader import NonSeekingReader
+        topics = None if keys is None else [topic_of(k) for k in keys]
+        self._file.seek(0)
+        reader = NonSeekingReader(self._file, validate_crcs=True)
+        count = 0
+        try:
+            for schema, channel, message in reader.iter_messages(topics=topics, start_time=start_ns,
+                                                                  end_time=end_ns, log_time_order=False):
+                if schema is None or schema.name not in TYPES.values():
+                    raise RecordingError(f"{self.path}: channel {channel.topic} has type "
+                                         f"{schema.name if schema else None!r}, not one of ours")
+                count += 1
+                yield Record(key_of(channel.topic), schema.name, message.data, message.log_time,
+                             message.publish_time)
+        except RecordingError:
+            raise
+        except Exception as exc:
+            if not allow_truncated:
+                raise RecordingError(f"{self.path}: truncated or corrupt after {count} messages "
+                                     f"({type(exc).__name__}: {exc})") from None
+
+    def messages(self, keys=None, start_ns=None, end_ns=None, allow_truncated=False):
+        """(key, message, log time ns) decoded by the codec."""
+        for record in self.records(keys, start_ns, end_ns, allow_truncated):
+            try:
+                yield record.key, decode(record.typename, record.payload), record.log_time_ns
+            except CodecError as exc:
+                raise RecordingError(f"{self.path}: {topic_of(record.key)} at {record.log_time_ns} ns: {exc}") from None
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
