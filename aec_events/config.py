@@ -10,6 +10,7 @@ INPUTS = ("events", "frames")
 EVENT_INTERPOLATIONS = ("nearest", "bilinear")  # event_encoding.count_windows
 VERGENCE_SAMPLINGS = ("depth", "uniform")
 EXPLORE_PRE = ("none", "cycloversion", "both")
+LEARN = ("both", "cycloversion", "cyclovergence")
 
 
 class ConfigError(ValueError):
@@ -37,6 +38,9 @@ class TrainConfig:
     actor: dict = field(default_factory=dict)   # overrides of ActorParams
     sensor: dict = field(default_factory=dict)  # overrides of emulator.sensor.SensorConfig (events)
     event_interpolation: str = "nearest"  # how a remapped event address is counted (events)
+    learn: str = "both"                   # the policies that learn; another is held at zero
+    gassom_from: str | None = None        # start from the GASSOMs of this checkpoint
+    recording: str | None = None          # events from this MCAP recording, not the emulator
 
     def __post_init__(self):
         if self.input not in INPUTS:
@@ -47,6 +51,10 @@ class TrainConfig:
         if self.event_interpolation not in EVENT_INTERPOLATIONS:
             raise ConfigError(f"unknown event interpolation {self.event_interpolation!r}: "
                               f"choose one of {', '.join(EVENT_INTERPOLATIONS)}")
+        if self.recording and self.input != "events":
+            raise ConfigError("a recording holds events: it cannot feed --input frames")
+        if self.learn not in LEARN:
+            raise ConfigError(f"unknown learn {self.learn!r}: choose one of {', '.join(LEARN)}")
         if self.explore_pre not in EXPLORE_PRE:
             raise ConfigError(f"unknown explore_pre {self.explore_pre!r}: choose one of {', '.join(EXPLORE_PRE)}")
         for name in ("offset_deg", "motor_noise_deg"):

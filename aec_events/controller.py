@@ -17,6 +17,7 @@ from .learner import ActorParams, NaturalActor, fixation_advantages, natural_gra
 
 POLICIES = ("cycloversion", "cyclovergence")
 EXPLORED = {"none": (), "cycloversion": ("cycloversion",), "both": POLICIES}
+LEARNED = {"both": POLICIES, "cycloversion": ("cycloversion",), "cyclovergence": ("cyclovergence",)}
 
 # Per-policy defaults, measured (README, "How the defaults were chosen"): cyclovergence has a
 # strong signal and must travel 15 deg, and only the Fisher estimate over many fixations
@@ -40,30 +41,37 @@ def eye_torsions(samples: dict) -> tuple[np.ndarray, np.ndarray]:
 
 
 class Controller:
-    def __init__(self, actor_overrides: dict, explore_pre: str, seed: int):
+    """``learned``: the policies that explore and learn; another one is held at zero torsion
+    (the paper's real-robot experiment learns cyclovergence alone)."""
+
+    def __init__(self, actor_overrides: dict, explore_pre: str, seed: int, learn: str = "both"):
         self.generator = torch.Generator().manual_seed(int(seed))
         self.actors = {name: NaturalActor(actor_params(actor_overrides, name), generator=self.generator)
                        for name in POLICIES}
-        self.explored_pre = EXPLORED[explore_pre]
+        self.learned = LEARNED[learn]
+        self.explored_pre = tuple(p for p in EXPLORED[explore_pre] if p in self.learned)
 
     def torsion_samples(self, state_pre, state_post, n: int):
         """({policy: (mean, n actions)} at the pre-saccadic gaze, the same at the new gaze)."""
-        post = {name: self.actors[name].sample(state_post, n, self.generator) for name in POLICIES}
+        post = {name: (self.actors[name].sample(state_post, n, self.generator) if name in self.learned
+                       else (0.0, np.zeros(n))) for name in POLICIES}
         pre = {name: self._pre(name, state_pre, n) for name in POLICIES}
         return pre, post
 
     def _pre(self, name: str, state_pre, n: int):
+        if name not in self.learned:
+            return 0.0, np.zeros(n)
         if name in self.explored_pre:
             return self.actors[name].sample(state_pre, n, self.generator)
         mu = self.actors[name].mean(state_pre)
         return mu, np.full(n, mu)
 
     def learn(self, state_pre, state_post, samples_pre: dict, samples: dict, rewards) -> None:
-        explored = self.explored_pre
-        pre = ((tuple(POLICIES.index(p) for p in explored), state_pre,
+        learned, explored = self.learned, self.explored_pre
+        pre = ((tuple(learned.index(p) for p in explored), state_pre,
                 [samples_pre[p][0] for p in explored], [samples_pre[p][1] for p in explored]),)
-        natural_gradient_update([self.actors[p] for p in POLICIES], state_post,
-                                [samples[p][0] for p in POLICIES], [samples[p][1] for p in POLICIES],
+        natural_gradient_update([self.actors[p] for p in learned], state_post,
+                                [samples[p][0] for p in learned], [samples[p][1] for p in learned],
                                 fixation_advantages(rewards), more=pre if explored else ())
 
     def state_dict(self) -> dict:

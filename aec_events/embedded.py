@@ -24,12 +24,13 @@ from emulator import render_window
 from emulator.renderer import project_to_eye
 
 from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
-from .config import TrainConfig
-from .controller import eye_torsions
+from .config import ConfigError, TrainConfig
+from .controller import POLICIES, eye_torsions
 from .encoding import WINDOW_PX
 from .event_encoding import event_windows
 from .geometry import PRINCIPAL_POINT
 from .history import TrainingHistory
+from .messages import Joints, Reward, TorsionCommand
 from .stages import (FixationSource, build_address_filter, build_controller, build_encoder,
                      build_sensor_side, post_slice_us)
 
@@ -39,7 +40,10 @@ STAGES = ("wait", "schedule", "render", "sensor", "filter", "encode", "gassom", 
 
 
 class EmbeddedTrainer:
-    def __init__(self, config: TrainConfig):
+    """``record``: an MCAP file the run's messages go to (sensor, torsion, rewards), as the
+    distributed nodes would have sent them."""
+
+    def __init__(self, config: TrainConfig, record: Path | None = None):
         self.config = config
         torch.set_num_threads(config.threads)
         self.head, self.schedule, self.sensor = build_sensor_side(config)
@@ -48,8 +52,16 @@ class EmbeddedTrainer:
         self.address_filter = build_address_filter(config) if self.sensor is not None else None
         self.post_slice_us = post_slice_us(config)
         self.stage_seconds = dict.fromkeys(STAGES, 0.0)
+        self.recorder = None
+        if record is not None:
+            if config.input != "events":
+                raise ConfigError("only the event path records (frames are rendered per torsion)")
+            from .recording import RecordingWriter
+            self.recorder = RecordingWriter(record, {"config": config.to_dict(), "seed": config.seed,
+                                                     "source": "aec-events train (embedded)"})
         self.source = FixationSource(self.schedule, self.sensor, self.address_filter,
-                                     config.prefetch_fixations, self.stage_seconds)
+                                     config.prefetch_fixations, self.stage_seconds,
+                                     keep_messages=self.recorder is not None)
         self.history = TrainingHistory(config)
         self.wall_seconds = 0.0
         self.snapshots_taken = 0
@@ -80,9 +92,26 @@ class EmbeddedTrainer:
 
         self.controller.learn(state_pre, state_post, samples_pre, samples, rewards)
         self._lap("policy", timer)
+        if self.recorder is not None:
+            self._record(self.source.messages, samples_pre, samples, rewards)
 
         self.snapshots_taken = self.history.record_fixation(state_post, rewards, self.actors)
         return rewards
+
+    def _record(self, messages, samples_pre, samples, rewards) -> None:
+        """The fixation's messages in the order the nodes exchange them: the sensor's up to the
+        post-saccadic joints, the torsion commands, the post-saccadic packets, the rewards."""
+        n = len(rewards)
+        k = self.iteration // n
+        post = next(i for i, m in enumerate(messages) if isinstance(m, Joints) and m.phase == "post")
+        t_post, t_end = messages[post].t_us, messages[-1].t_end_us
+        (cs_pre, cg_pre), (cs, cg) = ([s[p][1] for p in POLICIES] for s in (samples_pre, samples))
+        commands = [TorsionCommand(t_post, k * n + i, float(cs[i]), float(cg[i]), float(cs_pre[i]),
+                                   float(cg_pre[i]), k) for i in range(n)]
+        scored = [Reward(t_end, k * n + i, float(r), tuple(map(float, e)))
+                  for i, (r, e) in enumerate(zip(rewards, self.encoder.scale_errors))]
+        for message in (*messages[:post + 1], *commands, *messages[post + 1:], *scored):
+            self.recorder.write(message)
 
     def _render_windows(self, fixation, samples_pre, samples) -> np.ndarray:
         """(4, n, 110, 110) rendered windows [L pre, L post, R pre, R post] of the samples."""
@@ -152,6 +181,8 @@ class EmbeddedTrainer:
                         log(f"checkpoint {self.iteration} it: {self.quick_rmse()}")
         finally:
             self.source.close()
+            if self.recorder is not None:
+                self.recorder.close()
             if bar is not None:
                 bar.close()
             self.wall_seconds += time.perf_counter() - started

@@ -19,7 +19,7 @@ from importlib import metadata as package_metadata
 from pathlib import Path
 
 from .codec import TYPES, CodecError, decode, encode, typestore
-from .messages import EventPacket
+from .messages import EventPacket, Joints
 from .transport import KEYS, key_for
 
 METADATA_NAME = "aec-events"
@@ -229,3 +229,102 @@ class RecordingReader:
 
     def __exit__(self, *exc):
         self.close()
+
+
+# --- a recording as the sensor ------------------------------------------------------------------
+@dataclass(frozen=True)
+class RecordedFixation:
+    """One saccade of a recording: its messages, and the commanded gaze before and after
+    (``Joints``, read like the schedule's ``Gaze``)."""
+    index: int
+    pre_commanded: object
+    post_commanded: object
+    messages: tuple
+
+
+def _shifted(message, shift_us: int, fixation: int):
+    """A message moved by shift_us on the sensor clock and renumbered to ``fixation``."""
+    from dataclasses import replace
+    if isinstance(message, EventPacket):
+        events = message.events.copy()
+        events["t"] += shift_us
+        return replace(message, t_start_us=message.t_start_us + shift_us,
+                       t_end_us=message.t_end_us + shift_us, events=events, fixation=fixation)
+    return replace(message, t_us=message.t_us + shift_us, fixation=fixation)
+
+
+class RecordedSensor:
+    """The sensor's messages of a recording, one saccade at a time, in the roles the embedded
+    runner and the sensor node give the schedule and the event camera (``next_fixation``,
+    ``fixation_stream``). A saccade runs from its pre-saccadic ``Joints`` to the next one's;
+    fixations are numbered from 0 in file order. With ``loop`` the recording starts over at its
+    end, later on the sensor clock, so time never goes backwards for the address filter."""
+
+    def __init__(self, path, loop: bool = True, start_ns: int | None = None, end_ns: int | None = None):
+        self.reader = RecordingReader(path)
+        self.reader.require(SENSOR_KEYS)
+        self.loop, self.start_ns, self.end_ns = loop, start_ns, end_ns
+        self.fixations_per_pass = None
+        self.position = 0      # fixations handed out
+        self._open(0)
+
+    def _groups(self):
+        group, pre = [], None
+        for _, message, _ in self.reader.messages(SENSOR_KEYS, self.start_ns, self.end_ns):
+            if isinstance(message, Joints) and message.phase == "pre":
+                if pre is not None:
+                    yield pre, group
+                group, pre = [], message
+            if pre is not None:  # what precedes the first saccade belongs to none
+                group.append(message)
+        if pre is not None:
+            yield pre, group
+
+    def _open(self, skip: int) -> None:
+        self._pass, self._in_pass, self._shift_us = 0, 0, 0
+        self._span_us = None
+        self._iterator = self._groups()
+        for _ in range(skip):
+            self._take()
+
+    def _take(self):
+        while True:
+            for pre, group in self._iterator:
+                if self._pass == 0:
+                    self._first_us = group[0].t_us if self._in_pass == 0 else self._first_us
+                    self._last_us = max(getattr(m, "t_end_us", getattr(m, "t_us", 0)) for m in group)
+                k = self.position
+                self._in_pass += 1
+                self.position += 1
+                return k, [_shifted(m, self._shift_us, k) for m in group]
+            if self._in_pass == 0:
+                raise RecordingError(f"{self.reader.path}: no saccade (pre-saccadic joints) in the "
+                                     "recording" + (" range" if self.start_ns or self.end_ns else ""))
+            if not self.loop:
+                raise RecordingError(f"{self.reader.path}: the recording ends after "
+                                     f"{self.position} fixations")
+            self.fixations_per_pass = self.fixations_per_pass or self._in_pass
+            self._span_us = self._span_us or (self._last_us - self._first_us + 1)
+            self._pass += 1
+            self._in_pass = 0
+            self._shift_us = self._pass * self._span_us
+            self._iterator = self._groups()
+
+    def next_fixation(self) -> RecordedFixation:
+        k, messages = self._take()
+        joints = [m for m in messages if isinstance(m, Joints)]
+        post = next((j for j in joints if j.phase == "post"), None)
+        if post is None:
+            raise RecordingError(f"{self.reader.path}: saccade {k} has no post-saccadic joints")
+        return RecordedFixation(k, joints[0], post, tuple(messages))
+
+    def fixation_stream(self, fixation: RecordedFixation) -> list:
+        return list(fixation.messages)
+
+    def state_dict(self) -> dict:
+        return {"position": self.position}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["position"] != self.position:
+            self.position = 0
+            self._open(int(state["position"]))

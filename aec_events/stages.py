@@ -14,6 +14,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -46,7 +47,12 @@ def sensor_config(config: TrainConfig) -> SensorConfig:
 
 
 def build_sensor_side(config: TrainConfig):
-    """(head, schedule, event sensor or None for frames)."""
+    """(head, schedule, event sensor or None for frames); for a recording (None, the recorded
+    sensor in both roles)."""
+    if config.recording:
+        from .recording import RecordedSensor
+        recorded = RecordedSensor(config.recording)
+        return None, recorded, recorded
     head = Head(config.motor_noise_deg, config.offset_deg, rng=np.random.default_rng(stage_seed(config, "head")))
     schedule = Schedule(load_textures(config.textures), head, np.random.default_rng(stage_seed(config, "schedule")),
                         saccades_per_scene=config.saccades_per_scene, vergence_sampling=config.vergence_sampling)
@@ -76,11 +82,19 @@ def post_window_us(config: TrainConfig) -> int:
 
 
 def build_encoder(config: TrainConfig) -> Encoder:
-    return Encoder(config.n_subspaces, config.gassom, _int_seed(config, "encoder"))
+    encoder = Encoder(config.n_subspaces, config.gassom, _int_seed(config, "encoder"))
+    if config.gassom_from:  # e.g. the feature extractors of a simulated run (paper §4.2.3)
+        from .checkpoint import read_checkpoint
+        state = read_checkpoint(Path(config.gassom_from))
+        if "gassoms" not in state:
+            raise ConfigError(f"{config.gassom_from}: holds no GASSOMs (a training checkpoint "
+                              "or an encoder.pt does)")
+        encoder.load_state_dict(state)
+    return encoder
 
 
 def build_controller(config: TrainConfig) -> Controller:
-    return Controller(config.actor, config.explore_pre, _int_seed(config, "controller"))
+    return Controller(config.actor, config.explore_pre, _int_seed(config, "controller"), config.learn)
 
 
 class FixationSource:
@@ -91,8 +105,10 @@ class FixationSource:
     ``state_dict`` is the state after the last item taken, which is what a checkpoint needs."""
 
     def __init__(self, schedule: Schedule, sensor=None, address_filter=None, prefetch: int = 0,
-                 stage_seconds: dict | None = None):
+                 stage_seconds: dict | None = None, keep_messages: bool = False):
         self.schedule, self.sensor, self.address_filter = schedule, sensor, address_filter
+        self.keep_messages = keep_messages
+        self.messages = None  # of the last item, with keep_messages (to record them)
         self.prefetch = prefetch if sensor is not None else 0
         self.stage_seconds = stage_seconds if stage_seconds is not None else {}
         self._state = self._snapshot()
@@ -103,9 +119,9 @@ class FixationSource:
     def _produce(self):
         timer = time.perf_counter()
         fixation = self.schedule.next_fixation()
-        out = None
+        out = messages = None
         if self.sensor is not None:
-            out = self.sensor.fixation_stream(fixation)
+            out = messages = self.sensor.fixation_stream(fixation)
             now = time.perf_counter()
             self.stage_seconds["sensor"] = self.stage_seconds.get("sensor", 0.0) + now - timer
             if self.address_filter is not None:
@@ -119,7 +135,7 @@ class FixationSource:
                 end = time.perf_counter()
                 self.stage_seconds["filter"] = self.stage_seconds.get("filter", 0.0) + end - now
                 self.stage_seconds["filter_post"] = self.stage_seconds.get("filter_post", 0.0) + end - post
-        return fixation, out, self._snapshot()
+        return fixation, out, self._snapshot(), messages if self.keep_messages else None
 
     def _snapshot(self) -> dict:
         state = {"schedule": self.schedule.state_dict()}
@@ -148,7 +164,7 @@ class FixationSource:
     def next(self):
         """(fixation, FixationEvents with a filter, the sensor's messages without, None for frames)."""
         if self.prefetch <= 0:
-            fixation, buffers, self._state = self._produce()
+            fixation, buffers, self._state, self.messages = self._produce()
             return fixation, buffers
         if self._thread is None:
             self._queue = queue.Queue(maxsize=self.prefetch)
@@ -158,7 +174,7 @@ class FixationSource:
         item = self._queue.get()
         if isinstance(item, BaseException):
             raise item
-        fixation, buffers, self._state = item
+        fixation, buffers, self._state, self.messages = item
         return fixation, buffers
 
     def close(self) -> None:

@@ -1,0 +1,106 @@
+"""MCAP recordings: third-party readers read them; a recorded run replays to the same learning."""
+
+import numpy as np
+import pytest
+import torch
+
+from aec_events.config import TrainConfig
+from aec_events.embedded import EmbeddedTrainer
+from aec_events.evaluation import policy_state
+from aec_events.messages import EventPacket, Reward
+from aec_events.recording import RecordedSensor, RecordingError, RecordingReader, RecordingWriter
+from aec_events.stages import build_sensor_side
+
+CONFIG = TrainConfig(iterations=30, n_subspaces=16, threads=1, seed=2)
+
+
+@pytest.fixture(scope="module")
+def sensor_messages():
+    _, schedule, sensor = build_sensor_side(CONFIG)
+    return [m for _ in range(3) for m in sensor.fixation_stream(schedule.next_fixation())]
+
+
+def write(path, messages, chunk_size=1 << 20, **info):
+    with RecordingWriter(path, info, chunk_size=chunk_size) as writer:
+        for message in messages:
+            writer.write(message)
+    return path
+
+
+def test_a_recording_reads_with_the_mcap_packages_and_the_evt3_decoder(tmp_path, sensor_messages):
+    import evt3
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    path = write(tmp_path / "r.mcap", sensor_messages, config=CONFIG.to_dict())
+    packets = [m for m in sensor_messages if isinstance(m, EventPacket)]
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+        assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+        assert all(chunk.compression == "zstd" for chunk in summary.chunk_indexes)
+        assert any(m.name == "aec-events" for m in reader.iter_metadata())
+        decoded = [(channel.topic, msg) for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=False)]
+    assert len(decoded) == len(sensor_messages)
+    event_msgs = [msg for topic, msg in decoded if topic.endswith("/events")]
+    assert len(event_msgs) == len(packets)
+    for msg, packet in zip(event_msgs, packets):
+        assert msg.encoding == "evt3" and msg.header.frame_id == packet.eye
+        if not len(packet.events):
+            continue
+        events = evt3.decode_bytes(bytes(msg.events), sensor_width=msg.width, sensor_height=msg.height)
+        assert np.array_equal(events.x, packet.events["x"]) and np.array_equal(events.y, packet.events["y"])
+        assert np.array_equal(events.timestamp.astype(np.int64) + msg.time_base // 1000, packet.events["t"])
+        assert np.array_equal(events.polarity.astype(bool), packet.events["p"])
+
+
+def test_our_reader_gives_back_the_messages_and_names_bad_files(tmp_path, sensor_messages):
+    path = write(tmp_path / "r.mcap", sensor_messages, chunk_size=1 << 16, config=CONFIG.to_dict())
+    reader = RecordingReader(path)
+    assert reader.info["config"]["seed"] == CONFIG.seed and not reader.truncated
+    back = [m for _, m, _ in reader.messages()]
+    for a, b in zip(back, sensor_messages):
+        assert type(a) is type(b)
+        if isinstance(a, EventPacket):
+            assert np.array_equal(a.events, b.events)
+        else:
+            assert a == b or a.kind != "plan" and a.kind == b.kind
+    data = path.read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[:len(data) * 2 // 3])
+    cut = RecordingReader(tmp_path / "cut.mcap")
+    assert cut.truncated
+    with pytest.raises(RecordingError, match="cut.mcap: truncated or corrupt"):
+        list(cut.messages())
+    kept = list(cut.messages(allow_truncated=True))  # up to its last whole chunk
+    assert 0 < len(kept) < len(sensor_messages)
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
+    with pytest.raises(RecordingError, match="junk.mcap: not an MCAP file"):
+        RecordingReader(tmp_path / "junk.mcap")
+    only_rewards = write(tmp_path / "rewards.mcap", [Reward(1, 0, -1.0)])
+    with pytest.raises(RecordingError, match="rewards.mcap: no channel /aec/sensor/joints"):
+        RecordedSensor(only_rewards)
+
+
+def test_a_recorded_sensor_loops_forward_in_time(tmp_path, sensor_messages):
+    sensor = RecordedSensor(write(tmp_path / "r.mcap", sensor_messages))
+    fixations = [sensor.next_fixation() for _ in range(7)]
+    assert [f.index for f in fixations] == list(range(7))
+    starts = [f.pre_commanded.t_us for f in fixations]
+    assert all(b > a for a, b in zip(starts, starts[1:]))
+    assert fixations[3].post_commanded.as_array() == pytest.approx(fixations[0].post_commanded.as_array())
+
+
+def test_training_from_a_recording_learns_what_the_live_run_learned(tmp_path):
+    live = EmbeddedTrainer(CONFIG, record=tmp_path / "live.mcap")
+    live.train(progress=False)
+    replayed = TrainConfig(**{**CONFIG.to_dict(), "recording": str(tmp_path / "live.mcap")})
+    replay = EmbeddedTrainer(replayed, record=tmp_path / "replay.mcap")
+    replay.train(progress=False)
+
+    def rewards(path):
+        return [m for k, m, _ in RecordingReader(path).messages() if isinstance(m, Reward)]
+    assert len(rewards(tmp_path / "live.mcap")) == CONFIG.iterations
+    assert rewards(tmp_path / "replay.mcap") == rewards(tmp_path / "live.mcap")
+    for name, parameters in policy_state(live)["policies"].items():
+        assert torch.equal(policy_state(replay)["policies"][name], parameters)
