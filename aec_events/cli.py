@@ -8,8 +8,9 @@ import sys
 from pathlib import Path
 
 from .checkpoint import CheckpointError
-from .config import (EVENT_INTERPOLATIONS, EXPLORE_PRE, INPUTS, VERGENCE_SAMPLINGS, ConfigError,
-                     TrainConfig)
+from .config import (EVENT_INTERPOLATIONS, EXPLORE_PRE, INPUTS, LEARN, VERGENCE_SAMPLINGS,
+                     ConfigError, TrainConfig)
+from .recording import RecordingError
 from .transport import NodeError
 
 
@@ -77,12 +78,22 @@ def config_from_args(args) -> TrainConfig:
     _check_overrides(gassom, GassomParams, "gassom")
     _check_overrides(actor, ActorParams, "actor")
     sensor = _sensor_overrides(args.sensor, args.dvs)
-    return TrainConfig(input=args.input, iterations=args.iterations, offset_deg=args.offset,
+    recording = getattr(args, "from_recording", None)
+    recording = str(recording) if recording else None
+    offset = args.offset
+    if offset is None:  # a recording's own offset, if it says (it is what evaluation needs)
+        offset = 0.0
+        if recording:
+            from .recording import RecordingReader
+            with RecordingReader(recording) as reader:
+                offset = float(reader.info.get("config", {}).get("offset_deg", 0.0))
+    return TrainConfig(input=args.input, iterations=args.iterations, offset_deg=offset,
                        motor_noise_deg=args.motor_noise, seed=args.seed,
                        n_subspaces=args.subspaces, vergence_sampling=args.vergence_sampling,
                        textures=args.textures, threads=args.threads,
                        checkpoint_every=args.checkpoint_every, gassom=gassom, actor=actor, sensor=sensor,
-                       explore_pre=args.explore_pre, event_interpolation=args.event_interpolation)
+                       explore_pre=args.explore_pre, event_interpolation=args.event_interpolation,
+                       learn=args.learn, gassom_from=args.gassom_from, recording=recording)
 
 
 def cmd_train(args) -> int:
@@ -94,7 +105,7 @@ def cmd_train(args) -> int:
         trainer = EmbeddedTrainer.resume(Path(args.resume), args.iterations)
         print(f"resumed {args.resume} at iteration {trainer.iteration}", file=sys.stderr)
     else:
-        trainer = EmbeddedTrainer(config_from_args(args))
+        trainer = EmbeddedTrainer(config_from_args(args), record=Path(args.record) if args.record else None)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(trainer.config.to_dict(), indent=2))
     trainer.train(out_dir=out, progress=not args.no_progress)
@@ -142,7 +153,8 @@ def cmd_up(args) -> int:
     if config.input != "events":
         raise ConfigError("up runs the event camera path; frame input is embedded only (train)")
     out = Path(args.out)
-    code = up(config, out, clock=args.clock, endpoint=args.listen, wait_s=args.wait_s)
+    code = up(config, out, clock=args.clock, endpoint=args.listen, wait_s=args.wait_s,
+              record=Path(args.record) if args.record else None)
     if code == 0:
         from .evaluation import evaluate, format_table, load_policy, plot_policies
         policy = load_policy(out / "policy.pt")
@@ -151,6 +163,57 @@ def cmd_up(args) -> int:
         plot_policies(policy, out / "policies.png")
         print(format_table(result))
     return code
+
+
+def _session(args, name: str):
+    from .nodes import connect_session
+    return connect_session(name, args.listen or (), args.connect or (), args.wait_s)
+
+
+def cmd_record(args) -> int:
+    from .record_replay import record_emulator, record_session
+    if args.emulator:
+        config = config_from_args(args)
+        summary = record_emulator(args.out, config, args.fixations, progress=not args.no_progress)
+    else:
+        info = {"endpoints": {"listen": args.listen or [], "connect": args.connect or []}}
+        if args.config:
+            info["config"] = json.loads(Path(args.config).read_text())
+        session = _session(args, "record")
+        try:
+            summary = record_session(session, args.out, args.duration_s, args.idle_s, info)
+        finally:
+            session.close()
+    total = sum(summary["messages"].values())
+    print(f"{args.out}: {total} messages, {summary['bytes'] / 1e6:.1f} MB of payload"
+          + (f", {summary['dropped']} malformed not recorded" if summary.get("dropped") else ""))
+    return 0
+
+
+def cmd_replay(args) -> int:
+    from .recording import RecordingReader
+    if args.clock == "lockstep":  # the sensor node, fed by the recording
+        from .nodes import run_node
+        with RecordingReader(args.recording) as reader:
+            config = TrainConfig.from_dict(reader.info.get("config", {}))
+        config.recording = str(args.recording)
+        if args.start_s is not None or args.end_s is not None:
+            config.recording_window_s = [args.start_s, args.end_s]
+        if args.iterations is not None:
+            config.iterations = args.iterations
+        run_node("sensor", config, listen=args.listen or (), connect=args.connect or (),
+                 clock="lockstep", wait_s=args.wait_s)
+        return 0
+    from .record_replay import replay_paced
+    session = _session(args, "replay")
+    try:
+        summary = replay_paced(args.recording, session, args.start_s, args.end_s, args.speed,
+                               allow_truncated=args.allow_truncated)
+    finally:
+        session.close()
+    print(f"{args.recording}: {sum(summary['messages'].values())} messages in {summary['wall_s']:.1f} s, "
+          f"{summary['late']} more than 1 ms late")
+    return 0
 
 
 def cmd_node(args) -> int:
@@ -171,7 +234,8 @@ def add_run_options(t: argparse.ArgumentParser) -> None:
     t.add_argument("--input", choices=INPUTS, default="events",
                    help="what the eyes deliver: address events (default) or intensity frames (the paper)")
     t.add_argument("--iterations", type=int, default=20_000)
-    t.add_argument("--offset", type=float, default=0.0, help="camera orientation offset o (deg)")
+    t.add_argument("--offset", type=float, help="camera orientation offset o (deg; default 0, or "
+                   "a recording's own)")
     t.add_argument("--motor-noise", type=float, default=0.0, help="motor noise sd (deg)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--subspaces", type=int, default=900, help="GASSOM subspaces per scale (square)")
@@ -195,6 +259,10 @@ def add_run_options(t: argparse.ArgumentParser) -> None:
     t.add_argument("--event-interpolation", choices=EVENT_INTERPOLATIONS, default="nearest",
                    help="how a torsion-remapped event address is counted: at the nearest pixel, "
                    "or shared among the four around it")
+    t.add_argument("--learn", choices=LEARN, default="both",
+                   help="the policies that learn; another is held at zero torsion")
+    t.add_argument("--gassom-from", metavar="CHECKPOINT",
+                   help="start from the GASSOMs of a checkpoint (e.g. trained in simulation)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -203,6 +271,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train the agent (embedded runner)")
     add_run_options(t)
+    t.add_argument("--from-recording", metavar="MCAP", help="events, markers and joints from a "
+                   "recording instead of the emulator (it loops if shorter than the run)")
+    t.add_argument("--record", metavar="MCAP", help="record the run's messages")
     t.add_argument("--out", default="runs/train")
     t.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from its checkpoint.pt")
     t.add_argument("--no-progress", action="store_true", help="a line per checkpoint, no bar")
@@ -241,7 +312,44 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
                    help=f"where up routes zenoh traffic (default {DEFAULT_ENDPOINT})")
     u.add_argument("--wait-s", type=float, default=60.0, help="how long a node waits for its peers")
+    u.add_argument("--record", metavar="MCAP", help="record all aec/** traffic")
+    u.add_argument("--from-recording", metavar="MCAP", help="the sensor node replays a recording "
+                   "instead of emulating")
     u.set_defaults(func=cmd_up)
+
+    def endpoints(p):
+        p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                       help=f"a zenoh router to join (default {DEFAULT_ENDPOINT})")
+        p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                       help="be the router the others connect to, here")
+        p.add_argument("--wait-s", type=float, default=60.0, help="how long to wait for the router")
+
+    r = sub.add_parser("record", help="record aec/** traffic (or the emulator alone) to MCAP")
+    r.add_argument("out", metavar="OUT.mcap")
+    endpoints(r)
+    r.add_argument("--duration-s", type=float, help="stop after this long (default: Ctrl-C)")
+    r.add_argument("--idle-s", type=float, help="stop this long after the last message")
+    r.add_argument("--config", metavar="JSON", help="the run's config.json, kept in the metadata")
+    r.add_argument("--emulator", action="store_true", help="record the event camera alone, "
+                   "no zenoh, no agent: --fixations saccades of the run options' schedule")
+    r.add_argument("--fixations", type=int, default=100)
+    r.add_argument("--no-progress", action="store_true")
+    add_run_options(r)
+    r.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("replay", help="publish a recording on zenoh")
+    p.add_argument("recording", metavar="IN.mcap")
+    endpoints(p)
+    p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
+                   help="realtime: at the recorded pace, every channel; lockstep: as the sensor "
+                   "node, one saccade at a time as fast as the encoder and controller go")
+    p.add_argument("--start-s", type=float, help="from this long after the first message")
+    p.add_argument("--end-s", type=float, help="up to this long after the first message")
+    p.add_argument("--speed", type=float, default=1.0, help="realtime: times the recorded pace")
+    p.add_argument("--iterations", type=int, help="lockstep: iterations to run (the recording loops)")
+    p.add_argument("--allow-truncated", action="store_true",
+                   help="replay a truncated file up to its last whole chunk")
+    p.set_defaults(func=cmd_replay)
 
     for name, what in zip(NODES, ("the emulated head and event camera", "address filter, encoding, "
                                   "GASSOM: publishes rewards", "the torsion policies and learner")):
@@ -268,7 +376,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, CheckpointError, FileNotFoundError, NodeError) as exc:
+    except (ConfigError, CheckpointError, FileNotFoundError, NodeError, RecordingError) as exc:
         print(f"aec-events {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except ValueError as exc:  # e.g. a texture folder without images

@@ -41,6 +41,7 @@ class TrainConfig:
     learn: str = "both"                   # the policies that learn; another is held at zero
     gassom_from: str | None = None        # start from the GASSOMs of this checkpoint
     recording: str | None = None          # events from this MCAP recording, not the emulator
+    recording_window_s: list | None = None  # [start, end] s after its first message (None: all)
 
     def __post_init__(self):
         if self.input not in INPUTS:

@@ -44,7 +44,7 @@ def stop(processes: dict) -> None:
 
 
 def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: str = DEFAULT_ENDPOINT,
-       wait_s: float = 60.0, log=None) -> int:
+       wait_s: float = 60.0, log=None, record: Path | None = None) -> int:
     log = log or (lambda line: print(f"aec-events up: {line}", file=sys.stderr, flush=True))
     out_dir.mkdir(parents=True, exist_ok=True)
     config_path = out_dir / "config.json"
@@ -58,6 +58,11 @@ def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: st
         (alive.add if sample.kind == zenoh.SampleKind.PUT else alive.discard)(name)
 
     watcher = router.liveliness().declare_subscriber(f"{ALIVE}/*", on_alive, history=True)
+    recorder = None
+    if record is not None:
+        from .record_replay import ZenohRecorder
+        recorder = ZenohRecorder(router, record, {"config": config.to_dict(), "seed": config.seed,
+                                                  "clock": clock, "source": "aec-events up"})
     processes: dict[str, subprocess.Popen] = {}
     try:
         for name in NODES:
@@ -93,5 +98,9 @@ def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: st
         log("interrupted; all nodes stopped")
         return 130
     finally:
+        if recorder is not None:
+            time.sleep(0.2)  # the last rewards, still on their way from the router
+            summary = recorder.close()
+            log(f"recorded {sum(summary['messages'].values())} messages to {record}")
         watcher.undeclare()
         router.close()

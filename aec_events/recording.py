@@ -213,6 +213,17 @@ class RecordingReader:
                 raise RecordingError(f"{self.path}: truncated or corrupt after {count} messages "
                                      f"({type(exc).__name__}: {exc})") from None
 
+    def time_window_ns(self, start_s: float | None, end_s: float | None, allow_truncated: bool = False):
+        """(start, end) log times in ns of a window given in seconds after the first message."""
+        if start_s is None and end_s is None:
+            return None, None
+        first = next(self.records(allow_truncated=allow_truncated), None)
+        if first is None:
+            raise RecordingError(f"{self.path}: no messages")
+        t0 = first.log_time_ns
+        return (None if start_s is None else t0 + int(start_s * 1e9),
+                None if end_s is None else t0 + int(end_s * 1e9))
+
     def messages(self, keys=None, start_ns=None, end_ns=None, allow_truncated=False):
         """(key, message, log time ns) decoded by the codec."""
         for record in self.records(keys, start_ns, end_ns, allow_truncated):
@@ -260,10 +271,11 @@ class RecordedSensor:
     fixations are numbered from 0 in file order. With ``loop`` the recording starts over at its
     end, later on the sensor clock, so time never goes backwards for the address filter."""
 
-    def __init__(self, path, loop: bool = True, start_ns: int | None = None, end_ns: int | None = None):
+    def __init__(self, path, loop: bool = True, start_s: float | None = None, end_s: float | None = None):
         self.reader = RecordingReader(path)
         self.reader.require(SENSOR_KEYS)
-        self.loop, self.start_ns, self.end_ns = loop, start_ns, end_ns
+        self.loop = loop
+        self.start_ns, self.end_ns = self.reader.time_window_ns(start_s, end_s)
         self.fixations_per_pass = None
         self.position = 0      # fixations handed out
         self._open(0)

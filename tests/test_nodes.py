@@ -129,3 +129,22 @@ def test_real_time_clock_runs_and_counts_late_work(tmp_path):
     learned = len(stats["controller"]["timeline"])
     assert learned == scored and learned + stats["controller"]["dropped"].get("unrewarded", 0) == 6
     assert np.isfinite(read_checkpoint(tmp_path / "policy.pt")["train_stats"]["final_reward"])
+
+
+def test_a_run_recorded_by_up_replays_to_the_same_rewards(tmp_path):
+    from aec_events.recording import RecordingReader
+
+    def run(out, *extra):
+        result = subprocess.run([sys.executable, "-m", "aec_events.cli", "up", "--iterations", "30",
+                                 "--subspaces", "16", "--threads", "1", "--seed", "4", "--out", str(out),
+                                 "--listen", free_endpoint(), *extra], capture_output=True, text=True, timeout=180)
+        assert result.returncode == 0, result.stderr
+
+    def rewards(path):
+        return [m for _, m, _ in RecordingReader(path).messages(keys=[KEYS["reward"]])]
+    run(tmp_path / "live", "--record", str(tmp_path / "live.mcap"))
+    run(tmp_path / "replay", "--from-recording", str(tmp_path / "live.mcap"),
+        "--record", str(tmp_path / "replay.mcap"))
+    live = rewards(tmp_path / "live.mcap")
+    assert len(live) == 30
+    assert sorted(rewards(tmp_path / "replay.mcap"), key=lambda r: r.iteration) == sorted(live, key=lambda r: r.iteration)

@@ -1,0 +1,117 @@
+"""Record and replay over zenoh, and record the emulator alone (DESIGN §2, §7).
+
+- ``ZenohRecorder``: every sample on ``aec/**`` into a recording, the CDR bytes as they came
+  (a payload that does not decode is counted, not written: a recording always replays).
+- ``record_emulator``: the event camera's messages for a number of saccades, no agent.
+- ``replay_paced``: a recording's messages on zenoh at the recorded pace (any recording,
+  imported ones too). Lock-step replay, as fast as the consumers go, is the sensor node fed
+  by the recording (``aec-events replay --clock lockstep``).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+from .config import TrainConfig
+from .recording import RecordingReader, RecordingWriter, message_time_ns
+from .transport import sample_message
+
+
+class ZenohRecorder:
+    def __init__(self, session, path, info: dict | None = None, key_expr: str = "aec/**", log=None):
+        self.writer = RecordingWriter(path, {"source": "zenoh", **(info or {})})
+        self.dropped = 0
+        self.last_message = None  # monotonic time of the last sample
+        self._lock = threading.Lock()
+        self._log = log or (lambda line: print(f"aec-events record: {line}", file=sys.stderr, flush=True))
+        self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
+
+    def _on_sample(self, sample) -> None:
+        message, reason = sample_message(sample)
+        with self._lock:
+            self.last_message = time.monotonic()
+            if message is None:
+                self.dropped += 1
+                if self.dropped <= 5:
+                    self._log(f"not recorded (malformed): {reason}")
+                return
+            if self.writer is not None:
+                self.writer.write_payload(str(sample.key_expr), str(sample.encoding),
+                                          sample.payload.to_bytes(), message_time_ns(message))
+
+    @property
+    def messages(self) -> int:
+        return sum(self.writer.counts.values())
+
+    def close(self) -> dict:
+        self._subscriber.undeclare()
+        with self._lock:
+            writer, self.writer = self.writer, None
+        writer.close()
+        return {"messages": dict(writer.counts), "bytes": writer.bytes_written, "dropped": self.dropped}
+
+
+def record_session(session, path, duration_s: float | None = None, idle_s: float | None = None,
+                   info: dict | None = None, log=None) -> dict:
+    """Record until Ctrl-C, ``duration_s``, or ``idle_s`` without a sample after the first."""
+    recorder = ZenohRecorder(session, path, info, log=log)
+    start = time.monotonic()
+    try:
+        while True:
+            time.sleep(0.05)
+            now = time.monotonic()
+            if duration_s is not None and now - start >= duration_s:
+                break
+            if idle_s is not None and recorder.last_message is not None and now - recorder.last_message >= idle_s:
+                break
+    except KeyboardInterrupt:
+        pass
+    return recorder.close()
+
+
+def record_emulator(path, config: TrainConfig, fixations: int, progress: bool = True) -> dict:
+    """The event camera's messages over ``fixations`` saccades of the schedule (no agent: the
+    torsion is applied downstream, so what the eyes deliver does not depend on it)."""
+    from .stages import build_sensor_side
+    if config.recording:
+        raise ValueError("record --emulator makes a recording; it does not read one")
+    _, schedule, sensor = build_sensor_side(config)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=fixations, unit="fixation", desc="record", dynamic_ncols=True, mininterval=1.0)
+    with RecordingWriter(path, {"source": "emulator", "config": config.to_dict(), "seed": config.seed,
+                                "fixations": fixations}) as writer:
+        for _ in range(fixations):
+            for message in sensor.fixation_stream(schedule.next_fixation()):
+                writer.write(message)
+            if bar is not None:
+                bar.update()
+    if bar is not None:
+        bar.close()
+    return {"messages": dict(writer.counts), "bytes": writer.bytes_written}
+
+
+def replay_paced(path, session, start_s: float | None = None, end_s: float | None = None,
+                 speed: float = 1.0, allow_truncated: bool = False) -> dict:
+    """Publish every message of a recording at its recorded pace (``speed`` x), in file order,
+    from ``start_s`` to ``end_s`` seconds after the recording's first message."""
+    reader = RecordingReader(path)
+    start_ns, end_ns = reader.time_window_ns(start_s, end_s, allow_truncated)
+    publishers, counts, late = {}, {}, 0
+    wall0, log0 = time.monotonic_ns(), None
+    for record in reader.records(start_ns=start_ns, end_ns=end_ns, allow_truncated=allow_truncated):
+        log0 = record.log_time_ns if log0 is None else log0
+        ahead_ns = wall0 + (record.log_time_ns - log0) / speed - time.monotonic_ns()
+        if ahead_ns > 0:
+            time.sleep(ahead_ns * 1e-9)
+        elif ahead_ns < -1_000_000:
+            late += 1
+        if record.key not in publishers:
+            publishers[record.key] = session.declare_publisher(record.key)
+        publishers[record.key].put(record.payload, encoding=record.typename)
+        counts[record.key] = counts.get(record.key, 0) + 1
+    reader.close()
+    return {"messages": counts, "late": late, "wall_s": (time.monotonic_ns() - wall0) / 1e9}
