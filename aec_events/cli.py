@@ -1,4 +1,5 @@
-"""Command line: ``aec-events train | eval | bench | up | sensor | encoder | controller``."""
+"""Command line: ``aec-events train | eval | bench | up | sensor | encoder | controller | record |
+replay | import | export``."""
 
 from __future__ import annotations
 
@@ -216,6 +217,25 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def cmd_import(args) -> int:
+    from .importers import import_recording
+    summary = import_recording(args.out, args.left, args.right, args.side, args.packet_us)
+    for eye, camera in summary["cameras"].items():
+        print(f"{eye}: {camera['file']}: {camera['events']} events, {camera['width']} x {camera['height']}, "
+              f"{(camera['t_last_us'] - camera['t_first_us']) / 1e6:.3f} s")
+    if summary["absent"]:
+        print(f"absent (marked in the metadata): {', '.join(summary['absent'])}")
+    print(f"{args.out}: {sum(summary['messages'].values())} messages")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from .importers import export_aedat4
+    count = export_aedat4(args.recording, args.out, args.eye)
+    print(f"{args.out}: {count} {args.eye} events")
+    return 0
+
+
 def cmd_node(args) -> int:
     from .nodes import run_node
     config = TrainConfig.from_dict(json.loads(Path(args.config).read_text())) if args.config else TrainConfig()
@@ -350,6 +370,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-truncated", action="store_true",
                    help="replay a truncated file up to its last whole chunk")
     p.set_defaults(func=cmd_replay)
+
+    i = sub.add_parser("import", help="camera files (AEDAT4, .npz) and a side file into our MCAP")
+    i.add_argument("out", metavar="OUT.mcap")
+    i.add_argument("--left", metavar="FILE", help="the left eye's AEDAT4 or .npz (a single camera: left)")
+    i.add_argument("--right", metavar="FILE", help="the right eye's")
+    i.add_argument("--side", metavar="JSON", help="joints, saccade markers, offset (see aec_events.importers)")
+    i.add_argument("--packet-us", type=int, default=10_000, help="event packet length")
+    i.set_defaults(func=cmd_import)
+
+    x = sub.add_parser("export", help="one eye's events of a recording to AEDAT4 (for DV)")
+    x.add_argument("recording", metavar="IN.mcap")
+    x.add_argument("out", metavar="OUT.aedat4")
+    x.add_argument("--eye", choices=("left", "right"), default="left")
+    x.set_defaults(func=cmd_export)
 
     for name, what in zip(NODES, ("the emulated head and event camera", "address filter, encoding, "
                                   "GASSOM: publishes rewards", "the torsion policies and learner")):

@@ -120,8 +120,8 @@ def to_ros(message):
     cls = store.types[typename]
     if isinstance(message, EventPacket):
         words = encode_evt3(message.events, message.t_start_us)
-        return typename, cls(header=_header(store, message.t_end_us, message.eye), height=SENSOR_HEIGHT,
-                             width=SENSOR_WIDTH, seq=max(int(message.fixation), 0),
+        return typename, cls(header=_header(store, message.t_end_us, message.eye), height=int(message.height),
+                             width=int(message.width), seq=max(int(message.fixation), 0),
                              time_base=int(message.t_start_us) * 1000, encoding="evt3",
                              is_bigendian=False, events=words)
     if isinstance(message, SaccadeMarker):
@@ -155,7 +155,8 @@ def from_ros(typename: str, msg):
             raise CodecError(f"EventPacket frame_id {msg.header.frame_id!r}: expected left or right")
         t0 = int(msg.time_base) // 1000
         events = decode_evt3(msg.events, t0, int(msg.width), int(msg.height))
-        return EventPacket(msg.header.frame_id, t0, _t_us(msg.header), events, int(msg.seq))
+        return EventPacket(msg.header.frame_id, t0, _t_us(msg.header), events, int(msg.seq),
+                           int(msg.width), int(msg.height))
     if typename == TYPES[SaccadeMarker]:
         return SaccadeMarker(msg.kind, _t_us(msg.header), int(msg.fixation),
                              tuple(map(float, msg.target_left_px)), tuple(map(float, msg.target_right_px)))

@@ -17,12 +17,15 @@ MARKER_KINDS = ("plan", "onset", "offset")
 
 @dataclass(frozen=True)
 class EventPacket:
-    """Events of one eye over [t_start_us, t_end_us) (sorted structured array, DESIGN §4)."""
+    """Events of one eye over [t_start_us, t_end_us) (sorted structured array, DESIGN §4), from
+    a sensor of width x height pixels (DAVIS346 unless an imported camera says otherwise)."""
     eye: str
     t_start_us: int
     t_end_us: int
     events: np.ndarray
     fixation: int = -1
+    width: int = 346
+    height: int = 260
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,177 @@
+"""Real recordings into our MCAP, and events back out for DV users (issue: import / export).
+
+- AEDAT4 (iniVation DV: DAVIS346 and other DV cameras), read by the ``aedat`` package: the
+  events stream of the file, one eye;
+- ``.npz``: event arrays, either one structured array ``events`` (fields t, x, y, p) or four
+  arrays ``t``, ``x``, ``y``, ``p``;
+- a side file (JSON) may add what a camera file cannot hold: the commanded gaze and the
+  saccade markers (DESIGN §7), and the camera offset. Without it those channels are marked
+  absent in the metadata, and training from the file says they are missing.
+
+Events become ``EventPacket`` messages of ``packet_us`` each, merged in time with the side
+file's messages. Times stay those of the file (microseconds). Export writes one eye's events
+to AEDAT4 with ``faery``.
+
+Side file::
+
+    {"offset_deg": 10.0,
+     "joints":   [[t_us, version, tilt, vergence, fixation, "pre" | "post"], ...],
+     "saccades": [[t_us, "plan" | "onset" | "offset", fixation, lx, ly, rx, ry], ...]}
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .events import EVENT_DTYPE
+from .messages import EventPacket, Joints, SaccadeMarker
+from .recording import RecordingError, RecordingReader, RecordingWriter
+from .transport import KEYS
+
+
+def read_aedat4(path) -> tuple[np.ndarray, tuple[int, int]]:
+    """(events, (width, height)) of the events stream of an AEDAT4 file."""
+    import aedat
+    path = Path(path)
+    if not path.is_file():
+        raise RecordingError(f"{path}: no such file")
+    try:
+        decoder = aedat.Decoder(str(path))
+        streams = decoder.id_to_stream()
+        ids = [i for i, s in streams.items() if s.get("type") == "events"]
+        if not ids:
+            raise RecordingError(f"{path}: no events stream (streams: "
+                                 f"{', '.join(s.get('type', '?') for s in streams.values()) or 'none'})")
+        size = (int(streams[ids[0]]["width"]), int(streams[ids[0]]["height"]))
+        chunks = [packet["events"] for packet in decoder
+                  if "events" in packet and packet.get("stream_id", ids[0]) == ids[0]]
+    except (RecordingError, KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException as exc:  # the reader's own error, named (a Rust panic is a BaseException)
+        raise RecordingError(f"{path}: not a readable AEDAT4 file ({type(exc).__name__}: "
+                             f"{str(exc).splitlines()[0][:200] if str(exc) else ''})") from None
+    if not chunks or not sum(len(c) for c in chunks):
+        raise RecordingError(f"{path}: the events stream holds no events")
+    raw = np.concatenate(chunks)
+    events = np.empty(len(raw), EVENT_DTYPE)
+    events["t"], events["x"], events["y"] = raw["t"].astype(np.int64), raw["x"], raw["y"]
+    events["p"] = raw["on"] if "on" in (raw.dtype.names or ()) else raw[raw.dtype.names[3]]
+    return events, size
+
+
+def read_npz(path) -> np.ndarray:
+    path = Path(path)
+    try:
+        data = np.load(path)
+    except Exception as exc:
+        raise RecordingError(f"{path}: not a readable .npz file ({type(exc).__name__}: {exc})") from None
+    if "events" in data:
+        raw = data["events"]
+        if raw.dtype.names is None or not {"t", "x", "y", "p"} <= set(raw.dtype.names):
+            raise RecordingError(f"{path}: 'events' must be a structured array with fields t, x, y, p")
+        columns = [raw[k] for k in "txyp"]
+    elif {"t", "x", "y", "p"} <= set(data.files):
+        columns = [data[k] for k in "txyp"]
+    else:
+        raise RecordingError(f"{path}: no event arrays (expected 'events', or 't', 'x', 'y', 'p'; "
+                             f"found {', '.join(data.files) or 'nothing'})")
+    if len({len(c) for c in columns}) != 1 or not len(columns[0]):
+        raise RecordingError(f"{path}: the event arrays are empty or of different lengths")
+    events = np.empty(len(columns[0]), EVENT_DTYPE)
+    for k, c in zip("txyp", columns):
+        events[k] = c
+    return events
+
+
+def check_events(events: np.ndarray, size, path) -> np.ndarray:
+    """Events sorted in time and inside the sensor, or a clear error."""
+    width, height = size
+    if width > 2048 or height > 2048:
+        raise RecordingError(f"{path}: a {width} x {height} sensor is beyond EVT 3.0's 2048 x 2048")
+    if np.any(np.diff(events["t"]) < 0):
+        raise RecordingError(f"{path}: event times go backwards")
+    outside = (events["x"] >= width) | (events["y"] >= height)
+    if outside.any():
+        raise RecordingError(f"{path}: {int(outside.sum())} events outside the {width} x {height} sensor")
+    return events
+
+
+def read_side(path) -> tuple[list, dict]:
+    """(messages, info) of a side file."""
+    path = Path(path)
+    try:
+        side = json.loads(path.read_text())
+        joints = [Joints(int(t), float(v), float(tl), float(vg), int(k), str(ph))
+                  for t, v, tl, vg, k, ph in side.get("joints", [])]
+        saccades = [SaccadeMarker(str(kind), int(t), int(k), (float(lx), float(ly)), (float(rx), float(ry)))
+                    for t, kind, k, lx, ly, rx, ry in side.get("saccades", [])]
+    except (OSError, ValueError, TypeError) as exc:
+        raise RecordingError(f"{path}: not a valid side file ({type(exc).__name__}: {exc})") from None
+    info = {k: side[k] for k in ("offset_deg",) if k in side}
+    return joints + saccades, info
+
+
+def packets(events: np.ndarray, eye: str, packet_us: int, size) -> list[EventPacket]:
+    """Consecutive packets of ``packet_us`` over the events' time span."""
+    t = events["t"]
+    edges = np.arange(int(t[0]), int(t[-1]) + packet_us + 1, packet_us)
+    cuts = np.searchsorted(t, edges)
+    return [EventPacket(eye, int(a), int(b), events[i:j], -1, *size) for a, b, i, j in
+            zip(edges[:-1], edges[1:], cuts[:-1], cuts[1:])]
+
+
+def import_recording(out, left=None, right=None, side=None, packet_us: int = 10_000) -> dict:
+    """Write our MCAP from camera files (AEDAT4 or .npz) per eye and an optional side file."""
+    from .geometry import SENSOR_HEIGHT, SENSOR_WIDTH
+    if left is None and right is None:
+        raise RecordingError("import needs --left and/or --right")
+    messages, info, sources = [], {"source": "import"}, {}
+    for eye, path in (("left", left), ("right", right)):
+        if path is None:
+            continue
+        if Path(path).suffix.lower() == ".npz":
+            events, size = read_npz(path), (SENSOR_WIDTH, SENSOR_HEIGHT)
+        else:
+            events, size = read_aedat4(path)
+        check_events(events, size, path)
+        sources[eye] = {"file": str(path), "events": int(len(events)), "width": size[0], "height": size[1],
+                        "t_first_us": int(events["t"][0]), "t_last_us": int(events["t"][-1])}
+        messages += packets(events, eye, packet_us, size)
+    if side is not None:
+        extra, side_info = read_side(side)
+        messages += extra
+        info.update(side_info)
+        if "offset_deg" in side_info:
+            info["config"] = {"offset_deg": side_info["offset_deg"]}
+    present = {KEYS[f"{eye}_events"] for eye in sources}
+    present |= {KEYS["joints"] for m in messages if isinstance(m, Joints)}
+    present |= {KEYS["saccade"] for m in messages if isinstance(m, SaccadeMarker)}
+    info["absent"] = ["/" + k for k in (KEYS["joints"], KEYS["saccade"], KEYS["left_events"],
+                                        KEYS["right_events"]) if k not in present]
+    info["cameras"] = sources
+    # in time order; at equal times the markers and joints first (a packet ends at its time)
+    messages.sort(key=lambda m: (m.t_end_us if isinstance(m, EventPacket) else m.t_us,
+                                 isinstance(m, EventPacket)))
+    with RecordingWriter(out, info) as writer:
+        for message in messages:
+            writer.write(message)
+    return {"messages": dict(writer.counts), "cameras": sources, "absent": info["absent"]}
+
+
+def export_aedat4(recording, out, eye: str = "left") -> int:
+    """One eye's events of a recording into an AEDAT4 file (faery); the event count."""
+    import faery
+    with RecordingReader(recording) as reader:
+        reader.require([KEYS[f"{eye}_events"]])
+        packets_of_eye = [m for _, m, _ in reader.messages([KEYS[f"{eye}_events"]])]
+    events = np.concatenate([m.events for m in packets_of_eye])
+    if not len(events):
+        raise RecordingError(f"{recording}: no {eye} events to export")
+    array = np.zeros(len(events), faery.EVENTS_DTYPE)
+    array["t"], array["x"], array["y"], array["on"] = events["t"], events["x"], events["y"], events["p"]
+    size = (packets_of_eye[0].width, packets_of_eye[0].height)
+    faery.events_stream_from_array(array, dimensions=size).to_file(str(out), zero_t0=False)
+    return int(len(events))
