@@ -254,3 +254,45 @@ def bench_latency(iterations: int = 1000, warmup: int = 200, n_subspaces: int = 
                 f"{emb['p50'] / n:.2f} ms = {result['embedded_compute_to_floor']:.2f}x the floor (goal <= 3x)")
     result["table"] = "\n".join(rows)
     return result
+
+
+def bench_recording(fixations: int = 20, seed: int = 0, roi: bool = False) -> dict:
+    """Record and replay throughput: the sensor's messages of ``fixations`` saccades encoded
+    (CDR, EVT 3.0) and written to MCAP, then read and decoded back; events/s and MB/s."""
+    import os
+    import tempfile
+
+    from .messages import EventPacket
+    from .recording import RecordingReader, RecordingWriter
+    from .stages import build_sensor_side
+
+    config = TrainConfig(seed=seed, sensor={"roi": roi})
+    _, schedule, sensor = build_sensor_side(config)
+    messages = [m for _ in range(fixations) for m in sensor.fixation_stream(schedule.next_fixation())]
+    events = sum(len(m.events) for m in messages if isinstance(m, EventPacket))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "bench.mcap")
+        t0 = time.perf_counter()
+        with RecordingWriter(path) as writer:
+            for message in messages:
+                writer.write(message)
+        t1 = time.perf_counter()
+        with RecordingReader(path) as reader:
+            back = sum(len(m.events) for _, m, _ in reader.messages() if isinstance(m, EventPacket))
+        t2 = time.perf_counter()
+        file_mb = os.path.getsize(path) / 1e6
+    if back != events:
+        raise RuntimeError(f"bench recording: read {back} events of {events}")
+    payload_mb = writer.bytes_written / 1e6
+    result = {"fixations": fixations, "sensor": "full 346 x 260" if not roi else "training region",
+              "events": events, "payload_mb": payload_mb, "file_mb": file_mb,
+              "record_events_per_second": events / (t1 - t0), "record_mb_per_second": payload_mb / (t1 - t0),
+              "replay_events_per_second": events / (t2 - t1), "replay_mb_per_second": payload_mb / (t2 - t1)}
+    result["table"] = "\n".join([
+        f"MCAP recording of {fixations} saccades ({result['sensor']}, both eyes): {events / 1e6:.2f} M events, "
+        f"{payload_mb:.1f} MB CDR payload, {file_mb:.1f} MB file (zstd)",
+        f"  record (encode + write): {result['record_events_per_second'] / 1e6:.2f} M events/s, "
+        f"{result['record_mb_per_second']:.0f} MB/s of payload",
+        f"  replay (read + decode): {result['replay_events_per_second'] / 1e6:.2f} M events/s, "
+        f"{result['replay_mb_per_second']:.0f} MB/s of payload"])
+    return result

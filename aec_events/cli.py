@@ -116,6 +116,15 @@ def cmd_train(args) -> int:
     (out / "eval.json").write_text(json.dumps(result, indent=2))
     plot_policies(policy, out / "policies.png")
     print(format_table(result))
+    if trainer.config.recording:  # paper Fig. 10: the two eyes' events before and after
+        from .alignment import alignment, plot_anaglyphs
+        interpolation = trainer.config.event_interpolation
+        aligned = alignment(policy, trainer.config.recording, interpolation=interpolation)
+        (out / "alignment.json").write_text(json.dumps(aligned, indent=2))
+        plot_anaglyphs(policy, trainer.config.recording, out / "anaglyphs.png", interpolation=interpolation)
+        print(f"residual orientation offset between the eyes' events, median of {aligned['fixations']} "
+              f"fixations: {aligned['before_median_deg']:+.2f} deg without torsion control, "
+              f"{aligned['after_median_deg']:+.2f} deg with the learned torsion ({out / 'anaglyphs.png'})")
     print(f"{trainer.iteration} iterations in {trainer.wall_seconds:.0f} s "
           f"({trainer.iteration / max(trainer.wall_seconds, 1e-9):.0f} it/s); "
           f"policy {out / 'policy.pt'}, picture {out / 'policies.png'}")
@@ -133,8 +142,10 @@ def cmd_eval(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import bench_emulator, bench_latency, bench_train
-    if args.what == "emulator":
+    from .bench import bench_emulator, bench_latency, bench_recording, bench_train
+    if args.what == "recording":
+        result = bench_recording(fixations=args.fixations, seed=args.seed)
+    elif args.what == "emulator":
         result = bench_emulator(fixations=args.fixations, seed=args.seed)
     elif args.what == "latency":
         result = bench_latency(iterations=args.iterations, n_subspaces=args.subspaces,
@@ -308,8 +319,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="train: iterations per second of the embedded loop, per "
                        "stage; emulator: the event camera's speed; latency: per fixation, "
-                       "embedded and distributed")
-    b.add_argument("what", nargs="?", choices=("train", "emulator", "latency"), default="train")
+                       "embedded and distributed; recording: MCAP record and replay throughput")
+    b.add_argument("what", nargs="?", choices=("train", "emulator", "latency", "recording"),
+                   default="train")
     b.add_argument("--input", choices=INPUTS, default="events")
     b.add_argument("--sensor", nargs="*", metavar="KEY=VALUE", help="as for train")
     b.add_argument("--fixations", type=int, default=20, help="emulator: saccades to time")

@@ -87,13 +87,21 @@ class Policy:
             raise ValueError("policy input angles must be finite (got NaN or inf)")
         return states
 
+    def learned(self, name: str) -> bool:
+        """A run that learns one policy holds the other at zero torsion (``learn``)."""
+        return self.config.get("learn", "both") in ("both", name)
+
     def cycloversion(self, P, T, V) -> np.ndarray:
-        states = self._states(P, T, V)
-        return net_means(self.cycloversion_net, states.reshape(-1, 3)).reshape(states.shape[:-1])
+        return self._means("cycloversion", self.cycloversion_net, P, T, V)
 
     def cyclovergence(self, P, T, V) -> np.ndarray:
+        return self._means("cyclovergence", self.cyclovergence_net, P, T, V)
+
+    def _means(self, name, net, P, T, V) -> np.ndarray:
         states = self._states(P, T, V)
-        return net_means(self.cyclovergence_net, states.reshape(-1, 3)).reshape(states.shape[:-1])
+        if not self.learned(name):
+            return np.zeros(states.shape[:-1])
+        return net_means(net, states.reshape(-1, 3)).reshape(states.shape[:-1])
 
     @property
     def offset_deg(self) -> float:

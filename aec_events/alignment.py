@@ -1,0 +1,101 @@
+"""Binocular alignment on recorded events (paper §4.2.3, Fig. 10): anaglyphs of the two eyes'
+post-saccadic event-count windows without and with the learned torsion, and the orientation
+offset left between them, measured from the events themselves.
+
+The residual offset of one fixation is the extra rotation of the right eye's window that best
+correlates it with the left one's (searched over ``angles_deg``): about the camera offset o
+with no torsion control, about 0 once cyclovergence cancels it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .encoding import WINDOW_PX
+from .event_encoding import count_windows
+from .geometry import PRINCIPAL_POINT
+
+SEARCH_DEG = np.arange(-20.0, 20.01, 0.25)
+
+
+def recorded_fixations(recording, fixations: int, config) -> list:
+    """(post-saccadic gaze, FixationEvents) of the first saccades of a recording."""
+    from .recording import RecordedSensor
+    from .stages import build_address_filter
+    sensor = RecordedSensor(recording, loop=False)
+    address_filter = build_address_filter(config)
+    out = []
+    for _ in range(fixations):
+        try:
+            fixation = sensor.next_fixation()
+        except ValueError:  # the recording ended
+            break
+        for message in sensor.fixation_stream(fixation):
+            address_filter.handle(message)
+        out.append((fixation.post_commanded.as_array(), address_filter.fixation_events()))
+    return out
+
+
+def _normalized(windows: np.ndarray) -> np.ndarray:
+    flat = windows.reshape(len(windows), -1)
+    flat = flat - flat.mean(1, keepdims=True)
+    return flat / (np.linalg.norm(flat, axis=1, keepdims=True) + 1e-12)
+
+
+def residual_offset_deg(buffers, left_deg: float, right_deg: float, interpolation: str = "bilinear",
+                        angles_deg=SEARCH_DEG) -> float:
+    """The rotation of the right window, on top of ``right_deg``, that best matches the left."""
+    left = _normalized(count_windows(buffers.post_left, PRINCIPAL_POINT, [left_deg], interpolation=interpolation))
+    right = _normalized(count_windows(buffers.post_right, PRINCIPAL_POINT, right_deg + np.asarray(angles_deg),
+                                      interpolation=interpolation))
+    return float(np.asarray(angles_deg)[np.argmax(right @ left[0])])
+
+
+def alignment(policy, recording, fixations: int = 20, interpolation: str = "bilinear") -> dict:
+    """Residual orientation offsets (deg) per fixation, without torsion and with the policy's."""
+    from .config import TrainConfig
+    config = TrainConfig.from_dict({k: v for k, v in policy.config.items() if k != "recording"})
+    before, after = [], []
+    for state, buffers in recorded_fixations(recording, fixations, config):
+        cs = float(policy.cycloversion(*state))
+        cg = float(policy.cyclovergence(*state))
+        before.append(residual_offset_deg(buffers, 0.0, 0.0, interpolation))
+        after.append(residual_offset_deg(buffers, cs - cg / 2, cs + cg / 2, interpolation))
+    return {"fixations": len(before), "before_deg": before, "after_deg": after,
+            "before_median_deg": float(np.median(before)), "after_median_deg": float(np.median(after))}
+
+
+def plot_anaglyphs(policy, recording, path, fixations: int = 3, interpolation: str = "bilinear") -> None:
+    """Red = left, cyan = right event counts of the post-saccadic window, and |left - right|,
+    without torsion control (top) and with the learned torsion (bottom), per fixation."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .config import TrainConfig
+    config = TrainConfig.from_dict({k: v for k, v in policy.config.items() if k != "recording"})
+    shown = recorded_fixations(recording, fixations, config)
+    fig, axes = plt.subplots(2, 2 * len(shown), figsize=(4.2 * len(shown), 4.6), squeeze=False)
+    for j, (state, buffers) in enumerate(shown):
+        cs, cg = float(policy.cycloversion(*state)), float(policy.cyclovergence(*state))
+        for i, (left_deg, right_deg, label) in enumerate(((0.0, 0.0, "no torsion control"),
+                                                          (cs - cg / 2, cs + cg / 2, "learned torsion"))):
+            lw = count_windows(buffers.post_left, PRINCIPAL_POINT, [left_deg], interpolation=interpolation)[0]
+            rw = count_windows(buffers.post_right, PRINCIPAL_POINT, [right_deg], interpolation=interpolation)[0]
+            scale = max(np.percentile(lw, 99), np.percentile(rw, 99), 1e-9)
+            lw, rw = np.clip(lw / scale, 0, 1), np.clip(rw / scale, 0, 1)
+            axes[i, 2 * j].imshow(np.stack([lw, rw, rw], -1))
+            axes[i, 2 * j + 1].imshow(np.abs(lw - rw), cmap="gray", vmin=0, vmax=1)
+            offset = residual_offset_deg(buffers, left_deg, right_deg, interpolation)
+            axes[i, 2 * j].set_title(f"{label}: residual {offset:+.2f} deg", fontsize=8)
+            axes[i, 2 * j + 1].set_title("|left - right|", fontsize=8)
+        axes[1, 2 * j].set_xlabel(f"P {state[0]:.1f}, T {state[1]:.1f}, V {state[2]:.1f} deg; "
+                                  f"Cg {cg:+.2f}", fontsize=8)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"post-saccadic event counts ({WINDOW_PX} px window), red = left, cyan = right")
+    fig.tight_layout()
+    fig.savefig(Path(path), dpi=110)
+    plt.close(fig)
