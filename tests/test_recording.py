@@ -1,5 +1,7 @@
 """MCAP recordings: third-party readers read them; a recorded run replays to the same learning."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -104,3 +106,19 @@ def test_training_from_a_recording_learns_what_the_live_run_learned(tmp_path):
     assert rewards(tmp_path / "replay.mcap") == rewards(tmp_path / "live.mcap")
     for name, parameters in policy_state(live)["policies"].items():
         assert torch.equal(policy_state(replay)["policies"][name], parameters)
+
+
+RECORDINGS = Path(__file__).resolve().parents[1] / "recordings"
+
+
+def test_the_sample_recordings_hold_what_their_readme_says():
+    from aec_events.transport import KEYS
+    emulated = RecordingReader(RECORDINGS / "emulator_o10.mcap")
+    assert emulated.info["config"]["offset_deg"] == 10 and emulated.info["fixations"] == 3
+    assert set(emulated.channels()) == {KEYS["joints"], KEYS["saccade"], KEYS["left_events"], KEYS["right_events"]}
+    assert emulated.channels()[KEYS["joints"]][1] == 6
+    run = RecordingReader(RECORDINGS / "up_lockstep.mcap").channels()
+    assert run[KEYS["torsion"]][1] == 20 and run[KEYS["reward"]][1] == 20
+    real = RecordingReader(RECORDINGS / "davis346_sample.mcap")
+    assert real.info["cameras"]["left"]["events"] == 117_667
+    assert sum(len(m.events) for _, m, _ in real.messages()) == 117_667

@@ -113,3 +113,17 @@ def test_cli_errors_are_one_clear_line(tmp_path, capsys):
     assert "should be a float" in capsys.readouterr().err
     assert main(["train", "--motor-noise", "nan", "--out", str(tmp_path / "o")]) == 2
     assert "finite" in capsys.readouterr().err
+
+
+def test_learning_cyclovergence_alone_holds_cycloversion_at_zero(tmp_path):
+    trainer = EmbeddedTrainer(small_config(iterations=60, learn="cyclovergence"))
+    before = {n: a.average.clone() for n, a in trainer.actors.items()}
+    samples_pre, samples = trainer.controller.torsion_samples(np.zeros(3), np.array([5.0, 5.0, 8.0]), 10)
+    assert np.all(samples["cycloversion"][1] == 0) and np.all(samples_pre["cycloversion"][1] == 0)
+    assert np.std(samples["cyclovergence"][1]) > 0
+    trainer.train(progress=False)
+    assert torch.equal(trainer.actors["cycloversion"].average, before["cycloversion"])
+    assert not torch.equal(trainer.actors["cyclovergence"].average, before["cyclovergence"])
+    save_policy(trainer, tmp_path / "p.pt")
+    policy = load_policy(tmp_path / "p.pt")
+    assert np.all(policy.cycloversion(np.array([10.0]), np.array([10.0]), np.array([5.0])) == 0)
