@@ -148,17 +148,18 @@ def load_policy(path) -> Policy:
 def policy_state(trainer) -> dict:
     """The small shippable file of a run: averaged policies, config, history, timing."""
     state = trainer.state_dict()
+    iterations, wall = int(state["iteration"]), float(state["wall_seconds"])
+    rewards = state["fixation_rewards"].numpy()
     return {"format": POLICY_FORMAT, "config": state["config"],
             "policies": {n: tail_average(state["snapshots"], n, a["average"])
                          for n, a in state["actors"].items()},
             "actor_params": {n: a["params"] for n, a in state["actors"].items()},
             "visited_states": state["visited_states"].float(),
             "snapshots": state["snapshots"],
-            "train_stats": {"iterations": trainer.iteration, "wall_seconds": trainer.wall_seconds,
-                            "iterations_per_second": trainer.iteration / max(trainer.wall_seconds, 1e-9),
+            "train_stats": {"iterations": iterations, "wall_seconds": wall,
+                            "iterations_per_second": iterations / max(wall, 1e-9),
                             "stage_seconds": state["stage_seconds"],
-                            "final_reward": float(np.mean(trainer.fixation_rewards[-100:]))
-                            if trainer.fixation_rewards else float("nan")}}
+                            "final_reward": float(rewards[-100:].mean()) if len(rewards) else float("nan")}}
 
 
 def save_policy(trainer, path) -> None:

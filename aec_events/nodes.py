@@ -352,14 +352,6 @@ class ControllerNode(Node):
         self.wall_seconds = 0.0
         self.stage_seconds = {"sample": 0.0, "policy": 0.0}
 
-    @property
-    def iteration(self) -> int:
-        return self.history.iteration
-
-    @property
-    def fixation_rewards(self) -> list:
-        return self.history.fixation_rewards
-
     def run(self) -> None:
         self.wait_for_peers()
         started = time.perf_counter()

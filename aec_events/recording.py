@@ -53,7 +53,15 @@ def versions() -> dict:
     return out
 
 
-class RecordingWriter:
+class _ClosedOnExit:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class RecordingWriter(_ClosedOnExit):
     """Write messages (ours, or CDR bytes as they came off zenoh) to an MCAP file."""
 
     def __init__(self, path, info: dict | None = None, chunk_size: int = 1 << 20):
@@ -104,12 +112,6 @@ class RecordingWriter:
         self._writer.finish()
         self._file.close()
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
 
 @dataclass(frozen=True)
 class Record:
@@ -120,7 +122,7 @@ class Record:
     publish_time_ns: int
 
 
-class RecordingReader:
+class RecordingReader(_ClosedOnExit):
     """Read a recording; every problem is a RecordingError that names the file."""
 
     def __init__(self, path):
@@ -234,12 +236,6 @@ class RecordingReader:
 
     def close(self) -> None:
         self._file.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 # --- a recording as the sensor ------------------------------------------------------------------
