@@ -287,7 +287,7 @@ def add_run_options(t: argparse.ArgumentParser) -> None:
                    "fixational_radius_px, roi, ...)")
     t.add_argument("--dvs", nargs="*", metavar="KEY=VALUE",
                    help="DVS pixel overrides (emulator.DVS: pos_threshold, refractory_us, ...)")
-    t.add_argument("--event-interpolation", choices=EVENT_INTERPOLATIONS, default="nearest",
+    t.add_argument("--event-interpolation", choices=EVENT_INTERPOLATIONS, default="bilinear",
                    help="how a torsion-remapped event address is counted: at the nearest pixel, "
                    "or shared among the four around it")
     t.add_argument("--learn", choices=LEARN, default="both",

@@ -37,7 +37,7 @@ class TrainConfig:
     gassom: dict = field(default_factory=dict)  # overrides of GassomParams
     actor: dict = field(default_factory=dict)   # overrides of ActorParams
     sensor: dict = field(default_factory=dict)  # overrides of emulator.sensor.SensorConfig (events)
-    event_interpolation: str = "nearest"  # how a remapped event address is counted (events)
+    event_interpolation: str = "bilinear"  # how a remapped event address is counted (events)
     learn: str = "both"                   # the policies that learn; another is held at zero
     gassom_from: str | None = None        # start from the GASSOMs of this checkpoint
     recording: str | None = None          # events from this MCAP recording, not the emulator
@@ -75,6 +75,8 @@ class TrainConfig:
     def from_dict(cls, d: dict) -> "TrainConfig":
         known = {f.name for f in fields(cls)}
         d = {k: v for k, v in d.items() if k in known}
+        if "input" in d:  # runs from before the option counted remapped events at the nearest pixel
+            d.setdefault("event_interpolation", "nearest")
         if isinstance(d.get("explore_pre"), bool):  # files of 0.1.0 development runs
             d["explore_pre"] = "both" if d["explore_pre"] else "none"
         return cls(**d)

@@ -104,3 +104,34 @@ def test_count_windows_follow_the_target_under_torsion():
     dx, dy = xs[0] - 54.5, ys[0] - 54.5
     assert dy == pytest.approx(-10 * np.sin(np.radians(10)), abs=0.75)
     assert dx == pytest.approx(10 * np.cos(np.radians(10)), abs=0.75)
+
+
+def splat(events, centre, torsions, window=110):
+    """Reference for bilinear counting: each remapped event shared among its four pixels."""
+    out = np.zeros((len(torsions), window + 2, window + 2))
+    half = (window - 1) / 2
+    for i, a in enumerate(torsions):
+        xr, yr = remap_torsion(events["x"], events["y"], a)
+        cx, cy = remap_torsion(centre[0], centre[1], a)
+        col, row = xr - (cx - half), yr - (cy - half)
+        c0, r0 = np.floor(col).astype(int), np.floor(row).astype(int)
+        fc, fr = col - c0, row - r0
+        inside = (c0 >= -1) & (c0 < window) & (r0 >= -1) & (r0 < window)
+        for dc, dr, w in ((0, 0, (1 - fc) * (1 - fr)), (1, 0, fc * (1 - fr)), (0, 1, (1 - fc) * fr), (1, 1, fc * fr)):
+            np.add.at(out[i], (r0[inside] + dr + 1, c0[inside] + dc + 1), w[inside])
+    return out[:, 1:-1, 1:-1]
+
+
+def test_bilinear_windows_share_each_event_among_its_pixels():
+    rng = np.random.default_rng(1)
+    # a smooth blob of events, as a fixational circle over a texture gives
+    n = 20_000
+    x = np.clip(rng.normal(172, 25, n), 0, 345).astype(int)
+    y = np.clip(rng.normal(130, 20, n), 0, 259).astype(int)
+    events = make_events(np.arange(n), x, y, rng.random(n) < 0.5)
+    for centre in (PRINCIPAL_POINT, (150.3, 120.7)):
+        torsions = [0.0, 4.5, -9.0]
+        warped = count_windows(events, centre, torsions, interpolation="bilinear")
+        reference = splat(events, centre, torsions)
+        assert np.corrcoef(warped.ravel(), reference.ravel())[0, 1] > 0.999
+        assert warped.sum() == pytest.approx(reference.sum(), rel=1e-3)
