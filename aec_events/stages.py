@@ -51,7 +51,8 @@ def build_sensor_side(config: TrainConfig):
     sensor in both roles)."""
     if config.recording:
         from .recording import RecordedSensor
-        recorded = RecordedSensor(config.recording, *(config.recording_window_s or (None, None)))
+        start_s, end_s = config.recording_window_s or (None, None)
+        recorded = RecordedSensor(config.recording, loop=True, start_s=start_s, end_s=end_s)
         return None, recorded, recorded
     head = Head(config.motor_noise_deg, config.offset_deg, rng=np.random.default_rng(stage_seed(config, "head")))
     schedule = Schedule(load_textures(config.textures), head, np.random.default_rng(stage_seed(config, "schedule")),

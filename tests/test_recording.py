@@ -106,6 +106,10 @@ def test_training_from_a_recording_learns_what_the_live_run_learned(tmp_path):
     assert rewards(tmp_path / "replay.mcap") == rewards(tmp_path / "live.mcap")
     for name, parameters in policy_state(live)["policies"].items():
         assert torch.equal(policy_state(replay)["policies"][name], parameters)
+    # a run longer than its recording goes round it again
+    longer = EmbeddedTrainer(TrainConfig(**{**replayed.to_dict(), "iterations": 70}))
+    longer.train(progress=False)
+    assert longer.iteration == 70 and longer.source.state_dict()["schedule"]["position"] == 7
 
 
 RECORDINGS = Path(__file__).resolve().parents[1] / "recordings"
