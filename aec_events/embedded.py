@@ -192,8 +192,9 @@ class EmbeddedTrainer:
     def quick_rmse(self) -> dict:
         """RMSE to L2 of the averaged policies on a coarse grid, for the progress line."""
         from .evaluation import coarse_rmse
-        return coarse_rmse(self.actors["cycloversion"].averaged_net(),
-                           self.actors["cyclovergence"].averaged_net(), self.config.offset_deg)
+        learned = self.controller.learned
+        nets = [self.actors[n].averaged_net() if n in learned else None for n in POLICIES]
+        return coarse_rmse(*nets, self.config.offset_deg)
 
     # --- persistence ------------------------------------------------------------------------
     def state_dict(self) -> dict:

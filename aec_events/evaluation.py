@@ -200,11 +200,12 @@ def evaluate(policy: Policy, n: int = 100) -> dict:
     return out
 
 
-def coarse_rmse(cs_net: TorsionNet, cg_net: TorsionNet, offset_deg: float, n: int = 11) -> dict:
+def coarse_rmse(cs_net: TorsionNet | None, cg_net: TorsionNet | None, offset_deg: float, n: int = 11) -> dict:
+    """RMSE to L2 on a coarse grid; a net of None is a policy held at zero."""
     grid = evaluation_grid(n)
     cs_l2, cg_l2 = listing_l2(*grid.T, offset_deg)
-    return {"cs_rmse": f"{rmse(net_means(cs_net, grid), cs_l2):.2f}",
-            "cg_rmse": f"{rmse(net_means(cg_net, grid), cg_l2):.2f}"}
+    means = [np.zeros(len(grid)) if net is None else net_means(net, grid) for net in (cs_net, cg_net)]
+    return {"cs_rmse": f"{rmse(means[0], cs_l2):.2f}", "cg_rmse": f"{rmse(means[1], cg_l2):.2f}"}
 
 
 def rmse_history(policy: Policy, n: int = 21) -> dict:
@@ -221,6 +222,9 @@ def rmse_history(policy: Policy, n: int = 21) -> dict:
     for name, target in (("cycloversion", cs_l2), ("cyclovergence", cg_l2)):
         stack = snaps[name] if isinstance(snaps[name], torch.Tensor) else torch.stack(list(snaps[name]))
         for k in range(len(iterations)):
+            if not policy.learned(name):  # held at zero
+                hist[name].append(rmse(0.0, target))
+                continue
             vec = tail_average({"iteration": iterations[:k + 1], name: stack[:k + 1]}, name, stack[k])
             hist[name].append(rmse(net_means(_net(vec, anchors[name]), grid), target))
     return hist
