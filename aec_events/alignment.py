@@ -76,7 +76,7 @@ def plot_anaglyphs(policy, recording, path, fixations: int = 3, interpolation: s
     from .config import TrainConfig
     config = TrainConfig.from_dict({k: v for k, v in policy.config.items() if k != "recording"})
     shown = recorded_fixations(recording, fixations, config)
-    fig, axes = plt.subplots(2, 2 * len(shown), figsize=(4.2 * len(shown), 4.6), squeeze=False)
+    fig, axes = plt.subplots(2, 2 * len(shown), figsize=(4.2 * len(shown), 5.4), squeeze=False)
     for j, (state, buffers) in enumerate(shown):
         cs, cg = float(policy.cycloversion(*state)), float(policy.cyclovergence(*state))
         for i, (left_deg, right_deg, label) in enumerate(((0.0, 0.0, "no torsion control"),
@@ -88,7 +88,7 @@ def plot_anaglyphs(policy, recording, path, fixations: int = 3, interpolation: s
             axes[i, 2 * j].imshow(np.stack([lw, rw, rw], -1))
             axes[i, 2 * j + 1].imshow(np.abs(lw - rw), cmap="gray", vmin=0, vmax=1)
             offset = residual_offset_deg(buffers, left_deg, right_deg, interpolation)
-            axes[i, 2 * j].set_title(f"{label}: residual {offset:+.2f} deg", fontsize=8)
+            axes[i, 2 * j].set_title(f"{label}\nresidual offset {offset:+.2f} deg", fontsize=8)
             axes[i, 2 * j + 1].set_title("|left - right|", fontsize=8)
         axes[1, 2 * j].set_xlabel(f"P {state[0]:.1f}, T {state[1]:.1f}, V {state[2]:.1f} deg; "
                                   f"Cg {cg:+.2f}", fontsize=8)

@@ -43,8 +43,8 @@ from .history import TrainingHistory
 from .messages import EYES, EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
 from .stages import (FixationSource, build_address_filter, build_controller, build_encoder,
                      build_sensor_side, post_slice_us, post_window_us)
-from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, key_for, open_session,
-                        sample_message)
+from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, declare_publisher, key_for,
+                        open_session, sample_message)
 
 LOGGED_PER_REASON = 5  # log lines per drop reason; the counts go on
 
@@ -145,7 +145,7 @@ class Node:
         from .transport import publish
         key = key_for(message)
         if key not in self._publishers:
-            self._publishers[key] = self.session.declare_publisher(key)
+            self._publishers[key] = declare_publisher(self.session, key)
         publish(self._publishers[key], message)
 
     def stamp(self, fixation: int, what: str, value=None) -> None:

@@ -16,7 +16,7 @@ import time
 
 from .config import TrainConfig
 from .recording import RecordingReader, RecordingWriter, message_time_ns
-from .transport import sample_message
+from .transport import ALIVE, declare_publisher, sample_message
 
 
 class ZenohRecorder:
@@ -27,6 +27,7 @@ class ZenohRecorder:
         self._lock = threading.Lock()
         self._log = log or (lambda line: print(f"aec-events record: {line}", file=sys.stderr, flush=True))
         self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
+        self._token = session.liveliness().declare_token(f"{ALIVE}/record")  # after the subscriber
 
     def _on_sample(self, sample) -> None:
         message, reason = sample_message(sample)
@@ -46,6 +47,7 @@ class ZenohRecorder:
         return sum(self.writer.counts.values())
 
     def close(self) -> dict:
+        self._token.undeclare()
         self._subscriber.undeclare()
         with self._lock:
             writer, self.writer = self.writer, None
@@ -110,7 +112,7 @@ def replay_paced(path, session, start_s: float | None = None, end_s: float | Non
         elif ahead_ns < -1_000_000:
             late += 1
         if record.key not in publishers:
-            publishers[record.key] = session.declare_publisher(record.key)
+            publishers[record.key] = declare_publisher(session, record.key)
         publishers[record.key].put(record.payload, encoding=record.typename)
         counts[record.key] = counts.get(record.key, 0) + 1
     reader.close()

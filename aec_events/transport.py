@@ -52,14 +52,24 @@ def open_session(listen=(), connect=(), mode: str = "peer", connect_timeout_s: f
     return zenoh.open(session_config(listen, connect, mode, connect_timeout_s))
 
 
+def declare_publisher(session, key: str):
+    """A lossless publisher: zenoh's default congestion control drops samples when the link's
+    queue is full (measured: 3 of 12 event packets put back to back), and a lost marker or
+    packet breaks the address filter's fixation; blocking shows as latency instead."""
+    import zenoh
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
 def publish(session_or_publisher, message, key: str | None = None) -> None:
-    """Encode a stage message with the codec and put it (on ``key`` for a session)."""
+    """Encode a stage message with the codec and put it (on ``key`` for a session, lossless)."""
+    import zenoh
     from .codec import encode
     typename, payload = encode(message)
     if key is None:
         session_or_publisher.put(payload, encoding=typename)
     else:
-        session_or_publisher.put(key, payload, encoding=typename)
+        session_or_publisher.put(key, payload, encoding=typename,
+                                 congestion_control=zenoh.CongestionControl.BLOCK)
 
 
 def key_for(message) -> str:

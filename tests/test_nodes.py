@@ -1,6 +1,7 @@
 """The distributed runner: real node processes, real zenoh sessions on loopback."""
 
 import json
+from pathlib import Path
 import os
 import re
 import signal
@@ -148,3 +149,36 @@ def test_a_run_recorded_by_up_replays_to_the_same_rewards(tmp_path):
     live = rewards(tmp_path / "live.mcap")
     assert len(live) == 30
     assert sorted(rewards(tmp_path / "replay.mcap"), key=lambda r: r.iteration) == sorted(live, key=lambda r: r.iteration)
+
+
+def test_record_and_paced_replay_over_zenoh(tmp_path):
+    from zenoh import CongestionControl
+    from aec_events.recording import RecordingReader
+    BLOCK = CongestionControl.BLOCK
+    from aec_events.transport import sample_message
+    endpoint = free_endpoint()
+    router = open_session(listen=[endpoint], mode="router")
+    try:
+        err = open(tmp_path / "record.err", "w")
+        recorder = subprocess.Popen([sys.executable, "-m", "aec_events.cli", "record", str(tmp_path / "out.mcap"),
+                                     "--connect", endpoint, "--idle-s", "2"], stdout=subprocess.PIPE, stderr=err, text=True)
+        # the recorder's token comes after its subscriber
+        assert wait_for(lambda: len(list(router.liveliness().get("aec/alive/record"))) == 1, timeout=60)
+        sample = RecordingReader(Path(__file__).resolve().parents[1] / "recordings" / "emulator_o10.mcap")
+        for record in list(sample.records())[:12]:
+            router.put(record.key, record.payload, encoding=record.typename, congestion_control=BLOCK)
+        router.put(KEYS["joints"], b"\x00", encoding="aec_msgs/msg/Gaze", congestion_control=BLOCK)
+        out, _ = recorder.communicate(timeout=60)
+        assert recorder.returncode == 0
+        assert "12 messages" in out and "1 malformed not recorded" in out
+        assert sum(n for _, n in RecordingReader(tmp_path / "out.mcap").channels().values()) == 12
+
+        got = []
+        subscriber = router.declare_subscriber("aec/**", lambda s: got.append(sample_message(s)[0]))
+        replay = subprocess.run([sys.executable, "-m", "aec_events.cli", "replay", str(tmp_path / "out.mcap"),
+                                 "--connect", endpoint, "--speed", "20"], capture_output=True, text=True, timeout=60)
+        assert replay.returncode == 0, replay.stderr
+        assert wait_for(lambda: len(got) == 12, timeout=10) and all(m is not None for m in got)
+        subscriber.undeclare()
+    finally:
+        router.close()
