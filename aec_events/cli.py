@@ -287,9 +287,9 @@ def add_run_options(t: argparse.ArgumentParser) -> None:
                    "fixational_radius_px, roi, ...)")
     t.add_argument("--dvs", nargs="*", metavar="KEY=VALUE",
                    help="DVS pixel overrides (emulator.DVS: pos_threshold, refractory_us, ...)")
-    t.add_argument("--event-interpolation", choices=EVENT_INTERPOLATIONS, default="bilinear",
+    t.add_argument("--event-interpolation", choices=EVENT_INTERPOLATIONS, default="smooth",
                    help="how a torsion-remapped event address is counted: at the nearest pixel, "
-                   "or shared among the four around it")
+                   "shared among the four around it, or smoothed (Gaussian 1 px) and warped cubically")
     t.add_argument("--learn", choices=LEARN, default="both",
                    help="the policies that learn; another is held at zero torsion")
     t.add_argument("--gassom-from", metavar="CHECKPOINT",

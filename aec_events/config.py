@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 
 INPUTS = ("events", "frames")
-EVENT_INTERPOLATIONS = ("nearest", "bilinear")  # event_encoding.count_windows
+EVENT_INTERPOLATIONS = ("nearest", "bilinear", "smooth")  # event_encoding.count_windows
 VERGENCE_SAMPLINGS = ("depth", "uniform")
 EXPLORE_PRE = ("none", "cycloversion", "both")
 LEARN = ("both", "cycloversion", "cyclovergence")
@@ -37,7 +37,7 @@ class TrainConfig:
     gassom: dict = field(default_factory=dict)  # overrides of GassomParams
     actor: dict = field(default_factory=dict)   # overrides of ActorParams
     sensor: dict = field(default_factory=dict)  # overrides of emulator.sensor.SensorConfig (events)
-    event_interpolation: str = "bilinear"  # how a remapped event address is counted (events)
+    event_interpolation: str = "smooth"  # how a remapped event address is counted (events)
     learn: str = "both"                   # the policies that learn; another is held at zero
     gassom_from: str | None = None        # start from the GASSOMs of this checkpoint
     recording: str | None = None          # events from this MCAP recording, not the emulator

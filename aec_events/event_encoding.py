@@ -38,7 +38,8 @@ def pixel_counts(events: np.ndarray):
     return pixels % SENSOR_WIDTH, pixels // SENSOR_WIDTH, counts[pixels].astype(np.float32)
 
 
-INTERPOLATIONS = ("nearest", "bilinear")
+INTERPOLATIONS = ("nearest", "bilinear", "smooth")
+SMOOTH_SIGMA_PX = 1.0
 
 
 def count_image(events: np.ndarray) -> np.ndarray:
@@ -58,12 +59,22 @@ def count_windows(events: np.ndarray, centre_px, torsions_deg, window_px: int = 
     biases the reward towards small torsion: README). ``bilinear``: each window pixel takes the
     counts at its source address, bilinearly interpolated (one affine warp of the count image
     per torsion; the same windows, to r = 0.99999 on recorded fixations, as sharing each
-    remapped count among its four pixels, at a twentieth of the cost)."""
+    remapped count among its four pixels, at a twentieth of the cost). Bilinear counts are
+    sharpest where a window's pixels fall on sensor pixels (zero torsion of the foveal
+    window: 4x the pixel variance of a half-pixel phase), so the reward peaks at zero torsion.
+    ``smooth``: the count image smoothed by a Gaussian of ``SMOOTH_SIGMA_PX`` and warped with
+    cubic interpolation, nearly band-limited, so every torsion sees the same sharpness (pixel
+    variance within 2% over sub-pixel phases, against 4x)."""
     if interpolation not in INTERPOLATIONS:
         raise ValueError(f"interpolation must be one of {', '.join(INTERPOLATIONS)}, got {interpolation!r}")
     torsions = np.asarray(torsions_deg, dtype=np.float64).reshape(-1)
-    if interpolation == "bilinear":
-        return _warped_windows(count_image(events), centre_px, torsions, window_px, principal_point)
+    if interpolation in ("bilinear", "smooth"):
+        image = count_image(events)
+        if interpolation == "smooth":
+            import cv2
+            image = cv2.GaussianBlur(image, (0, 0), SMOOTH_SIGMA_PX)
+        return _warped_windows(image, centre_px, torsions, window_px, principal_point,
+                               "cubic" if interpolation == "smooth" else "linear")
     n = len(torsions)
     out = np.zeros(n * window_px * window_px, np.float32)
     x, y, counts = pixel_counts(events)
@@ -80,7 +91,8 @@ def count_windows(events: np.ndarray, centre_px, torsions_deg, window_px: int = 
     return out.reshape(n, window_px, window_px)
 
 
-def _warped_windows(image: np.ndarray, centre_px, torsions_deg, window_px: int, principal_point) -> np.ndarray:
+def _warped_windows(image: np.ndarray, centre_px, torsions_deg, window_px: int, principal_point,
+                    kernel: str = "linear") -> np.ndarray:
     """Window pixel (col, row) sits at remapped address origin + (col, row); its source address
     is the inverse rotation of that about the principal point: one affine map per torsion."""
     import cv2
@@ -93,7 +105,8 @@ def _warped_windows(image: np.ndarray, centre_px, torsions_deg, window_px: int, 
         ox, oy = cxr[i] - half - px, cyr[i] - half - py
         source = np.array([[c, -s, px + c * ox - s * oy], [s, c, py + s * ox + c * oy]])
         out[i] = cv2.warpAffine(image, source, (window_px, window_px),
-                                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                flags={"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC}[kernel]
+                                | cv2.WARP_INVERSE_MAP,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     return out
 

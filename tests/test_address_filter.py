@@ -135,3 +135,18 @@ def test_bilinear_windows_share_each_event_among_its_pixels():
         reference = splat(events, centre, torsions)
         assert np.corrcoef(warped.ravel(), reference.ravel())[0, 1] > 0.999
         assert warped.sum() == pytest.approx(reference.sum(), rel=1e-3)
+
+
+def test_smooth_windows_are_equally_sharp_at_every_torsion():
+    # bilinear counts are sharpest where window pixels fall on sensor pixels (zero torsion of
+    # the fovea), a reward peak the learner follows; smoothed counts are not
+    rng = np.random.default_rng(2)
+    n = 60_000
+    events = make_events(np.arange(n), rng.integers(100, 250, n), rng.integers(60, 200, n), rng.random(n) < 0.5)
+    torsions = [0.0, 0.3, 1.0, 5.0, -7.5]
+    bilinear = [w.var() for w in count_windows(events, PRINCIPAL_POINT, torsions, interpolation="bilinear")]
+    smooth = count_windows(events, PRINCIPAL_POINT, torsions, interpolation="smooth")
+    assert bilinear[0] > 1.5 * max(bilinear[1:])
+    variances = [w.var() for w in smooth]
+    assert max(variances) / min(variances) < 1.05
+    assert all(abs(w.sum() / smooth[0].sum() - 1) < 0.01 for w in smooth)
