@@ -272,50 +272,47 @@ class RecordedSensor:
         self.reader.require(SENSOR_KEYS)
         self.loop = loop
         self.start_ns, self.end_ns = self.reader.time_window_ns(start_s, end_s)
-        self.fixations_per_pass = None
         self.position = 0      # fixations handed out
         self._open(0)
 
     def _groups(self):
-        group, pre = [], None
+        """The messages of each saccade, from its pre-saccadic joints to the next saccade's."""
+        group = None
         for _, message, _ in self.reader.messages(SENSOR_KEYS, self.start_ns, self.end_ns):
             if isinstance(message, Joints) and message.phase == "pre":
-                if pre is not None:
-                    yield pre, group
-                group, pre = [], message
-            if pre is not None:  # what precedes the first saccade belongs to none
+                if group:
+                    yield group
+                group = []
+            if group is not None:  # what precedes the first saccade belongs to none
                 group.append(message)
-        if pre is not None:
-            yield pre, group
+        if group:
+            yield group
 
     def _open(self, skip: int) -> None:
-        self._pass, self._in_pass, self._shift_us = 0, 0, 0
-        self._span_us = None
+        self._pass, self._in_pass = 0, 0
+        self._first_us = self._last_us = None  # the recording's span, from the first pass
         self._iterator = self._groups()
         for _ in range(skip):
             self._take()
 
     def _take(self):
         while True:
-            for pre, group in self._iterator:
+            for group in self._iterator:
                 if self._pass == 0:
-                    self._first_us = group[0].t_us if self._in_pass == 0 else self._first_us
-                    self._last_us = max(getattr(m, "t_end_us", getattr(m, "t_us", 0)) for m in group)
+                    self._first_us = group[0].t_us if self._first_us is None else self._first_us
+                    self._last_us = max(message_time_ns(m) // 1000 for m in group)
                 k = self.position
                 self._in_pass += 1
                 self.position += 1
-                return k, [_shifted(m, self._shift_us, k) for m in group]
+                shift_us = self._pass * (self._last_us - self._first_us + 1)
+                return k, [_shifted(m, shift_us, k) for m in group]
             if self._in_pass == 0:
                 raise RecordingError(f"{self.reader.path}: no saccade (pre-saccadic joints) in the "
                                      "recording" + (" range" if self.start_ns or self.end_ns else ""))
             if not self.loop:
                 raise RecordingError(f"{self.reader.path}: the recording ends after "
                                      f"{self.position} fixations")
-            self.fixations_per_pass = self.fixations_per_pass or self._in_pass
-            self._span_us = self._span_us or (self._last_us - self._first_us + 1)
-            self._pass += 1
-            self._in_pass = 0
-            self._shift_us = self._pass * self._span_us
+            self._pass, self._in_pass = self._pass + 1, 0
             self._iterator = self._groups()
 
     def next_fixation(self) -> RecordedFixation:
