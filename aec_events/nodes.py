@@ -43,8 +43,9 @@ from .history import TrainingHistory
 from .messages import EYES, EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
 from .stages import (FixationSource, build_address_filter, build_controller, build_encoder,
                      build_sensor_side, post_slice_us, post_window_us)
-from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, declare_publisher, key_for,
-                        open_session, sample_message)
+from .recording import message_time_ns
+from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, Pacer, declare_publisher,
+                        key_for, open_session, sample_message)
 
 LOGGED_PER_REASON = 5  # log lines per drop reason; the counts go on
 
@@ -176,23 +177,19 @@ class SensorNode(Node):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.rewarded: dict[int, set] = {}
-        self.late_messages, self.late_us_max = 0, 0
+        self.pacer = Pacer()
 
     def run(self) -> None:
         _, schedule, sensor = build_sensor_side(self.config)
         source = FixationSource(schedule, sensor, None, prefetch=self.config.prefetch_fixations)
         self.wait_for_peers()
-        wall_start, sensor_start = time.monotonic_ns(), None
         try:
             for k in range(self.fixations):
                 _, messages = source.next()
-                if self.clock == "lockstep":
-                    for message in messages:
-                        self.publish(message)
-                else:
-                    sensor_start = messages[0].t_us if sensor_start is None else sensor_start
-                    for message in messages:
-                        self._publish_on_time(message, wall_start, sensor_start)
+                for message in messages:
+                    if self.clock == "realtime":  # like a camera: when the sensor time comes
+                        self.pacer.wait(message_time_ns(message))
+                    self.publish(message)
                 self.stamp(k, "last_packet_ns")
                 self.stamp(k, "sensor_end_us", int(messages[-1].t_end_us))
                 if self.clock == "lockstep":
@@ -203,22 +200,11 @@ class SensorNode(Node):
         finally:
             source.close()
         if self.clock == "realtime":
-            self.log(f"real time: {self.late_messages} message(s) published late, at most "
-                     f"{self.late_us_max / 1e3:.1f} ms")
+            self.log(f"real time: {self.pacer.late} message(s) published late, at most "
+                     f"{self.pacer.late_ns_max / 1e6:.1f} ms")
 
     def stats(self) -> dict:
-        return {**super().stats(), "late_messages": self.late_messages, "late_ms_max": self.late_us_max / 1e3}
-
-    def _publish_on_time(self, message, wall_start_ns: int, sensor_start_us: int) -> None:
-        t_us = message.t_end_us if isinstance(message, EventPacket) else message.t_us
-        due_ns = wall_start_ns + (t_us - sensor_start_us) * 1000
-        ahead_ns = due_ns - time.monotonic_ns()
-        if ahead_ns > 0:
-            time.sleep(ahead_ns * 1e-9)
-        elif ahead_ns < -1_000_000:  # more than 1 ms behind the camera's clock
-            self.late_messages += 1
-            self.late_us_max = max(self.late_us_max, -ahead_ns // 1000)
-        self.publish(message)
+        return {**super().stats(), "late_messages": self.pacer.late, "late_ms_max": self.pacer.late_ns_max / 1e6}
 
     def _take_rewards(self, block: bool) -> None:
         while True:

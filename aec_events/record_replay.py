@@ -16,7 +16,7 @@ import time
 
 from .config import TrainConfig
 from .recording import RecordingReader, RecordingWriter, message_time_ns
-from .transport import ALIVE, declare_publisher, sample_message
+from .transport import ALIVE, Pacer, declare_publisher, sample_message
 
 
 class ZenohRecorder:
@@ -102,18 +102,13 @@ def replay_paced(path, session, start_s: float | None = None, end_s: float | Non
     from ``start_s`` to ``end_s`` seconds after the recording's first message."""
     reader = RecordingReader(path)
     start_ns, end_ns = reader.time_window_ns(start_s, end_s, allow_truncated)
-    publishers, counts, late = {}, {}, 0
-    wall0, log0 = time.monotonic_ns(), None
+    publishers, counts, pacer = {}, {}, Pacer(speed)
+    wall0 = time.monotonic_ns()
     for record in reader.records(start_ns=start_ns, end_ns=end_ns, allow_truncated=allow_truncated):
-        log0 = record.log_time_ns if log0 is None else log0
-        ahead_ns = wall0 + (record.log_time_ns - log0) / speed - time.monotonic_ns()
-        if ahead_ns > 0:
-            time.sleep(ahead_ns * 1e-9)
-        elif ahead_ns < -1_000_000:
-            late += 1
+        pacer.wait(record.log_time_ns)
         if record.key not in publishers:
             publishers[record.key] = declare_publisher(session, record.key)
         publishers[record.key].put(record.payload, encoding=record.typename)
         counts[record.key] = counts.get(record.key, 0) + 1
     reader.close()
-    return {"messages": counts, "late": late, "wall_s": (time.monotonic_ns() - wall0) / 1e9}
+    return {"messages": counts, "late": pacer.late, "wall_s": (time.monotonic_ns() - wall0) / 1e9}

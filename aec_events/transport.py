@@ -89,3 +89,30 @@ def sample_message(sample):
         return decode(typename, sample.payload.to_bytes()), None
     except CodecError as exc:
         return None, f"{sample.key_expr}: {exc}"
+
+
+class Pacer:
+    """The wall clock of a real-time publisher: ``wait(t_ns)`` sleeps until a message's sensor
+    time (``speed`` x the recorded pace) has come, and counts what is already more than 1 ms
+    late: the real-time clock's late work."""
+
+    LATE_NS = 1_000_000
+
+    def __init__(self, speed: float = 1.0):
+        import time
+        self._now = time.monotonic_ns
+        self._sleep = time.sleep
+        self.speed = speed
+        self.wall0_ns = self.sensor0_ns = None
+        self.late = 0
+        self.late_ns_max = 0
+
+    def wait(self, sensor_ns: int) -> None:
+        if self.wall0_ns is None:
+            self.wall0_ns, self.sensor0_ns = self._now(), sensor_ns
+        ahead_ns = self.wall0_ns + (sensor_ns - self.sensor0_ns) / self.speed - self._now()
+        if ahead_ns > 0:
+            self._sleep(ahead_ns * 1e-9)
+        elif ahead_ns < -self.LATE_NS:
+            self.late += 1
+            self.late_ns_max = max(self.late_ns_max, int(-ahead_ns))
