@@ -97,9 +97,20 @@ def config_from_args(args) -> TrainConfig:
                        learn=args.learn, gassom_from=args.gassom_from, recording=recording)
 
 
+def evaluate_run(out: Path):
+    """A finished run's policy.pt: eval.json, policies.png and the table; the policy."""
+    from .evaluation import evaluate, format_table, load_policy, plot_policies
+    policy = load_policy(out / "policy.pt")
+    result = evaluate(policy)
+    (out / "eval.json").write_text(json.dumps(result, indent=2))
+    plot_policies(policy, out / "policies.png")
+    print(format_table(result))
+    return policy
+
+
 def cmd_train(args) -> int:
     from .embedded import EmbeddedTrainer
-    from .evaluation import evaluate, format_table, load_policy, plot_policies, save_policy
+    from .evaluation import save_policy
 
     out = Path(args.out)
     if args.resume:
@@ -111,11 +122,7 @@ def cmd_train(args) -> int:
     (out / "config.json").write_text(json.dumps(trainer.config.to_dict(), indent=2))
     trainer.train(out_dir=out, progress=not args.no_progress)
     save_policy(trainer, out / "policy.pt")
-    policy = load_policy(out / "policy.pt")
-    result = evaluate(policy)
-    (out / "eval.json").write_text(json.dumps(result, indent=2))
-    plot_policies(policy, out / "policies.png")
-    print(format_table(result))
+    policy = evaluate_run(out)
     if trainer.config.recording:  # paper Fig. 10: the two eyes' events before and after
         from .alignment import alignment, plot_anaglyphs
         interpolation = trainer.config.event_interpolation
@@ -168,12 +175,7 @@ def cmd_up(args) -> int:
     code = up(config, out, clock=args.clock, endpoint=args.listen, wait_s=args.wait_s,
               record=Path(args.record) if args.record else None)
     if code == 0:
-        from .evaluation import evaluate, format_table, load_policy, plot_policies
-        policy = load_policy(out / "policy.pt")
-        result = evaluate(policy)
-        (out / "eval.json").write_text(json.dumps(result, indent=2))
-        plot_policies(policy, out / "policies.png")
-        print(format_table(result))
+        evaluate_run(out)
     return code
 
 
