@@ -98,6 +98,7 @@ def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: st
         log("interrupted; all nodes stopped")
         return 130
     finally:
+        stop(processes)  # whatever ended the supervision (an error included), no node outlives it
         if recorder is not None:
             time.sleep(0.2)  # the last rewards, still on their way from the router
             summary = recorder.close()
