@@ -53,10 +53,17 @@ def residual_offset_deg(buffers, left_deg: float, right_deg: float, interpolatio
     return float(np.asarray(angles_deg)[np.argmax(right @ left[0])])
 
 
-def alignment(policy, recording, fixations: int = 20, interpolation: str = "bilinear") -> dict:
-    """Residual orientation offsets (deg) per fixation, without torsion and with the policy's."""
+def _run_config(policy):
+    """The config the policy was trained with (its address filter and event counting)."""
     from .config import TrainConfig
-    config = TrainConfig.from_dict({k: v for k, v in policy.config.items() if k != "recording"})
+    return TrainConfig.from_dict({k: v for k, v in policy.config.items() if k != "recording"})
+
+
+def alignment(policy, recording, fixations: int = 20, interpolation: str | None = None) -> dict:
+    """Residual orientation offsets (deg) per fixation, without torsion and with the policy's;
+    events counted as in training unless ``interpolation`` says otherwise."""
+    config = _run_config(policy)
+    interpolation = interpolation or config.event_interpolation
     before, after = [], []
     for state, buffers in recorded_fixations(recording, fixations, config):
         cs = float(policy.cycloversion(*state))
@@ -67,14 +74,14 @@ def alignment(policy, recording, fixations: int = 20, interpolation: str = "bili
             "before_median_deg": float(np.median(before)), "after_median_deg": float(np.median(after))}
 
 
-def plot_anaglyphs(policy, recording, path, fixations: int = 3, interpolation: str = "bilinear") -> None:
+def plot_anaglyphs(policy, recording, path, fixations: int = 3, interpolation: str | None = None) -> None:
     """Red = left, cyan = right event counts of the post-saccadic window, and |left - right|,
     without torsion control (top) and with the learned torsion (bottom), per fixation."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from .config import TrainConfig
-    config = TrainConfig.from_dict({k: v for k, v in policy.config.items() if k != "recording"})
+    config = _run_config(policy)
+    interpolation = interpolation or config.event_interpolation
     shown = recorded_fixations(recording, fixations, config)
     fig, axes = plt.subplots(2, 2 * len(shown), figsize=(4.2 * len(shown), 5.4), squeeze=False)
     for j, (state, buffers) in enumerate(shown):

@@ -125,10 +125,9 @@ def cmd_train(args) -> int:
     policy = evaluate_run(out)
     if trainer.config.recording:  # paper Fig. 10: the two eyes' events before and after
         from .alignment import alignment, plot_anaglyphs
-        interpolation = trainer.config.event_interpolation
-        aligned = alignment(policy, trainer.config.recording, interpolation=interpolation)
+        aligned = alignment(policy, trainer.config.recording)
         (out / "alignment.json").write_text(json.dumps(aligned, indent=2))
-        plot_anaglyphs(policy, trainer.config.recording, out / "anaglyphs.png", interpolation=interpolation)
+        plot_anaglyphs(policy, trainer.config.recording, out / "anaglyphs.png")
         print(f"residual orientation offset between the eyes' events, median of {aligned['fixations']} "
               f"fixations: {aligned['before_median_deg']:+.2f} deg without torsion control, "
               f"{aligned['after_median_deg']:+.2f} deg with the learned torsion ({out / 'anaglyphs.png'})")
