@@ -32,7 +32,7 @@ from .geometry import PRINCIPAL_POINT
 from .history import TrainingHistory
 from .messages import Joints, Reward, TorsionCommand
 from .stages import (FixationSource, build_address_filter, build_controller, build_encoder,
-                     build_sensor_side, post_slice_us)
+                     build_sensor_side, post_slice_us, use_threads)
 
 # "sensor" and "filter" run in the fixation source's thread for events; "wait" is the learner
 # waiting for it
@@ -45,7 +45,7 @@ class EmbeddedTrainer:
 
     def __init__(self, config: TrainConfig, record: Path | None = None):
         self.config = config
-        torch.set_num_threads(config.threads)
+        use_threads(config.threads)
         self.head, self.schedule, self.sensor = build_sensor_side(config)
         self.encoder = build_encoder(config)
         self.controller = build_controller(config)

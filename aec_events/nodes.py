@@ -42,7 +42,7 @@ from .geometry import eye_torsions
 from .history import TrainingHistory
 from .messages import EYES, EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
 from .stages import (FixationSource, build_address_filter, build_controller, build_encoder,
-                     build_sensor_side, post_slice_us, post_window_us)
+                     build_sensor_side, post_slice_us, post_window_us, use_threads)
 from .recording import message_time_ns
 from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, Pacer, declare_publisher,
                         key_for, open_session, sample_message)
@@ -235,7 +235,7 @@ class EncoderNode(Node):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        torch.set_num_threads(self.config.threads)
+        use_threads(self.config.threads)
         self.address_filter = build_address_filter(self.config)
         self.encoder = build_encoder(self.config)
         self.post_window_us = post_window_us(self.config)

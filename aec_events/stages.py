@@ -16,7 +16,9 @@ import threading
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
+import torch
 
 from emulator import Head, Schedule, load_textures
 from emulator.sensor import EventSensor, SensorConfig
@@ -28,6 +30,13 @@ from .encoder import Encoder
 from .messages import SaccadeMarker
 
 SEED_CHILDREN = ("head", "schedule", "encoder", "controller", "sensor")
+
+
+def use_threads(threads: int) -> None:
+    """Hold a stage's compute to ``threads`` cores: torch's pool and OpenCV's (the renderer and
+    the count warps), which otherwise takes every core and oversubscribes parallel runs."""
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(threads)
 
 
 def stage_seed(config: TrainConfig, stage: str) -> np.random.SeedSequence:

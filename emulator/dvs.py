@@ -16,10 +16,13 @@ sensor:
 - shot noise: Poisson ON/OFF events at ``shot_noise_rate_hz`` per pixel, independent of the
   signal and of the reference.
 
-Everything is vectorized over pixels; the per-pixel work is done only for pixels that cross.
+Everything is vectorized over pixels; a stack of sub-frames works only on the pixels that can
+cross in it, and the per-crossing work only on the pixels that do.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -28,6 +31,15 @@ from aec_events.geometry import SENSOR_HEIGHT, SENSOR_WIDTH
 
 MIN_THRESHOLD = 0.01
 DEFAULT_LOG_EPS = 0.02  # a mismatched threshold is clipped here: a zero threshold would fire forever
+
+
+@dataclass
+class _PixelState:
+    """The per-pixel state of the pixels a call works on (copies; written back at its end)."""
+    reference: np.ndarray       # memorized log intensity (float32)
+    last_event_us: np.ndarray   # time of the last event (int64)
+    theta_on: np.ndarray        # thresholds (float32)
+    theta_off: np.ndarray
 
 
 class DVS:
@@ -110,7 +122,8 @@ class DVS:
 
     def emit_many(self, frames: np.ndarray, times_us) -> np.ndarray:
         """``emit`` for a stack of frames (n, height, width) at increasing times: the same
-        events as n calls, with the per-call overhead paid once."""
+        events as n calls (up to the float32 rounding of the leak, folded in once instead of n
+        times), with the per-call overhead paid once."""
         frames = self._check(np.asarray(frames))
         return self.emit_log_many(self.log_intensity(frames), times_us)
 
@@ -131,34 +144,53 @@ class DVS:
             bad = int(np.argmax(np.diff(previous) <= 0))
             raise ValueError(f"DVS.emit: time must increase, got {previous[bad + 1]} us after "
                              f"{previous[bad]} us")
-        # the leak as one scalar offset of every reference, folded in once per call: three
-        # in-place passes over the array per sub-frame instead of eight allocating ones
+        if not len(logs):
+            return empty_events()
+        # the leak as one scalar offset of every reference, folded in once per call
         leak_per_us = self.leak_rate_hz * 1e-6 * self.nominal_threshold
-        offset = 0.0
-        d1 = np.empty(self.width * self.height, np.float32)
+        offsets = [0.0]
+        for dt in np.diff(previous):
+            offsets.append(offsets[-1] + leak_per_us * int(dt))
+        # Only pixels that can cross a level somewhere in the stack need the per-sub-frame work
+        # (a few percent of the sensor during fixation). A pixel that never fires keeps its
+        # reference, so this bound is exact: L <= max L and the leak only grows (ON); L >= min L
+        # and the leak is >= 0 (OFF). The active pixels then see the very same float32
+        # operations as on the whole array, so the events do not change.
+        reference = self.reference
+        active = np.flatnonzero((logs.max(0) - reference + np.float32(offsets[-1]) >= self.theta_on)
+                                | (logs.min(0) - reference <= self._minus_theta_off))
+        state = _PixelState(reference[active], self.last_event_us[active],
+                            self.theta_on[active], self.theta_off[active])
+        log_previous = self.log_previous[active]
+        minus_theta_off = self._minus_theta_off[active]
+        d1 = np.empty(len(active), np.float32)
         fire, fire_off = np.empty(d1.shape, bool), np.empty(d1.shape, bool)
         chunks = []
-        for log_now, t0, t1 in zip(logs, previous[:-1], previous[1:]):
+        for k, (t0, t1) in enumerate(zip(previous[:-1], previous[1:])):
             dt = int(t1 - t0)
-            offset_end = offset + leak_per_us * dt
-            np.subtract(log_now, self.reference, out=d1)
-            d1 += np.float32(offset_end)                      # L - reference at t1
-            np.greater_equal(d1, self.theta_on, out=fire)
-            np.less_equal(d1, self._minus_theta_off, out=fire_off)
+            log_now = logs[k, active]
+            np.subtract(log_now, state.reference, out=d1)
+            d1 += np.float32(offsets[k + 1])                  # L - reference at t1
+            np.greater_equal(d1, state.theta_on, out=fire)
+            np.less_equal(d1, minus_theta_off, out=fire_off)
             fire |= fire_off
             pixels = np.flatnonzero(fire)
             step = [self._shot_noise(int(t0), dt)]
             if len(pixels):
-                d0 = self.log_previous[pixels] - self.reference[pixels] + np.float32(offset)
-                step.append(self._events_of(self._crossings(pixels, d0, d1[pixels], int(t0), dt)))
-            offset = offset_end
-            self.log_previous = log_now
+                d0 = log_previous[pixels] - state.reference[pixels] + np.float32(offsets[k])
+                crossing = self._crossings(state, pixels, d0, d1[pixels], int(t0), dt)
+                t, where, polarity = self._events_of(crossing)
+                step.append((t, active[where], polarity))
+            log_previous = log_now
             # one sub-frame's events lie in [t0, t1]: a radix sort of their 16-bit offsets,
             # and the sub-frames follow each other, so the whole stack comes out sorted
             t, where, polarity = (np.concatenate(c) for c in zip(*step))
             order = np.argsort((t - t0).astype(np.uint16 if dt < 2 ** 16 else np.uint32), kind="stable")
             chunks.append(self._pack(t[order], where[order], polarity[order]))
-        self.reference -= np.float32(offset)
+        reference[active] = state.reference
+        self.last_event_us[active] = state.last_event_us
+        reference -= np.float32(offsets[-1])
+        self.log_previous = logs[-1].copy()
         self.t_previous = int(previous[-1])
         return np.concatenate(chunks) if chunks else empty_events()
 
@@ -173,13 +205,13 @@ class DVS:
             raise ValueError("DVS: frame must be finite and >= 0 (linear intensity)")
         return frames
 
-    def _crossings(self, pixels, d0, d1, t0: int, dt: int) -> tuple:
-        """Pixels whose difference goes from d0 to d1 (linear in time) past k >= 1 thresholds:
-        moves their references, applies the refractory period, returns what ``_events_of``
-        needs to write the events."""
+    def _crossings(self, state: "_PixelState", pixels, d0, d1, t0: int, dt: int) -> tuple:
+        """Pixels (indices into ``state``) whose difference goes from d0 to d1 (linear in time)
+        past k >= 1 thresholds: moves their references, applies the refractory period, returns
+        what ``_events_of`` needs to write the events."""
         rising = d1 > 0
         sign = np.where(rising, 1.0, -1.0)
-        theta = np.where(rising, self.theta_on[pixels], self.theta_off[pixels]).astype(np.float64)
+        theta = np.where(rising, state.theta_on[pixels], state.theta_off[pixels]).astype(np.float64)
         a, b = sign * d0, sign * d1                   # in the direction of the change: a < theta <= b
         n = np.floor(b / theta).astype(np.int64)      # crossings 1..n
         slope = (b - a) / dt                          # per microsecond
@@ -188,15 +220,15 @@ class DVS:
         # with m spacing >= the period. A 1e-3 us margin keeps float error from turning into a
         # microsecond of violated dead time once times are floored to integers.
         dead = self.refractory_us + 1e-3
-        j0 = np.maximum(np.ceil(((self.last_event_us[pixels] + dead - t0) * slope + a) / theta), 1)
+        j0 = np.maximum(np.ceil(((state.last_event_us[pixels] + dead - t0) * slope + a) / theta), 1)
         every = np.maximum(np.ceil(dead * slope / theta), 1)
         kept = np.where(j0 <= n, (n - j0) // every + 1, 0).astype(np.int64)
         # the reference moves by every threshold crossed, the lost ones too (as in v2e)
-        self.reference[pixels] += (sign * n * theta).astype(np.float32)
+        state.reference[pixels] += (sign * n * theta).astype(np.float32)
         fired = kept > 0
         last_level = j0 + (kept - 1) * every
         last_t = np.floor(t0 + (last_level * theta - a) / slope)
-        self.last_event_us[pixels[fired]] = np.clip(last_t[fired], t0, t0 + dt).astype(np.int64)
+        state.last_event_us[pixels[fired]] = np.clip(last_t[fired], t0, t0 + dt).astype(np.int64)
         self.counts["refractory_lost"] += int(n.sum() - kept.sum())
         self.counts["on"] += int(kept[rising].sum())
         self.counts["off"] += int(kept[~rising].sum())

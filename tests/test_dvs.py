@@ -107,3 +107,22 @@ def test_bad_frames_and_times_are_clear_errors():
         dvs.emit(np.ones((6, 8), np.uint8), 300)
     with pytest.raises(ValueError, match="threshold"):
         DVS(pos_threshold=-0.1)
+
+
+def test_a_stack_of_frames_gives_the_events_of_one_call_per_frame():
+    # a stack works only on the pixels that can cross somewhere in it: the bound must be exact,
+    # mismatch, refractory period and noise included (the leak is left out: a stack folds it
+    # into the references once, n calls n times, which rounds differently in float32)
+    rng = np.random.default_rng(5)
+    texture = np.exp(rng.normal(0.0, 0.6, (40, 60)))
+    frames = [np.roll(texture, (k // 3, k % 4), axis=(0, 1))[:30, :50] / texture.max() for k in range(12)]
+    frames[6] = frames[5]  # a still sub-frame: only leak and noise
+    times = np.cumsum(rng.integers(50, 900, len(frames)))
+    params = dict(width=50, height=30, leak_rate_hz=0.0, shot_noise_rate_hz=30.0, refractory_us=300, seed=9)
+    one_by_one, stacked = DVS(**params), DVS(**params)
+    expected = np.concatenate([one_by_one.emit(f, int(t)) for f, t in zip(frames, times)])
+    got = stacked.emit_many(np.array(frames), times)
+    assert len(expected) > 500
+    assert np.array_equal(got, expected)
+    assert np.array_equal(stacked.reference, one_by_one.reference)
+    assert stacked.counts == one_by_one.counts
