@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 from .checkpoint import CheckpointError
-from .config import (EVENT_INTERPOLATIONS, EXPLORE_PRE, INPUTS, LEARN, VERGENCE_SAMPLINGS,
-                     ConfigError, TrainConfig)
+from .config import (EVENT_INTERPOLATIONS, EXPLORE_PRE, INPUTS, LEARN, TEXTURE_ORIENTATIONS,
+                     VERGENCE_SAMPLINGS, ConfigError, TrainConfig)
 from .recording import RecordingError
 from .transport import NodeError
 
@@ -91,7 +91,8 @@ def config_from_args(args) -> TrainConfig:
     return TrainConfig(input=args.input, iterations=args.iterations, offset_deg=offset,
                        motor_noise_deg=args.motor_noise, seed=args.seed,
                        n_subspaces=args.subspaces, vergence_sampling=args.vergence_sampling,
-                       textures=args.textures, threads=args.threads,
+                       textures=args.textures, texture_orientation=args.texture_orientation,
+                       threads=args.threads,
                        checkpoint_every=args.checkpoint_every, gassom=gassom, actor=actor, sensor=sensor,
                        explore_pre=args.explore_pre, event_interpolation=args.event_interpolation,
                        learn=args.learn, gassom_from=args.gassom_from, recording=recording)
@@ -275,6 +276,9 @@ def add_run_options(t: argparse.ArgumentParser) -> None:
                    help="depth: plane depth U(0.3, 1.5) m (paper); uniform: vergence U(3, 15) deg")
     t.add_argument("--textures", metavar="FOLDER", help="folder of texture images "
                    "(default: the photographs scikit-image bundles)")
+    t.add_argument("--texture-orientation", choices=TEXTURE_ORIENTATIONS, default="aligned",
+                   help="aligned: each texture upright in the head frame; random: turned by a "
+                   "uniform angle per scene (no edge orientation favoured)")
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--checkpoint-every", type=int, default=5000, metavar="ITERATIONS")
     t.add_argument("--gassom", nargs="*", metavar="KEY=VALUE", help="GASSOM parameter overrides")

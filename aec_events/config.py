@@ -9,6 +9,7 @@ import numpy as np
 INPUTS = ("events", "frames")
 EVENT_INTERPOLATIONS = ("nearest", "bilinear", "smooth")  # event_encoding.count_windows
 VERGENCE_SAMPLINGS = ("depth", "uniform")
+TEXTURE_ORIENTATIONS = ("aligned", "random")  # as emulator.schedule
 EXPLORE_PRE = ("none", "cycloversion", "both")
 LEARN = ("both", "cycloversion", "cyclovergence")
 
@@ -30,6 +31,7 @@ class TrainConfig:
     vergence_sampling: str = "uniform"
     explore_pre: str = "cycloversion"  # which policies sample and credit the pre-saccadic torsion
     textures: str | None = None
+    texture_orientation: str = "aligned"  # "random": each scene's texture turned by U(0, 360) deg
     snapshots: int = 119
     checkpoint_every: int = 5_000
     threads: int = 2
@@ -49,6 +51,9 @@ class TrainConfig:
         if self.vergence_sampling not in VERGENCE_SAMPLINGS:
             raise ConfigError(f"unknown vergence sampling {self.vergence_sampling!r}: "
                               f"choose one of {', '.join(VERGENCE_SAMPLINGS)}")
+        if self.texture_orientation not in TEXTURE_ORIENTATIONS:
+            raise ConfigError(f"unknown texture orientation {self.texture_orientation!r}: "
+                              f"choose one of {', '.join(TEXTURE_ORIENTATIONS)}")
         if self.event_interpolation not in EVENT_INTERPOLATIONS:
             raise ConfigError(f"unknown event interpolation {self.event_interpolation!r}: "
                               f"choose one of {', '.join(EVENT_INTERPOLATIONS)}")

@@ -38,7 +38,10 @@ class ActorParams:
     estimator: str = "fixation"   # "fixation": w from this fixation's samples alone; "fisher":
     #                               running Fisher and gradient averages; "lms": running LMS
     fisher_horizon: float = 100.0  # fixations in the time constant of the Fisher averages
-    fisher_damping: float = 1e-3   # ridge on the Fisher, relative to its mean diagonal
+    # ridge on the Fisher, relative to its mean diagonal: at 1e-3 the weakly excited directions
+    # (the rare corners of the gaze space: the V T shape) were amplified into a random walk of
+    # the learned shape; 0.1 halves the synthetic RMSE and steadies f (README)
+    fisher_damping: float = 0.1
     anneal_fixations: float = 3000.0  # a_p / (1 + k / this) after k updates; 0: constant step
 
     def __post_init__(self):

@@ -65,7 +65,8 @@ def build_sensor_side(config: TrainConfig):
         return None, recorded, recorded
     head = Head(config.motor_noise_deg, config.offset_deg, rng=np.random.default_rng(stage_seed(config, "head")))
     schedule = Schedule(load_textures(config.textures), head, np.random.default_rng(stage_seed(config, "schedule")),
-                        saccades_per_scene=config.saccades_per_scene, vergence_sampling=config.vergence_sampling)
+                        saccades_per_scene=config.saccades_per_scene, vergence_sampling=config.vergence_sampling,
+                        texture_orientation=config.texture_orientation)
     sensor = None
     if config.input == "events":
         sensor = EventSensor(head, sensor_config(config), seed=_int_seed(config, "sensor"))

@@ -71,6 +71,7 @@ class Scene:
     origin_u: float
     origin_v: float
     texture_index: int = -1
+    texture_angle_deg: float = 0.0  # the texture's rotation on the plane (about the z axis)
 
     def log_texture(self, eps: float) -> np.ndarray:
         """log(texture + eps), computed once per scene and eps (a DVS renders log intensity)."""
@@ -81,14 +82,18 @@ class Scene:
 
     def plane_to_head(self) -> np.ndarray:
         """3x3 matrix from homogeneous texture pixels to head-frame points on the plane."""
-        s = self.texel_m
-        return np.array([[s, 0.0, -s * self.origin_u],
-                         [0.0, s, -s * self.origin_v],
-                         [0.0, 0.0, self.depth_m]])
+        c, s_ = np.cos(np.radians(self.texture_angle_deg)), np.sin(np.radians(self.texture_angle_deg))
+        rotation = self.texel_m * np.array([[c, -s_], [s_, c]])
+        A = np.zeros((3, 3))
+        A[:2, :2] = rotation
+        A[:2, 2] = -rotation @ np.array([self.origin_u, self.origin_v])
+        A[2, 2] = self.depth_m
+        return A
 
 
 def make_scene(textures, texture_index: int, depth_m: float, origin_u: float, origin_v: float,
-               focal_px: float, texel_px: float = 1.0) -> Scene:
+               focal_px: float, texel_px: float = 1.0, texture_angle_deg: float = 0.0) -> Scene:
     return Scene(texture=textures[texture_index], depth_m=float(depth_m),
                  texel_m=float(depth_m) * texel_px / focal_px, origin_u=float(origin_u),
-                 origin_v=float(origin_v), texture_index=int(texture_index))
+                 origin_v=float(origin_v), texture_index=int(texture_index),
+                 texture_angle_deg=float(texture_angle_deg))

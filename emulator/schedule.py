@@ -37,13 +37,22 @@ class Fixation:
     scene_changed: bool
 
 
+# "aligned": each photograph upright in the head frame, its rows horizontal (the paper does not
+# say); "random": turned by a uniform angle per scene, so no edge orientation is favoured
+TEXTURE_ORIENTATIONS = ("aligned", "random")
+
+
 class Schedule:
     def __init__(self, textures, head: Head, rng: np.random.Generator,
                  saccades_per_scene: int = 10, gaze_limit_deg: float = 25.0,
                  vergence_sampling: str = "depth", window_px: int = 110,
-                 texel_px: float = 1.0):
+                 texel_px: float = 1.0, texture_orientation: str = "aligned"):
         if vergence_sampling not in ("depth", "uniform"):
             raise ValueError(f"vergence sampling must be 'depth' or 'uniform', got {vergence_sampling!r}")
+        if texture_orientation not in TEXTURE_ORIENTATIONS:
+            raise ValueError(f"texture orientation must be one of {', '.join(TEXTURE_ORIENTATIONS)}, "
+                             f"got {texture_orientation!r}")
+        self.texture_orientation = texture_orientation
         self.textures = textures
         self.head = head
         self.rng = rng
@@ -67,8 +76,8 @@ class Schedule:
         return float(self.rng.uniform(*DEPTH_RANGE_M))
 
     def _build_scene(self, params):
-        index, depth, ou, ov = params
-        scene = make_scene(self.textures, int(index), depth, ou, ov, FOCAL_PX, self.texel_px)
+        index, depth, ou, ov, *angle = params  # no angle: a texture aligned with the head
+        scene = make_scene(self.textures, int(index), depth, ou, ov, FOCAL_PX, self.texel_px, *angle)
         self._scene = scene
         # Candidate targets: patch centres of the 2x-downsampled view from the head centre.
         f = FOCAL_PX / 2
@@ -91,6 +100,8 @@ class Schedule:
         h, w = self.textures[index].shape
         self.scene_params = (index, self._sample_depth(), float(self.rng.uniform(0, w)),
                              float(self.rng.uniform(0, h)))
+        if self.texture_orientation == "random":  # drawn last: "aligned" keeps its stream
+            self.scene_params += (float(self.rng.uniform(0.0, 360.0)),)
         self._build_scene(self.scene_params)
         # Keep the gaze direction of the last fixation, converged on the new plane.
         P, T = self.gaze_commanded.version, self.gaze_commanded.tilt

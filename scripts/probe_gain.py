@@ -4,7 +4,8 @@ Is a flat learned law (fit f below 0.5) what the reward prefers, or a learner th
 fixations whose L2 torsion is large, the same scene and gaze are rendered with the policy's
 other net and, for one net, its offset-aware Eq. 1 value with the gaze-dependent part scaled
 by k; the reward is compared with k = 1 (Eq. 1 exactly) and with the policy's own.
-    python scripts/probe_gain.py CHECKPOINT cs|cg 0.6,0.8,1,1.2 [FIXATIONS [MIN_L2_DEG]]
+    python scripts/probe_gain.py CHECKPOINT cs|cg 0.6,0.8,1,1.2 [FIXATIONS [MIN_L2_DEG [MIN_VERGENCE_DEG]]]
+                                 [--texture-orientation random]   (scenes other than training's)
 """
 import sys
 
@@ -18,11 +19,21 @@ from aec_events.geometry import PRINCIPAL_POINT, listing_l2
 from emulator import render_window
 from emulator.renderer import project_to_eye
 
+args = sys.argv[1:]
+orientation = None
+if "--texture-orientation" in args:
+    k = args.index("--texture-orientation")
+    orientation = args.pop(k + 1)
+    args.pop(k)
+sys.argv[1:] = args
 tr = EmbeddedTrainer.resume(sys.argv[1])
+if orientation is not None:
+    tr.schedule.texture_orientation = orientation
 which = 0 if sys.argv[2] == "cs" else 1
 gains = [float(k) for k in sys.argv[3].split(",")]
 n_fix = int(sys.argv[4]) if len(sys.argv) > 4 else 100
 min_l2 = float(sys.argv[5]) if len(sys.argv) > 5 else 1.0
+min_vergence = float(sys.argv[6]) if len(sys.argv) > 6 else 0.0
 o = tr.config.offset_deg
 constant = (0.0, -o)  # Eq. 1's part that does not depend on the gaze
 
@@ -53,11 +64,11 @@ while len(rows) < n_fix:
     f = tr.schedule.next_fixation()
     seen += 1
     sp, so = f.pre_commanded.as_array(), f.post_commanded.as_array()
-    if abs(float(listing_l2(*so, o)[which]) - constant[which]) < min_l2:
+    if abs(float(listing_l2(*so, o)[which]) - constant[which]) < min_l2 or so[2] < min_vergence:
         continue
     r = [reward(f, law(sp, k), law(so, k)) for k in gains]
     rows.append(r + [reward(f, policy(sp), policy(so))])
 d = np.array(rows) - np.array(rows)[:, [gains.index(1.0)]]
-print(f"{len(rows)} of {seen} fixations with |gaze part of Eq. 1| >= {min_l2} deg")
+print(f"{len(rows)} of {seen} fixations with |gaze part of Eq. 1| >= {min_l2} deg, vergence >= {min_vergence} deg")
 for name, col in zip([f"k={k}" for k in gains] + ["policy"], d.T):
     print(f"{name:<8} dR vs Eq. 1 x1e3: {col.mean() * 1e3:+.2f} +- {col.std() / np.sqrt(len(col)) * 1e3:.2f}")

@@ -1,13 +1,16 @@
 """The learner alone on a synthetic reward with known optimum: R = -k (a_s - Cs*)^2 - k (a_g - Cg*)^2
 + fixation nuisance + sample noise, states drawn like training. Shows whether the actor can
-learn Listing-shaped policies at the reward's real scale (k ~ 2e-3 per deg^2, DESIGN §6)."""
+learn Listing-shaped policies at the reward's real scale (k ~ 2e-3 per deg^2, DESIGN §6), and
+how well the fits' f settle (the RMSE and f of the averaged policies along the run).
+    python scripts/synthetic_learner.py [fixations=N] [offset=O] [seed=S] [k=..] [noise=..]
+                                        [ACTOR_KEY=VALUE ...]   (as --actor of train)"""
 import sys
 import numpy as np
 import torch
 from aec_events.controller import POLICIES, actor_params
 from aec_events.geometry import listing_l2
 from aec_events.learner import NaturalActor, fixation_advantages, natural_gradient_update
-from aec_events.evaluation import evaluation_grid, net_means, rmse
+from aec_events.evaluation import evaluation_grid, net_means, quadratic_fit, rmse
 
 overrides = dict(kv.split("=") for kv in sys.argv[1:] if "=" in kv)
 def _value(k, v):
@@ -24,8 +27,9 @@ k_curv = float(overrides.pop("k", 2e-3))
 noise = float(overrides.pop("noise", 3e-3))
 fixations = int(overrides.pop("fixations", 3000))
 o = float(overrides.pop("offset", 0.0))
-rng = np.random.default_rng(0)
-gen = torch.Generator().manual_seed(0)
+seed = int(overrides.pop("seed", 0))
+rng = np.random.default_rng(seed)
+gen = torch.Generator().manual_seed(seed)
 actors = {n: NaturalActor(actor_params(overrides, n), generator=gen) for n in POLICIES}
 grid = evaluation_grid(15)
 cs_t, cg_t = listing_l2(*grid.T, o)
@@ -37,7 +41,11 @@ for f in range(fixations):
     r = r + noise * rng.normal(size=10) + 0.1 * rng.normal()
     natural_gradient_update([actors[n] for n in POLICIES], s, [samples[n][0] for n in POLICIES],
                             [samples[n][1] for n in POLICIES], fixation_advantages(r))
-    if (f + 1) % (fixations // 6) == 0:
-        cs = rmse(net_means(actors["cycloversion"].averaged_net(), grid), cs_t)
-        cg = rmse(net_means(actors["cyclovergence"].averaged_net(), grid), cg_t)
-        print(f"fixation {f + 1}: Cs RMSE {cs:.2f}  Cg RMSE {cg:.2f}")
+    if (f + 1) % (fixations // 20) == 0:
+        cs = net_means(actors["cycloversion"].averaged_net(), grid)
+        cg = net_means(actors["cyclovergence"].averaged_net(), grid)
+        P, T, V = np.radians(grid.T)
+        f_cs = quadratic_fit(P, T, np.radians(cs))["f"]
+        f_cg = quadratic_fit(V, T, np.radians(cg + o))["f"]
+        print(f"fixation {f + 1}: Cs RMSE {rmse(cs, cs_t):.2f} f {f_cs:+.2f}  "
+              f"Cg RMSE {rmse(cg, cg_t):.2f} f {f_cg:+.2f}")

@@ -114,3 +114,36 @@ def test_motor_noise_moves_actual_not_commanded():
     actual = np.array([head.actual(commanded).as_array() for _ in range(2000)])
     assert np.allclose(actual.mean(0), commanded.as_array(), atol=0.2)
     assert np.allclose(actual.std(0), 2.0, atol=0.15)
+
+
+def test_a_turned_texture_renders_as_the_turned_image():
+    # --texture-orientation random turns each scene's texture on the plane about the gaze
+    # straight ahead; by a quarter turn the image is the aligned one turned (y down: clockwise)
+    from emulator import render_window
+    from emulator.scene import load_textures, make_scene
+    from aec_events.geometry import FOCAL_PX, PRINCIPAL_POINT
+    textures = load_textures()
+    aligned = make_scene(textures, 0, 0.8, 200.0, 150.0, FOCAL_PX)
+    turned = make_scene(textures, 0, 0.8, 200.0, 150.0, FOCAL_PX, texture_angle_deg=90.0)
+    view = [render_window(s, np.eye(3), np.zeros(3), PRINCIPAL_POINT, 110) for s in (aligned, turned)]
+    assert np.abs(view[1] - np.rot90(view[0], -1)).max() < 1e-6
+    assert np.abs(view[1] - view[0]).max() > 0.1
+
+
+def test_random_texture_orientation_turns_each_scene_and_resumes():
+    textures = [np.random.default_rng(0).random((128, 128)).astype(np.float32)]
+    def make(orientation):
+        return emulator.Schedule(textures, emulator.Head(rng=np.random.default_rng(5)),
+                                 np.random.default_rng(6), texture_orientation=orientation)
+    aligned, turned = make("aligned"), make("random")
+    first = aligned.next_fixation().scene, turned.next_fixation().scene
+    # the angle is drawn after the scene's other parameters: the same plane and texture part
+    assert first[0].depth_m == first[1].depth_m and first[0].origin_u == first[1].origin_u
+    assert first[0].texture_angle_deg == 0.0 and 0.0 < first[1].texture_angle_deg < 360.0
+    angles = {turned.next_fixation().scene.texture_angle_deg for _ in range(40)}
+    assert len(angles) == 5  # a new angle with each new scene (every 10 saccades): five scenes
+    resumed = make("random")
+    resumed.load_state_dict(turned.state_dict())
+    assert resumed.next_fixation().scene.texture_angle_deg == turned.next_fixation().scene.texture_angle_deg
+    with pytest.raises(ValueError, match="texture orientation"):
+        make("sideways")
