@@ -189,7 +189,8 @@ def evaluate(policy: Policy, n: int = 100) -> dict:
         out["cyclovergence"]["visited_rmse_deg"] = rmse(policy.cyclovergence(*visited.T), vg_l2)
         out["visited_states"] = int(len(visited))
     out["config"] = {k: policy.config.get(k) for k in ("input", "offset_deg", "motor_noise_deg",
-                                                       "seed", "iterations", "vergence_sampling")}
+                                                       "seed", "iterations", "vergence_sampling",
+                                                       "texture_orientation")}
     if policy.train_stats:
         out["train"] = {k: policy.train_stats[k] for k in ("iterations", "wall_seconds",
                                                           "iterations_per_second")
