@@ -94,9 +94,14 @@ def bench_train(iterations: int = 2000, n_subspaces: int = 900, threads: int = 2
     return result
 
 
-def bench_emulator(fixations: int = 20, seed: int = 0) -> dict:
+def bench_emulator(fixations: int = 24, per_scene: int = 2, seed: int = 0) -> dict:
     """The event camera on the full sensor (both eyes), over saccades and fixations of the
-    training schedule: rendering and the DVS pixel model timed apart, per phase."""
+    training schedule: rendering and the DVS pixel model timed apart, per phase.
+
+    The event rate differs 15x between textures (grass and gravel against the smooth
+    photographs), so the bench times the first ``per_scene`` fixations of each scene and skips
+    the others: 24 fixations span 12 scenes. After a skip the pixels restart settled on the
+    saccade's first image (untimed)."""
     from emulator import Gaze, Head, Schedule, load_textures
     from emulator.eye_movements import fixational_offsets_deg, saccade_path
     from emulator.sensor import EventSensor, SensorConfig
@@ -106,22 +111,31 @@ def bench_emulator(fixations: int = 20, seed: int = 0) -> dict:
     config = SensorConfig(roi=False)
     sensor = EventSensor(head, config, seed=seed)
     dvs = sensor._dvs_pair(None)
+    boxes = [box for _, box in dvs]
     circle = np.c_[fixational_offsets_deg(config.fixational_radius_px, config.subframes),
                    np.zeros(config.subframes + 1)]
+    slice_times = np.round(np.linspace(0, config.slice_us, config.subframes + 1)).astype(np.int64)
     totals = {phase: dict.fromkeys(("sensor_us", "render_s", "dvs_s", "events", "frames"), 0.0)
               for phase in ("fixation", "saccade")}
-    t_us = 0
-    for _ in range(fixations):
+    speeds = {"fixation": [], "saccade": []}      # sensor-s per wall-s of each timed fixation
+    t_us, timed, skipped = 0, 0, True
+    while timed < fixations:
         fixation = schedule.next_fixation()
+        if (schedule.saccade_index - 1) % schedule.saccades_per_scene >= per_scene:
+            skipped = True
+            continue
         saccade, saccade_times = saccade_path(Gaze(*(fixation.pre_actual.as_array() + circle[-1])),
                                               Gaze(*(fixation.post_actual.as_array() + circle[0])),
                                               config.max_step_px, sensor.extent_px())
-        slice_times = np.round(np.linspace(0, config.slice_us, config.subframes + 1)).astype(np.int64)
+        if skipped:
+            for (d, _), frame in zip(dvs, sensor._frames(fixation.scene, saccade[:1], boxes)):
+                d.reset_log(frame[0], t_us)
+            skipped = False
         paths = (("saccade", saccade, saccade_times),
                  ("fixation", fixation.post_actual.as_array() + circle, slice_times))
         for phase, gazes, times in paths:
             t0 = time.perf_counter()
-            stacks = sensor._frames(fixation.scene, gazes[1:], [box for _, box in dvs])
+            stacks = sensor._frames(fixation.scene, gazes[1:], boxes)
             t1 = time.perf_counter()
             events = sum(len(d.emit_log_many(frames, t_us + times[1:])) for (d, _), frames in zip(dvs, stacks))
             t2 = time.perf_counter()
@@ -132,20 +146,30 @@ def bench_emulator(fixations: int = 20, seed: int = 0) -> dict:
             total["dvs_s"] += t2 - t1
             total["events"] += events
             total["frames"] += 2 * (len(gazes) - 1)
-    result = {"sensor": "346 x 260, both eyes, emulator.DVS defaults", "fixations": fixations}
+            speeds[phase].append(times[-1] * 1e-6 / (t2 - t0))
+        timed += 1
+    result = {"sensor": "346 x 260, both eyes, emulator.DVS defaults", "fixations": fixations,
+              "scenes": -(-fixations // per_scene), "slice_us": config.slice_us,
+              "subframes": config.subframes}
     rows = [f"event camera, full 346 x 260 sensor, both eyes, {fixations} saccades and fixations "
-            f"of the training schedule"]
+            f"of the training schedule over {result['scenes']} scenes (slice {config.slice_us / 1e3:g} ms, "
+            f"{config.subframes} sub-frames)"]
     for phase, t in totals.items():
         wall = t["render_s"] + t["dvs_s"]
+        low, median, high = np.percentile(speeds[phase], [0, 50, 100])
         result[phase] = r = {
             "sensor_seconds_per_wall_second": t["sensor_us"] * 1e-6 / wall,
+            "sensor_seconds_per_wall_second_min_median_max": [float(low), float(median), float(high)],
             "events_per_second": t["events"] / wall,
+            "events_per_sensor_second": t["events"] / (t["sensor_us"] * 1e-6),
             "render_ms_per_frame": t["render_s"] / t["frames"] * 1e3,
             "dvs_ms_per_frame": t["dvs_s"] / t["frames"] * 1e3,
             "events_per_frame": t["events"] / t["frames"]}
-        rows.append(f"  {phase:<8}: {r['sensor_seconds_per_wall_second']:.2f} sensor-s per wall-s, "
-                    f"{r['events_per_second'] / 1e6:.2f} M events/s; per eye frame: render "
-                    f"{r['render_ms_per_frame']:.3f} ms, DVS {r['dvs_ms_per_frame']:.3f} ms, "
+        rows.append(f"  {phase:<8}: {r['sensor_seconds_per_wall_second']:.2f} sensor-s per wall-s "
+                    f"(per fixation min {low:.2f}, median {median:.2f}, max {high:.2f}), "
+                    f"{r['events_per_second'] / 1e6:.2f} M events/s of wall time, "
+                    f"{r['events_per_sensor_second'] / 1e6:.2f} M of sensor time; per eye frame: "
+                    f"render {r['render_ms_per_frame']:.3f} ms, DVS {r['dvs_ms_per_frame']:.3f} ms, "
                     f"{r['events_per_frame']:.0f} events")
     result["table"] = "\n".join(rows)
     return result

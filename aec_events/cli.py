@@ -151,9 +151,9 @@ def cmd_eval(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import bench_emulator, bench_latency, bench_recording, bench_train
     if args.what == "recording":
-        result = bench_recording(fixations=args.fixations, seed=args.seed)
+        result = bench_recording(fixations=args.fixations or 10, seed=args.seed)
     elif args.what == "emulator":
-        result = bench_emulator(fixations=args.fixations, seed=args.seed)
+        result = bench_emulator(fixations=args.fixations or 24, seed=args.seed)
     elif args.what == "latency":
         result = bench_latency(iterations=args.iterations, n_subspaces=args.subspaces,
                                threads=args.threads, seed=args.seed)
@@ -329,7 +329,8 @@ def build_parser() -> argparse.ArgumentParser:
                    default="train")
     b.add_argument("--input", choices=INPUTS, default="events")
     b.add_argument("--sensor", nargs="*", metavar="KEY=VALUE", help="as for train")
-    b.add_argument("--fixations", type=int, default=20, help="emulator: saccades to time")
+    b.add_argument("--fixations", type=int, default=None,
+                   help="emulator: saccades to time (24: two in each of 12 scenes); recording: 10")
     b.add_argument("--iterations", type=int, default=2000)
     b.add_argument("--subspaces", type=int, default=900)
     b.add_argument("--threads", type=int, default=2)

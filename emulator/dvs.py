@@ -131,12 +131,16 @@ class DVS:
         """``emit_many`` from log-intensity frames log(I + log_eps): a renderer that warps a
         log texture saves the logarithm of every pixel of every frame."""
         logs = np.asarray(log_frames, dtype=np.float32).reshape(len(log_frames), -1)
-        if logs.shape[1] != self.width * self.height or not np.isfinite(logs).all():
-            raise ValueError(f"DVS: log frames must be finite and {self.height} x {self.width}")
+        if logs.shape[1] != self.width * self.height:
+            raise ValueError(f"DVS: log frames must be {self.height} x {self.width}")
+        highest, lowest = logs.max(0), logs.min(0)    # NaN and inf show here: a cheap check
+        if not (np.isfinite(highest).all() and np.isfinite(lowest).all()):
+            raise ValueError("DVS: log frames must be finite")
         times = np.asarray(times_us, dtype=np.int64).reshape(-1)
         if len(times) != len(logs):
             raise ValueError(f"DVS.emit_many: {len(logs)} frames but {len(times)} times")
-        if self.t_previous is None:
+        first_reset = self.t_previous is None
+        if first_reset:
             self.reset_log(logs[0], int(times[0]))
             logs, times = logs[1:], times[1:]
         previous = np.r_[self.t_previous, times]
@@ -157,8 +161,10 @@ class DVS:
         # and the leak is >= 0 (OFF). The active pixels then see the very same float32
         # operations as on the whole array, so the events do not change.
         reference = self.reference
-        active = np.flatnonzero((logs.max(0) - reference + np.float32(offsets[-1]) >= self.theta_on)
-                                | (logs.min(0) - reference <= self._minus_theta_off))
+        if first_reset:   # the first frame only set the references
+            highest, lowest = logs.max(0), logs.min(0)
+        active = np.flatnonzero((highest - reference + np.float32(offsets[-1]) >= self.theta_on)
+                                | (lowest - reference <= self._minus_theta_off))
         state = _PixelState(reference[active], self.last_event_us[active],
                             self.theta_on[active], self.theta_off[active])
         log_previous = self.log_previous[active]

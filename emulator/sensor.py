@@ -32,7 +32,10 @@ from .schedule import Fixation
 
 @dataclass
 class SensorConfig:
-    slice_us: int = 10_000          # one closed fixational circle
+    # one closed fixational circle: 2 px (1 deg) of radius at 63 deg/s, a microsaccade's speed.
+    # 10 ms (628 deg/s, faster than a large saccade's peak) made 5-80 M events/s on the full
+    # sensor, beyond the DAVIS346's 12 M events/s readout (README, "Speed")
+    slice_us: int = 100_000
     subframes: int = 16             # rendered frames per slice
     fixational_radius_px: float = 2.0
     max_step_px: float = 1.0        # largest image motion between two saccade sub-frames
