@@ -47,9 +47,10 @@ def matmul_floor(n_subspaces: int, samples: int, repeats: int = 20) -> dict:
 
 def bench_train(iterations: int = 2000, n_subspaces: int = 900, threads: int = 2, seed: int = 0,
                 warmup: int = 200, start_iteration: int = 0, input: str = "frames",
-                sensor: dict | None = None) -> dict:
+                sensor: dict | None = None, sensor_worker: str = TrainConfig.sensor_worker) -> dict:
     config = TrainConfig(input=input, iterations=warmup + iterations, n_subspaces=n_subspaces,
-                         threads=threads, seed=seed, snapshots=0, sensor=sensor or {})
+                         threads=threads, seed=seed, snapshots=0, sensor=sensor or {},
+                         sensor_worker=sensor_worker)
     trainer = EmbeddedTrainer(config)
     if start_iteration:  # time the late-training regime: narrow neighbourhood, small steps
         for g in trainer.gassoms.values():
@@ -73,7 +74,8 @@ def bench_train(iterations: int = 2000, n_subspaces: int = 900, threads: int = 2
     result = {
         "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
                    f"{threads} thread(s)",
-        "input": input, "sensor": sensor or {}, "n_subspaces": n_subspaces, "iterations": n,
+        "input": input, "sensor": sensor or {}, "sensor_worker": sensor_worker,
+        "n_subspaces": n_subspaces, "iterations": n,
         "iterations_per_second_mean": n / float(np.sum(per_fixation)),
         "iterations_per_second_median": median_it,
         "fixation_ms_p50": float(np.median(per_fixation)) * 1e3,
@@ -94,23 +96,25 @@ def bench_train(iterations: int = 2000, n_subspaces: int = 900, threads: int = 2
     return result
 
 
-def bench_emulator(fixations: int = 24, per_scene: int = 2, seed: int = 0) -> dict:
+def bench_emulator(fixations: int = 24, per_scene: int = 2, seed: int = 0, sensor: dict | None = None) -> dict:
     """The event camera on the full sensor (both eyes), over saccades and fixations of the
     training schedule: rendering and the DVS pixel model timed apart, per phase.
 
     The event rate differs 15x between textures (grass and gravel against the smooth
     photographs), so the bench times the first ``per_scene`` fixations of each scene and skips
     the others: 24 fixations span 12 scenes. After a skip the pixels restart settled on the
-    saccade's first image (untimed)."""
+    saccade's first image (untimed). ``sensor``: SensorConfig overrides (the region of interest
+    is always off here)."""
     from emulator import Gaze, Head, Schedule, load_textures
     from emulator.eye_movements import fixational_offsets_deg, saccade_path
     from emulator.sensor import EventSensor, SensorConfig
 
     head = Head()
     schedule = Schedule(load_textures(), head, np.random.default_rng(seed), vergence_sampling="uniform")
-    config = SensorConfig(roi=False)
+    config = SensorConfig(**{**(sensor or {}), "roi": False})
     sensor = EventSensor(head, config, seed=seed)
     dvs = sensor._dvs_pair(None)
+    counts = {phase: dict.fromkeys(dvs[0][0].counts, 0) for phase in ("fixation", "saccade")}
     boxes = [box for _, box in dvs]
     circle = np.c_[fixational_offsets_deg(config.fixational_radius_px, config.subframes),
                    np.zeros(config.subframes + 1)]
@@ -118,6 +122,7 @@ def bench_emulator(fixations: int = 24, per_scene: int = 2, seed: int = 0) -> di
     totals = {phase: dict.fromkeys(("sensor_us", "render_s", "dvs_s", "events", "frames"), 0.0)
               for phase in ("fixation", "saccade")}
     speeds = {"fixation": [], "saccade": []}      # sensor-s per wall-s of each timed fixation
+    per_frame = {"fixation": [], "saccade": []}   # (events, DVS s) per eye frame of each
     t_us, timed, skipped = 0, 0, True
     while timed < fixations:
         fixation = schedule.next_fixation()
@@ -136,9 +141,13 @@ def bench_emulator(fixations: int = 24, per_scene: int = 2, seed: int = 0) -> di
         for phase, gazes, times in paths:
             t0 = time.perf_counter()
             stacks = sensor._frames(fixation.scene, gazes[1:], boxes)
+            before = [dict(d.counts) for d, _ in dvs]
             t1 = time.perf_counter()
             events = sum(len(d.emit_log_many(frames, t_us + times[1:])) for (d, _), frames in zip(dvs, stacks))
             t2 = time.perf_counter()
+            for (d, _), b in zip(dvs, before):
+                for key in counts[phase]:
+                    counts[phase][key] += d.counts[key] - b[key]
             t_us += int(times[-1])
             total = totals[phase]
             total["sensor_us"] += times[-1]
@@ -147,6 +156,7 @@ def bench_emulator(fixations: int = 24, per_scene: int = 2, seed: int = 0) -> di
             total["events"] += events
             total["frames"] += 2 * (len(gazes) - 1)
             speeds[phase].append(times[-1] * 1e-6 / (t2 - t0))
+            per_frame[phase].append((events / (2 * (len(gazes) - 1)), (t2 - t1) / (2 * (len(gazes) - 1))))
         timed += 1
     result = {"sensor": "346 x 260, both eyes, emulator.DVS defaults", "fixations": fixations,
               "scenes": -(-fixations // per_scene), "slice_us": config.slice_us,
@@ -157,6 +167,9 @@ def bench_emulator(fixations: int = 24, per_scene: int = 2, seed: int = 0) -> di
     for phase, t in totals.items():
         wall = t["render_s"] + t["dvs_s"]
         low, median, high = np.percentile(speeds[phase], [0, 50, 100])
+        # the DVS's cost per frame as a fixed part (the pixels) and a part per event
+        events_pf, seconds_pf = np.array(per_frame[phase]).T
+        per_event_s, fixed_s = np.polyfit(events_pf, seconds_pf, 1)
         result[phase] = r = {
             "sensor_seconds_per_wall_second": t["sensor_us"] * 1e-6 / wall,
             "sensor_seconds_per_wall_second_min_median_max": [float(low), float(median), float(high)],
@@ -164,13 +177,19 @@ def bench_emulator(fixations: int = 24, per_scene: int = 2, seed: int = 0) -> di
             "events_per_sensor_second": t["events"] / (t["sensor_us"] * 1e-6),
             "render_ms_per_frame": t["render_s"] / t["frames"] * 1e3,
             "dvs_ms_per_frame": t["dvs_s"] / t["frames"] * 1e3,
-            "events_per_frame": t["events"] / t["frames"]}
+            "events_per_frame": t["events"] / t["frames"],
+            "dvs_counts": counts[phase],
+            "dvs_ms_per_frame_fixed": fixed_s * 1e3, "dvs_us_per_event": per_event_s * 1e6,
+            "refractory_lost_fraction": counts[phase]["refractory_lost"] / max(
+                counts[phase]["refractory_lost"] + counts[phase]["on"] + counts[phase]["off"], 1)}
         rows.append(f"  {phase:<8}: {r['sensor_seconds_per_wall_second']:.2f} sensor-s per wall-s "
                     f"(per fixation min {low:.2f}, median {median:.2f}, max {high:.2f}), "
                     f"{r['events_per_second'] / 1e6:.2f} M events/s of wall time, "
                     f"{r['events_per_sensor_second'] / 1e6:.2f} M of sensor time; per eye frame: "
                     f"render {r['render_ms_per_frame']:.3f} ms, DVS {r['dvs_ms_per_frame']:.3f} ms, "
-                    f"{r['events_per_frame']:.0f} events")
+                    f"{r['events_per_frame']:.0f} events; {100 * r['refractory_lost_fraction']:.1f}% of "
+                    f"the crossings lost to the refractory period; DVS per frame ~ "
+                    f"{r['dvs_ms_per_frame_fixed']:.3f} ms + {r['dvs_us_per_event']:.3f} us per event (fit over fixations)")
     result["table"] = "\n".join(rows)
     return result
 

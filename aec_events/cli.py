@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 from .checkpoint import CheckpointError
-from .config import (EVENT_INTERPOLATIONS, EXPLORE_PRE, INPUTS, LEARN, TEXTURE_ORIENTATIONS,
-                     VERGENCE_SAMPLINGS, ConfigError, TrainConfig)
+from .config import (EVENT_INTERPOLATIONS, EXPLORE_PRE, INPUTS, LEARN, SENSOR_WORKERS,
+                     TEXTURE_ORIENTATIONS, VERGENCE_SAMPLINGS, ConfigError, TrainConfig)
 from .recording import RecordingError
 from .transport import NodeError
 
@@ -92,7 +92,7 @@ def config_from_args(args) -> TrainConfig:
                        motor_noise_deg=args.motor_noise, seed=args.seed,
                        n_subspaces=args.subspaces, vergence_sampling=args.vergence_sampling,
                        textures=args.textures, texture_orientation=args.texture_orientation,
-                       threads=args.threads,
+                       threads=args.threads, sensor_worker=args.sensor_worker,
                        checkpoint_every=args.checkpoint_every, gassom=gassom, actor=actor, sensor=sensor,
                        explore_pre=args.explore_pre, event_interpolation=args.event_interpolation,
                        learn=args.learn, gassom_from=args.gassom_from, recording=recording)
@@ -153,7 +153,8 @@ def cmd_bench(args) -> int:
     if args.what == "recording":
         result = bench_recording(fixations=args.fixations or 10, seed=args.seed)
     elif args.what == "emulator":
-        result = bench_emulator(fixations=args.fixations or 24, seed=args.seed)
+        result = bench_emulator(fixations=args.fixations or 24, seed=args.seed,
+                                sensor=_sensor_overrides(args.sensor, None))
     elif args.what == "latency":
         result = bench_latency(iterations=args.iterations, n_subspaces=args.subspaces,
                                threads=args.threads, seed=args.seed)
@@ -161,7 +162,7 @@ def cmd_bench(args) -> int:
         sensor = _sensor_overrides(args.sensor, None)
         result = bench_train(iterations=args.iterations, n_subspaces=args.subspaces,
                              threads=args.threads, seed=args.seed, start_iteration=args.late,
-                             input=args.input, sensor=sensor)
+                             input=args.input, sensor=sensor, sensor_worker=args.sensor_worker)
     print(json.dumps(result, indent=2) if args.json else result["table"])
     return 0
 
@@ -280,6 +281,9 @@ def add_run_options(t: argparse.ArgumentParser) -> None:
                    help="aligned: each texture upright in the head frame; random: turned by a "
                    "uniform angle per scene (no edge orientation favoured)")
     t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--sensor-worker", choices=SENSOR_WORKERS, default=TrainConfig.sensor_worker,
+                   help="events: the sensor runs ahead of the learner in a thread or in a process "
+                   "of its own (no interpreter lock shared; the same results)")
     t.add_argument("--checkpoint-every", type=int, default=5000, metavar="ITERATIONS")
     t.add_argument("--gassom", nargs="*", metavar="KEY=VALUE", help="GASSOM parameter overrides")
     t.add_argument("--actor", nargs="*", metavar="KEY=VALUE", help="actor parameter overrides; prefix "
@@ -334,6 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--iterations", type=int, default=2000)
     b.add_argument("--subspaces", type=int, default=900)
     b.add_argument("--threads", type=int, default=2)
+    b.add_argument("--sensor-worker", choices=SENSOR_WORKERS, default=TrainConfig.sensor_worker)
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--late", type=int, default=0, metavar="ITERATION",
                    help="start the GASSOM's clock here to time late training (narrow neighbourhood)")

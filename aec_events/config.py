@@ -10,6 +10,7 @@ INPUTS = ("events", "frames")
 EVENT_INTERPOLATIONS = ("nearest", "bilinear", "smooth")  # event_encoding.count_windows
 VERGENCE_SAMPLINGS = ("depth", "uniform")
 TEXTURE_ORIENTATIONS = ("aligned", "random")  # as emulator.schedule
+SENSOR_WORKERS = ("thread", "process")  # where the sensor runs ahead of the learner (events)
 EXPLORE_PRE = ("none", "cycloversion", "both")
 LEARN = ("both", "cycloversion", "cyclovergence")
 
@@ -35,7 +36,8 @@ class TrainConfig:
     snapshots: int = 119
     checkpoint_every: int = 5_000
     threads: int = 2
-    prefetch_fixations: int = 2  # events: fixations the sensor thread may run ahead (0: none)
+    prefetch_fixations: int = 2  # events: fixations the sensor may run ahead (0: none)
+    sensor_worker: str = "thread"  # events: the sensor runs ahead in a thread or a process
     gassom: dict = field(default_factory=dict)  # overrides of GassomParams
     actor: dict = field(default_factory=dict)   # overrides of ActorParams
     sensor: dict = field(default_factory=dict)  # overrides of emulator.sensor.SensorConfig (events)
@@ -54,6 +56,9 @@ class TrainConfig:
         if self.texture_orientation not in TEXTURE_ORIENTATIONS:
             raise ConfigError(f"unknown texture orientation {self.texture_orientation!r}: "
                               f"choose one of {', '.join(TEXTURE_ORIENTATIONS)}")
+        if self.sensor_worker not in SENSOR_WORKERS:
+            raise ConfigError(f"unknown sensor worker {self.sensor_worker!r}: "
+                              f"choose one of {', '.join(SENSOR_WORKERS)}")
         if self.event_interpolation not in EVENT_INTERPOLATIONS:
             raise ConfigError(f"unknown event interpolation {self.event_interpolation!r}: "
                               f"choose one of {', '.join(EVENT_INTERPOLATIONS)}")

@@ -12,6 +12,7 @@ in the same process (embedded) or handed over as messages (the sensor node).
 from __future__ import annotations
 
 import queue
+import sys
 import threading
 import time
 from pathlib import Path
@@ -24,12 +25,16 @@ from emulator import Head, Schedule, load_textures
 from emulator.sensor import EventSensor, SensorConfig
 
 from .address_filter import AddressFilter
-from .config import ConfigError, TrainConfig
+from .config import SENSOR_WORKERS, ConfigError, TrainConfig
 from .controller import Controller
 from .encoder import Encoder
 from .messages import SaccadeMarker
 
 SEED_CHILDREN = ("head", "schedule", "encoder", "controller", "sensor")
+# The interpreter lock while the sensor runs ahead in a thread: the learner gives it up at
+# every torch call and, with the sensor's stream of small numpy calls holding it in between,
+# waits up to the switch interval to get it back (CPython's default 5 ms). None keeps the default.
+PREFETCH_SWITCH_INTERVAL_S: float | None = None
 
 
 def use_threads(threads: int) -> None:
@@ -108,6 +113,27 @@ def build_controller(config: TrainConfig) -> Controller:
     return Controller(config.actor, config.explore_pre, _int_seed(config, "controller"), config.learn)
 
 
+def _produce_in_process(stages, items, stop) -> None:
+    """A fixation source's loop in a process of its own: items (and the stage times they took)
+    go to ``items`` until ``stop`` is set."""
+    cv2.setNumThreads(1)
+    schedule, sensor, address_filter, keep_messages = stages
+    seconds: dict = {}
+    source = FixationSource(schedule, sensor, address_filter, 0, seconds, keep_messages)
+    try:
+        while not stop.is_set():
+            item = source._produce()
+            handed, _ = (item, dict(seconds)), seconds.clear()
+            while not stop.is_set():
+                try:
+                    items.put(handed, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+    except BaseException as exc:  # raised in the learner's process
+        items.put(exc)
+
+
 class FixationSource:
     """The schedule and, for events, the sensor and address filter: what the eyes deliver for
     each fixation. None of it depends on the policies (torsion is applied downstream, by
@@ -116,7 +142,10 @@ class FixationSource:
     ``state_dict`` is the state after the last item taken, which is what a checkpoint needs."""
 
     def __init__(self, schedule: Schedule, sensor=None, address_filter=None, prefetch: int = 0,
-                 stage_seconds: dict | None = None, keep_messages: bool = False):
+                 stage_seconds: dict | None = None, keep_messages: bool = False, worker: str = "thread"):
+        if worker not in SENSOR_WORKERS:
+            raise ValueError(f"worker must be one of {', '.join(SENSOR_WORKERS)}, got {worker!r}")
+        self.worker = worker
         self.schedule, self.sensor, self.address_filter = schedule, sensor, address_filter
         self.keep_messages = keep_messages
         self.messages = None  # of the last item, with keep_messages (to record them)
@@ -126,6 +155,7 @@ class FixationSource:
         self._queue = None
         self._thread = None
         self._stop = threading.Event()
+        self._switch_interval = None  # the interpreter's, while the thread runs
 
     def _produce(self):
         timer = time.perf_counter()
@@ -178,23 +208,57 @@ class FixationSource:
             fixation, buffers, self._state, self.messages = self._produce()
             return fixation, buffers
         if self._thread is None:
-            self._queue = queue.Queue(maxsize=self.prefetch)
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._worker, name="fixation-source", daemon=True)
-            self._thread.start()
+            self._start_worker()
         item = self._queue.get()
         if isinstance(item, BaseException):
             raise item
+        if self.worker == "process":  # the stage times come with each item
+            item, seconds = item
+            for stage, value in seconds.items():
+                self.stage_seconds[stage] = self.stage_seconds.get(stage, 0.0) + value
         fixation, buffers, self._state, self.messages = item
         return fixation, buffers
+
+    def _start_worker(self) -> None:
+        if self.worker == "process":
+            # a process of its own: no interpreter lock shared with the learner. It starts
+            # from a copy of this source's stages, which stay where the last item taken left
+            # them (close() rewinds them there), so the items are the same as a thread's.
+            import multiprocessing
+            context = multiprocessing.get_context("spawn")
+            self._queue = context.Queue(maxsize=self.prefetch)
+            self._stop = context.Event()
+            stages = (self.schedule, self.sensor, self.address_filter, self.keep_messages)
+            self._thread = context.Process(target=_produce_in_process, name="fixation-source",
+                                           args=(stages, self._queue, self._stop), daemon=True)
+            self._thread.start()
+            return
+        self._queue = queue.Queue(maxsize=self.prefetch)
+        self._stop.clear()
+        if PREFETCH_SWITCH_INTERVAL_S is not None:
+            self._switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(PREFETCH_SWITCH_INTERVAL_S)
+        self._thread = threading.Thread(target=self._worker, name="fixation-source", daemon=True)
+        self._thread.start()
 
     def close(self) -> None:
         """Stop the thread; items it made ahead are dropped and the state rewinds to the last
         item taken, so training can go on (or resume) exactly where it was."""
         if self._thread is not None:
             self._stop.set()
+            if self.worker == "process":
+                while self._thread.is_alive():  # a blocked put lets go once the queue drains
+                    try:
+                        self._queue.get(timeout=0.05)
+                    except queue.Empty:
+                        pass
+                self._queue.close()
+                self._stop = threading.Event()
             self._thread.join()
             self._thread = None
+            if self._switch_interval is not None:
+                sys.setswitchinterval(self._switch_interval)
+                self._switch_interval = None
             self.load_state_dict(self._state)
 
     def state_dict(self) -> dict:

@@ -147,3 +147,13 @@ def test_random_texture_orientation_turns_each_scene_and_resumes():
     assert resumed.next_fixation().scene.texture_angle_deg == turned.next_fixation().scene.texture_angle_deg
     with pytest.raises(ValueError, match="texture orientation"):
         make("sideways")
+
+
+def test_the_emulator_bench_times_each_phase_over_several_scenes():
+    from aec_events.bench import bench_emulator
+    result = bench_emulator(fixations=2, per_scene=1, sensor={"subframes": 4})
+    assert result["scenes"] == 2 and result["subframes"] == 4
+    for phase in ("fixation", "saccade"):
+        r = result[phase]
+        assert r["events_per_frame"] > 0 and r["sensor_seconds_per_wall_second"] > 0
+        assert sum(r["dvs_counts"][k] for k in ("on", "off")) > 0

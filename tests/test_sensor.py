@@ -26,6 +26,16 @@ def test_fixational_motion_is_a_closed_circle_of_two_pixels():
     assert steps.max() < 1.0  # 2 pi 2 / 16 = 0.79 px per sub-frame
 
 
+def test_the_fixational_circle_moves_at_a_microsaccades_speed():
+    # 1 deg of radius around in one slice: 10-100 deg/s is the range of microsaccades; the 10 ms
+    # slice of earlier releases made 628 deg/s, faster than a large saccade's peak
+    config = SensorConfig()
+    offsets = fixational_offsets_deg(config.fixational_radius_px, config.subframes)
+    path_deg = np.hypot(*np.diff(offsets, axis=0).T).sum()
+    speed_deg_s = path_deg / (config.slice_us * 1e-6)
+    assert 10 <= speed_deg_s <= 100
+
+
 def test_saccades_follow_the_main_sequence_and_no_pixel_jumps_more_than_one():
     assert saccade_duration_us(10) == 43_000 and saccade_duration_us(0) == 21_000
     start, end = Gaze(-10.0, 5.0, 6.0), Gaze(12.0, -8.0, 4.0)

@@ -44,6 +44,17 @@ def test_same_seed_same_result(trained):
     assert not np.array_equal(trained.fixation_rewards, other.fixation_rewards)
 
 
+def test_a_sensor_process_gives_the_same_run_as_no_prefetch():
+    serial = EmbeddedTrainer(small_config(input="events", iterations=100, prefetch_fixations=0))
+    serial.train(progress=False)
+    ahead = EmbeddedTrainer(small_config(input="events", iterations=100, sensor_worker="process"))
+    ahead.train(progress=False)
+    assert np.array_equal(serial.fixation_rewards, ahead.fixation_rewards)
+    for name in serial.actors:
+        assert torch.equal(serial.actors[name].average, ahead.actors[name].average)
+    assert ahead.stage_seconds["sensor"] > 0  # the process's stage times come back with its items
+
+
 def test_resume_continues_the_same_run(tmp_path, trained):
     first = EmbeddedTrainer(small_config(input=trained.config.input, iterations=150))
     first.train(out_dir=tmp_path, progress=False)
