@@ -37,7 +37,9 @@ class TrainConfig:
     checkpoint_every: int = 5_000
     threads: int = 2
     prefetch_fixations: int = 2  # events: fixations the sensor may run ahead (0: none)
-    sensor_worker: str = "thread"  # events: the sensor runs ahead in a thread or a process
+    # events: the emulated sensor runs ahead in a process of its own (or a thread: the GIL it
+    # shares with the learner cost 10-15%); a recording is always read in a thread
+    sensor_worker: str = "process"
     gassom: dict = field(default_factory=dict)  # overrides of GassomParams
     actor: dict = field(default_factory=dict)   # overrides of ActorParams
     sensor: dict = field(default_factory=dict)  # overrides of emulator.sensor.SensorConfig (events)

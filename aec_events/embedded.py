@@ -61,7 +61,8 @@ class EmbeddedTrainer:
                                                      "source": "aec-events train (embedded)"})
         self.source = FixationSource(self.schedule, self.sensor, self.address_filter,
                                      config.prefetch_fixations, self.stage_seconds,
-                                     keep_messages=self.recorder is not None, worker=config.sensor_worker)
+                                     keep_messages=self.recorder is not None,
+                                     worker="thread" if config.recording else config.sensor_worker)
         self.history = TrainingHistory(config)
         self.wall_seconds = 0.0
         self.snapshots_taken = 0

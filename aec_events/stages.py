@@ -11,6 +11,7 @@ in the same process (embedded) or handed over as messages (the sensor node).
 
 from __future__ import annotations
 
+import dataclasses
 import queue
 import sys
 import threading
@@ -122,7 +123,12 @@ def _produce_in_process(stages, items, stop) -> None:
     source = FixationSource(schedule, sensor, address_filter, 0, seconds, keep_messages)
     try:
         while not stop.is_set():
-            item = source._produce()
+            fixation, *rest = source._produce()
+            scene, textures = fixation.scene, schedule.textures
+            if 0 <= scene.texture_index < len(textures) and textures[scene.texture_index] is scene.texture:
+                # the learner holds the same textures: 2 MB a fixation less to pickle
+                fixation = dataclasses.replace(fixation, scene=dataclasses.replace(scene, texture=None))
+            item = (fixation, *rest)
             handed, _ = (item, dict(seconds)), seconds.clear()
             while not stop.is_set():
                 try:
@@ -212,8 +218,12 @@ class FixationSource:
         item = self._queue.get()
         if isinstance(item, BaseException):
             raise item
-        if self.worker == "process":  # the stage times come with each item
-            item, seconds = item
+        if self.worker == "process":  # the stage times come with each item, the texture does not
+            (fixation, *rest), seconds = item
+            if fixation.scene.texture is None:
+                texture = self.schedule.textures[fixation.scene.texture_index]
+                fixation = dataclasses.replace(fixation, scene=dataclasses.replace(fixation.scene, texture=texture))
+            item = (fixation, *rest)
             for stage, value in seconds.items():
                 self.stage_seconds[stage] = self.stage_seconds.get(stage, 0.0) + value
         fixation, buffers, self._state, self.messages = item

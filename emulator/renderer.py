@@ -36,8 +36,54 @@ def render(scene: Scene, rotation: np.ndarray, centre_m: np.ndarray, origin_px=(
     K = camera_matrix() if K is None else K
     shift = np.array([[1.0, 0.0, -origin_px[0]], [0.0, 1.0, -origin_px[1]], [0.0, 0.0, 1.0]])
     H = shift @ plane_homography(scene, rotation, centre_m, K)
-    return cv2.warpPerspective(scene.texture if texture is None else texture, H, (int(size_px[0]), int(size_px[1])),
-                               flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+    texture = scene.texture if texture is None else texture
+    width, height = int(size_px[0]), int(size_px[1])
+    if not _every_ray_meets_the_plane(H, width, height):
+        return _render_beyond_the_plane(texture, H, width, height)
+    return cv2.warpPerspective(texture, H, (width, height), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REFLECT_101)
+
+
+# farther than this many texels the plane is sky: OpenCV's border arithmetic overflows on rays
+# that run nearly parallel to the plane (they read memory outside the texture)
+MAX_TEXEL_COORDINATE = 1e5
+
+
+def _image_to_texture(H: np.ndarray, x, y):
+    """Homogeneous texture coordinates (X, Y, W) of image pixels (x, y), with W > 0 where the
+    pixel's ray meets the plane in front of the eye (the principal ray's side)."""
+    inverse = np.linalg.inv(H)
+    inverse *= np.sign(inverse[2] @ [PRINCIPAL_POINT[0], PRINCIPAL_POINT[1], 1.0]) or 1.0
+    return tuple(inverse[i, 0] * x + inverse[i, 1] * y + inverse[i, 2] for i in range(3))
+
+
+def _every_ray_meets_the_plane(H: np.ndarray, width: int, height: int) -> bool:
+    """W is affine in the pixel coordinates, so its least value over the image and the farthest
+    texture point are at a corner."""
+    x = np.array([0.0, width - 1.0, 0.0, width - 1.0])
+    y = np.array([0.0, 0.0, height - 1.0, height - 1.0])
+    X, Y, W = _image_to_texture(H, x, y)
+    return bool(np.all(W > 0) and np.all(np.maximum(np.abs(X), np.abs(Y)) < MAX_TEXEL_COORDINATE * W))
+
+
+def _render_beyond_the_plane(texture: np.ndarray, H: np.ndarray, width: int, height: int) -> np.ndarray:
+    """``render`` where some rays miss the plane (wide field, eccentric gaze): those pixels see a
+    uniform sky (the texture's mean); the others the reflected texture, as ``warpPerspective``."""
+    x = np.arange(width, dtype=np.float32)[None, :]
+    y = np.arange(height, dtype=np.float32)[:, None]
+    X, Y, W = _image_to_texture(H.astype(np.float32), x, y)   # (height, width) each
+    meets = (W > 0) & (np.maximum(np.abs(X), np.abs(Y)) < MAX_TEXEL_COORDINATE * W)
+    np.copyto(W, 1.0, where=~meets)
+    maps = []
+    for coordinate, size in ((X, texture.shape[1]), (Y, texture.shape[0])):
+        coordinate /= W
+        period = np.float32(2.0 * max(size - 1, 1))     # reflect-101, as the border mode above
+        np.mod(coordinate, period, out=coordinate)
+        np.copyto(coordinate, period - coordinate, where=coordinate > size - 1)
+        np.copyto(coordinate, -2.0, where=~meets)
+        maps.append(coordinate)
+    return cv2.remap(texture, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=float(texture.mean()))
 
 
 def render_window(scene: Scene, rotation, centre_m, window_centre_px, window_px: int = 110,

@@ -157,3 +157,27 @@ def test_the_emulator_bench_times_each_phase_over_several_scenes():
         r = result[phase]
         assert r["events_per_frame"] > 0 and r["sensor_seconds_per_wall_second"] > 0
         assert sum(r["dvs_counts"][k] for k in ("on", "off")) > 0
+
+
+def test_rays_that_miss_the_plane_see_a_uniform_sky():
+    # a near plane and an eccentric gaze: the full sensor's far corner looks past the plane's
+    # horizon, where OpenCV's border arithmetic would read outside the texture
+    import cv2
+
+    from emulator.renderer import _every_ray_meets_the_plane, plane_homography
+    from aec_events.geometry import camera_matrix
+    texture = np.random.default_rng(0).uniform(0.1, 0.9, (64, 64)).astype(np.float32)
+    scene = emulator.make_scene([texture], 0, 0.33, 32.0, 32.0, 114.5)
+    head = emulator.Head()
+    R, c = head.poses(emulator.Gaze(24.7, 10.9, 9.5), 0.0, 0.0)[0]
+    H = plane_homography(scene, R, c, camera_matrix())
+    assert not _every_ray_meets_the_plane(H, 346, 260)
+    image = emulator.render(scene, R, c)
+    assert image.min() >= texture.min() - 1e-6 and image.max() <= texture.max() + 1e-6
+    sky = np.isclose(image, texture.mean(), atol=1e-6)
+    assert 0 < sky.mean() < 0.5                               # a corner, not the view
+    # where the rays meet the plane near the centre it is the plain warp
+    warp = cv2.warpPerspective(texture, H, (346, 260), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REFLECT_101)
+    centre = (slice(100, 160), slice(140, 200))
+    assert np.allclose(image[centre], warp[centre], atol=1e-3)
