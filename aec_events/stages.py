@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import queue
-import sys
 import threading
 import time
 from pathlib import Path
@@ -32,10 +31,6 @@ from .encoder import Encoder
 from .messages import SaccadeMarker
 
 SEED_CHILDREN = ("head", "schedule", "encoder", "controller", "sensor")
-# The interpreter lock while the sensor runs ahead in a thread: the learner gives it up at
-# every torch call and, with the sensor's stream of small numpy calls holding it in between,
-# waits up to the switch interval to get it back (CPython's default 5 ms). None keeps the default.
-PREFETCH_SWITCH_INTERVAL_S: float | None = None
 
 
 def use_threads(threads: int) -> None:
@@ -143,8 +138,9 @@ def _produce_in_process(stages, items, stop) -> None:
 class FixationSource:
     """The schedule and, for events, the sensor and address filter: what the eyes deliver for
     each fixation. None of it depends on the policies (torsion is applied downstream, by
-    rendering or by address remap), so for events a thread can run it ahead of the learner on
-    the second core; items come out in the same order either way, so results do not change.
+    rendering or by address remap), so for events a thread or a process (``worker``) can run it
+    ahead of the learner on the second core; items come out in the same order either way, so
+    results do not change.
     ``state_dict`` is the state after the last item taken, which is what a checkpoint needs."""
 
     def __init__(self, schedule: Schedule, sensor=None, address_filter=None, prefetch: int = 0,
@@ -159,9 +155,8 @@ class FixationSource:
         self.stage_seconds = stage_seconds if stage_seconds is not None else {}
         self._state = self._snapshot()
         self._queue = None
-        self._thread = None
+        self._runner = None
         self._stop = threading.Event()
-        self._switch_interval = None  # the interpreter's, while the thread runs
 
     def _produce(self):
         timer = time.perf_counter()
@@ -213,7 +208,7 @@ class FixationSource:
         if self.prefetch <= 0:
             fixation, buffers, self._state, self.messages = self._produce()
             return fixation, buffers
-        if self._thread is None:
+        if self._runner is None:
             self._start_worker()
         item = self._queue.get()
         if isinstance(item, BaseException):
@@ -239,36 +234,30 @@ class FixationSource:
             self._queue = context.Queue(maxsize=self.prefetch)
             self._stop = context.Event()
             stages = (self.schedule, self.sensor, self.address_filter, self.keep_messages)
-            self._thread = context.Process(target=_produce_in_process, name="fixation-source",
+            self._runner = context.Process(target=_produce_in_process, name="fixation-source",
                                            args=(stages, self._queue, self._stop), daemon=True)
-            self._thread.start()
+            self._runner.start()
             return
         self._queue = queue.Queue(maxsize=self.prefetch)
         self._stop.clear()
-        if PREFETCH_SWITCH_INTERVAL_S is not None:
-            self._switch_interval = sys.getswitchinterval()
-            sys.setswitchinterval(PREFETCH_SWITCH_INTERVAL_S)
-        self._thread = threading.Thread(target=self._worker, name="fixation-source", daemon=True)
-        self._thread.start()
+        self._runner = threading.Thread(target=self._worker, name="fixation-source", daemon=True)
+        self._runner.start()
 
     def close(self) -> None:
-        """Stop the thread; items it made ahead are dropped and the state rewinds to the last
+        """Stop the worker; items it made ahead are dropped and the state rewinds to the last
         item taken, so training can go on (or resume) exactly where it was."""
-        if self._thread is not None:
+        if self._runner is not None:
             self._stop.set()
             if self.worker == "process":
-                while self._thread.is_alive():  # a blocked put lets go once the queue drains
+                while self._runner.is_alive():  # a blocked put lets go once the queue drains
                     try:
                         self._queue.get(timeout=0.05)
                     except queue.Empty:
                         pass
                 self._queue.close()
                 self._stop = threading.Event()
-            self._thread.join()
-            self._thread = None
-            if self._switch_interval is not None:
-                sys.setswitchinterval(self._switch_interval)
-                self._switch_interval = None
+            self._runner.join()
+            self._runner = None
             self.load_state_dict(self._state)
 
     def state_dict(self) -> dict:

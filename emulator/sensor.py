@@ -33,7 +33,7 @@ from .schedule import Fixation
 @dataclass
 class SensorConfig:
     # one closed fixational circle: 2 px (1 deg) of radius at 63 deg/s, a microsaccade's speed.
-    # 10 ms (628 deg/s, faster than a large saccade's peak) made 5-80 M events/s on the full
+    # 10 ms (628 deg/s, faster than a large saccade's peak) made 48 M events/s on the full
     # sensor, beyond the DAVIS346's 12 M events/s readout (README, "Speed")
     slice_us: int = 100_000
     subframes: int = 16             # rendered frames per slice
