@@ -116,6 +116,7 @@ def _produce_in_process(stages, items, stop) -> None:
     schedule, sensor, address_filter, keep_messages = stages
     seconds: dict = {}
     source = FixationSource(schedule, sensor, address_filter, 0, seconds, keep_messages)
+    source._queue, source._stop = items, stop      # its hand-over, across processes
     try:
         while not stop.is_set():
             fixation, *rest = source._produce()
@@ -125,12 +126,7 @@ def _produce_in_process(stages, items, stop) -> None:
                 fixation = dataclasses.replace(fixation, scene=dataclasses.replace(scene, texture=None))
             item = (fixation, *rest)
             handed, _ = (item, dict(seconds)), seconds.clear()
-            while not stop.is_set():
-                try:
-                    items.put(handed, timeout=0.1)
-                    break
-                except queue.Full:
-                    continue
+            source._hand_over(handed)
     except BaseException as exc:  # raised in the learner's process
         items.put(exc)
 

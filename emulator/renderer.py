@@ -57,13 +57,17 @@ def _image_to_texture(H: np.ndarray, x, y):
     return tuple(inverse[i, 0] * x + inverse[i, 1] * y + inverse[i, 2] for i in range(3))
 
 
+def _meets_the_plane(X, Y, W):
+    """Where the ray meets the plane in front, nearer than MAX_TEXEL_COORDINATE texels."""
+    return (W > 0) & (np.maximum(np.abs(X), np.abs(Y)) < MAX_TEXEL_COORDINATE * W)
+
+
 def _every_ray_meets_the_plane(H: np.ndarray, width: int, height: int) -> bool:
     """W is affine in the pixel coordinates, so its least value over the image and the farthest
     texture point are at a corner."""
     x = np.array([0.0, width - 1.0, 0.0, width - 1.0])
     y = np.array([0.0, 0.0, height - 1.0, height - 1.0])
-    X, Y, W = _image_to_texture(H, x, y)
-    return bool(np.all(W > 0) and np.all(np.maximum(np.abs(X), np.abs(Y)) < MAX_TEXEL_COORDINATE * W))
+    return bool(_meets_the_plane(*_image_to_texture(H, x, y)).all())
 
 
 def _render_beyond_the_plane(texture: np.ndarray, H: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -72,7 +76,7 @@ def _render_beyond_the_plane(texture: np.ndarray, H: np.ndarray, width: int, hei
     x = np.arange(width, dtype=np.float32)[None, :]
     y = np.arange(height, dtype=np.float32)[:, None]
     X, Y, W = _image_to_texture(H.astype(np.float32), x, y)   # (height, width) each
-    meets = (W > 0) & (np.maximum(np.abs(X), np.abs(Y)) < MAX_TEXEL_COORDINATE * W)
+    meets = _meets_the_plane(X, Y, W)
     np.copyto(W, 1.0, where=~meets)
     maps = []
     for coordinate, size in ((X, texture.shape[1]), (Y, texture.shape[0])):
