@@ -4,7 +4,8 @@ The agent: encoding of windows into the paper's input vectors, a GASSOM per scal
 policies with an actor-only natural gradient, the embedded runner and the evaluation.
 """
 
-from .evaluation import Policy, evaluate, load_policy
+from .policy_file import Policy, load_policy
+from .metrics import evaluate
 
 __all__ = ["Policy", "evaluate", "load_policy"]
 __version__ = "0.1.0"

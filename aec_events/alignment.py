@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .encoding import WINDOW_PX
-from .event_encoding import count_windows
+from .input_vectors import WINDOW_PX
+from .event_windows import count_windows
 from .geometry import PRINCIPAL_POINT
 
 SEARCH_DEG = np.arange(-20.0, 20.01, 0.25)
@@ -23,7 +23,7 @@ SEARCH_DEG = np.arange(-20.0, 20.01, 0.25)
 def recorded_fixations(recording, fixations: int, config) -> list:
     """(post-saccadic gaze, FixationEvents) of the first saccades of a recording."""
     from .recording import RecordedSensor
-    from .stages import build_address_filter
+    from .build import build_address_filter
     sensor = RecordedSensor(recording, loop=False)
     address_filter = build_address_filter(config)
     out = []

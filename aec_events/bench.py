@@ -20,7 +20,7 @@ import torch
 
 from .config import TrainConfig
 from .embedded import STAGES, EmbeddedTrainer
-from .encoding import INPUT_DIM, PATCHES_PER_SCALE, SCALES
+from .input_vectors import INPUT_DIM, PATCHES_PER_SCALE, SCALES
 
 
 def matmul_floor(n_subspaces: int, samples: int, repeats: int = 20) -> dict:
@@ -307,7 +307,7 @@ def bench_recording(fixations: int = 20, seed: int = 0, roi: bool = False) -> di
 
     from .messages import EventPacket
     from .recording import RecordingReader, RecordingWriter
-    from .stages import build_sensor_side
+    from .build import build_sensor_side
 
     config = TrainConfig(seed=seed, sensor={"roi": roi})
     _, schedule, sensor = build_sensor_side(config)

@@ -100,7 +100,9 @@ def config_from_args(args) -> TrainConfig:
 
 def evaluate_run(out: Path):
     """A finished run's policy.pt: eval.json, policies.png and the table; the policy."""
-    from .evaluation import evaluate, format_table, load_policy, plot_policies
+    from .metrics import evaluate, format_table
+    from .policy_file import load_policy
+    from .plots import plot_policies
     policy = load_policy(out / "policy.pt")
     result = evaluate(policy)
     (out / "eval.json").write_text(json.dumps(result, indent=2))
@@ -111,7 +113,7 @@ def evaluate_run(out: Path):
 
 def cmd_train(args) -> int:
     from .embedded import EmbeddedTrainer
-    from .evaluation import save_policy
+    from .policy_file import save_policy
 
     out = Path(args.out)
     if args.resume:
@@ -139,7 +141,9 @@ def cmd_train(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from .evaluation import evaluate, format_table, load_policy, plot_policies
+    from .metrics import evaluate, format_table
+    from .policy_file import load_policy
+    from .plots import plot_policies
     policy = load_policy(args.checkpoint)
     result = evaluate(policy, n=args.grid)
     if args.plot:

@@ -6,11 +6,12 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
+from .fixation_source import SENSOR_WORKERS
+
 INPUTS = ("events", "frames")
 EVENT_INTERPOLATIONS = ("nearest", "bilinear", "smooth")  # event_encoding.count_windows
 VERGENCE_SAMPLINGS = ("depth", "uniform")
 TEXTURE_ORIENTATIONS = ("aligned", "random")  # as emulator.schedule
-SENSOR_WORKERS = ("thread", "process")  # where the sensor runs ahead of the learner (events)
 EXPLORE_PRE = ("none", "cycloversion", "both")
 LEARN = ("both", "cycloversion", "cyclovergence")
 

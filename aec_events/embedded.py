@@ -26,12 +26,13 @@ from emulator.renderer import project_to_eye
 from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from .config import ConfigError, TrainConfig
 from .controller import POLICIES, eye_torsions
-from .encoding import WINDOW_PX
-from .event_encoding import event_windows
+from .input_vectors import WINDOW_PX
+from .event_windows import event_windows
 from .geometry import PRINCIPAL_POINT
 from .history import TrainingHistory
 from .messages import Joints, Reward, TorsionCommand
-from .stages import (FixationSource, build_address_filter, build_controller, build_encoder,
+from .fixation_source import FixationSource
+from .build import (build_address_filter, build_controller, build_encoder,
                      build_sensor_side, post_slice_us, use_threads)
 
 # "sensor" and "filter" run in the fixation source's thread for events; "wait" is the learner
@@ -192,7 +193,7 @@ class EmbeddedTrainer:
 
     def quick_rmse(self) -> dict:
         """RMSE to L2 of the averaged policies on a coarse grid, for the progress line."""
-        from .evaluation import coarse_rmse
+        from .metrics import coarse_rmse
         learned = self.controller.learned
         nets = [self.actors[n].averaged_net() if n in learned else None for n in POLICIES]
         return coarse_rmse(*nets, self.config.offset_deg)

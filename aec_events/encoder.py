@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .encoding import INPUT_DIM, PATCHES_PER_SCALE, SCALES, input_vectors
+from .input_vectors import INPUT_DIM, PATCHES_PER_SCALE, SCALES, input_vectors
 from .gassom import Gassom, GassomParams
 
 

@@ -37,11 +37,12 @@ import numpy as np
 import torch
 
 from .config import ConfigError, TrainConfig
-from .event_encoding import event_windows
+from .event_windows import event_windows
 from .geometry import eye_torsions
 from .history import TrainingHistory
 from .messages import EYES, EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
-from .stages import (FixationSource, build_address_filter, build_controller, build_encoder,
+from .fixation_source import FixationSource
+from .build import (build_address_filter, build_controller, build_encoder,
                      build_sensor_side, post_slice_us, post_window_us, use_threads)
 from .recording import message_time_ns
 from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, Pacer, declare_publisher,
@@ -439,7 +440,7 @@ def run_node(name: str, config: TrainConfig, *, listen=(), connect=(), clock: st
 
 def _write_outputs(node: Node, out_dir: Path) -> None:
     from .checkpoint import write_checkpoint
-    from .evaluation import save_policy
+    from .policy_file import save_policy
     if isinstance(node, ControllerNode):
         save_policy(node, out_dir / "policy.pt")
     elif isinstance(node, EncoderNode):

@@ -76,7 +76,7 @@ def record_session(session, path, duration_s: float | None = None, idle_s: float
 def record_emulator(path, config: TrainConfig, fixations: int, progress: bool = True) -> dict:
     """The event camera's messages over ``fixations`` saccades of the schedule (no agent: the
     torsion is applied downstream, so what the eyes deliver does not depend on it)."""
-    from .stages import build_sensor_side
+    from .build import build_sensor_side
     if config.recording:
         raise ValueError("record --emulator makes a recording; it does not read one")
     _, schedule, sensor = build_sensor_side(config)

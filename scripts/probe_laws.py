@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from aec_events.embedded import EmbeddedTrainer
 from aec_events.encoder import reward_from_errors
-from aec_events.encoding import input_vectors, SCALES
+from aec_events.input_vectors import input_vectors, SCALES
 from aec_events.geometry import PRINCIPAL_POINT, listing_l2
 from emulator import render_window
 from emulator.renderer import project_to_eye

@@ -16,8 +16,8 @@ from aec_events.address_filter import EventBuffer
 from aec_events.controller import POLICIES
 from aec_events.embedded import EmbeddedTrainer
 from aec_events.encoder import reward_from_errors
-from aec_events.encoding import SCALES, input_vectors
-from aec_events.event_encoding import event_windows
+from aec_events.input_vectors import SCALES, input_vectors
+from aec_events.event_windows import event_windows
 from aec_events.geometry import eye_torsions
 
 tr = EmbeddedTrainer.resume(sys.argv[1])

@@ -12,7 +12,8 @@ from pathlib import Path
 
 from aec_events import evaluate, load_policy
 from aec_events.embedded import EmbeddedTrainer
-from aec_events.evaluation import plot_policies, save_policy
+from aec_events.plots import plot_policies
+from aec_events.policy_file import save_policy
 
 root = Path(__file__).resolve().parents[1]
 dest = root / "aec_events" / "pretrained"

@@ -10,7 +10,8 @@ import torch
 from aec_events.controller import POLICIES, actor_params
 from aec_events.geometry import listing_l2
 from aec_events.learner import NaturalActor, fixation_advantages, natural_gradient_update
-from aec_events.evaluation import evaluation_grid, net_means, quadratic_fit, rmse
+from aec_events.metrics import evaluation_grid, quadratic_fit, rmse
+from aec_events.policy_file import net_means
 
 overrides = dict(kv.split("=") for kv in sys.argv[1:] if "=" in kv)
 def _value(k, v):

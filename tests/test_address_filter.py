@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from aec_events.address_filter import AddressFilter
-from aec_events.event_encoding import count_windows, remap_torsion
+from aec_events.event_windows import count_windows, remap_torsion
 from aec_events.events import make_events
 from aec_events.geometry import PRINCIPAL_POINT
 from aec_events.messages import EventPacket, SaccadeMarker

@@ -48,7 +48,8 @@ def test_learns_a_function_of_the_state_without_interference(estimator, toleranc
     """Across states, each fixation's update must not undo the others: a linear target over
     random gazes, rewarded at the real reward's scale (2e-3 per deg^2, DESIGN §6), is learned.
     (The running-LMS estimator failed this: RMSE 1-2 deg.)"""
-    from aec_events.evaluation import evaluation_grid, net_means, rmse
+    from aec_events.metrics import evaluation_grid, rmse
+    from aec_events.policy_file import net_means
     rng = np.random.default_rng(0)
     gen = torch.Generator().manual_seed(0)
     actor = NaturalActor(ActorParams(lr_actor=10.0, estimator=estimator), generator=gen)

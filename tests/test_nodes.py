@@ -16,7 +16,7 @@ import torch
 from aec_events.checkpoint import read_checkpoint
 from aec_events.config import TrainConfig
 from aec_events.embedded import EmbeddedTrainer
-from aec_events.evaluation import policy_state
+from aec_events.policy_file import policy_state
 from aec_events.messages import Joints, Reward
 from aec_events.transport import KEYS, open_session, publish
 

@@ -8,10 +8,10 @@ import torch
 
 from aec_events.config import TrainConfig
 from aec_events.embedded import EmbeddedTrainer
-from aec_events.evaluation import policy_state
+from aec_events.policy_file import policy_state
 from aec_events.messages import EventPacket, Reward
 from aec_events.recording import RecordedSensor, RecordingError, RecordingReader, RecordingWriter
-from aec_events.stages import build_sensor_side
+from aec_events.build import build_sensor_side
 
 CONFIG = TrainConfig(iterations=30, n_subspaces=16, threads=1, seed=2)
 

@@ -10,7 +10,7 @@ from aec_events import evaluate, load_policy
 from aec_events.cli import main
 from aec_events.config import TrainConfig
 from aec_events.embedded import EmbeddedTrainer
-from aec_events.evaluation import save_policy
+from aec_events.policy_file import save_policy
 
 
 def small_config(**kw):

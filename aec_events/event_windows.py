@@ -16,7 +16,7 @@ from functools import partial
 import numpy as np
 
 from .address_filter import FixationEvents
-from .encoding import WINDOW_PX, input_vectors
+from .input_vectors import WINDOW_PX, input_vectors
 from .geometry import PRINCIPAL_POINT, SENSOR_HEIGHT, SENSOR_WIDTH
 
 

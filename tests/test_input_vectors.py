@@ -1,7 +1,7 @@
 import numpy as np
 
 import emulator
-from aec_events.encoding import input_vectors, patches, sub_windows
+from aec_events.input_vectors import input_vectors, patches, sub_windows
 from aec_events.geometry import PRINCIPAL_POINT
 from emulator.renderer import project_to_eye
 from test_emulator import centroid, dot_scene

@@ -1,7 +1,8 @@
 import numpy as np
 import torch
 
-from aec_events.evaluation import Policy, evaluate, evaluation_grid, quadratic_fit
+from aec_events.policy_file import Policy
+from aec_events.metrics import evaluate, evaluation_grid, quadratic_fit
 from aec_events.policy import TorsionNet
 
 
@@ -46,7 +47,7 @@ def test_quadratic_fit_recovers_listing(rng):
 
 
 def test_the_evaluated_policy_is_the_mean_of_the_last_snapshots():
-    from aec_events.evaluation import tail_average
+    from aec_events.policy_file import tail_average
     snapshots = {"iteration": [10, 20, 30, 40], "cycloversion": torch.tensor([[0.0], [1.0], [2.0], [4.0]])}
     assert np.isclose(tail_average(snapshots, "cycloversion", torch.tensor([9.0]), fraction=0.5).item(), 7 / 3)
     assert tail_average(snapshots, "cycloversion", torch.tensor([9.0]), fraction=0.25).item() == 3.0

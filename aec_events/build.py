@@ -1,0 +1,100 @@
+"""Every stage built from one run configuration, for every runner.
+
+Each stage gets its own child of the run seed's SeedSequence (head 0, schedule 1, encoder 2,
+controller 3, sensor 4), so the embedded runner and the zenoh nodes, each building only the
+stages it runs, draw the same numbers: same seed, same result, whatever the composition.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from emulator import Head, Schedule, load_textures
+from emulator.sensor import EventSensor, SensorConfig
+
+from .address_filter import AddressFilter
+from .config import ConfigError, TrainConfig
+from .controller import Controller
+from .encoder import Encoder
+
+SEED_CHILDREN = ("head", "schedule", "encoder", "controller", "sensor")
+
+
+def use_threads(threads: int) -> None:
+    """Hold a stage's compute to ``threads`` cores: torch's pool and OpenCV's (the renderer and
+    the count warps), which otherwise takes every core and oversubscribes parallel runs."""
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(threads)
+
+
+def stage_seed(config: TrainConfig, stage: str) -> np.random.SeedSequence:
+    return np.random.SeedSequence(config.seed).spawn(len(SEED_CHILDREN))[SEED_CHILDREN.index(stage)]
+
+
+def _int_seed(config: TrainConfig, stage: str) -> int:
+    return int(stage_seed(config, stage).generate_state(1)[0])
+
+
+def sensor_config(config: TrainConfig) -> SensorConfig:
+    sensor = SensorConfig(**config.sensor)
+    if sensor.post_slices not in (1, config.iterations_per_fixation):
+        raise ConfigError(f"post_slices must be 1 (paired) or the iterations per fixation "
+                          f"({config.iterations_per_fixation}), got {sensor.post_slices}")
+    return sensor
+
+
+def build_sensor_side(config: TrainConfig):
+    """(head, schedule, event sensor or None for frames); for a recording (None, the recorded
+    sensor in both roles)."""
+    if config.recording:
+        from .recording import RecordedSensor
+        start_s, end_s = config.recording_window_s or (None, None)
+        recorded = RecordedSensor(config.recording, loop=True, start_s=start_s, end_s=end_s)
+        return None, recorded, recorded
+    head = Head(config.motor_noise_deg, config.offset_deg, rng=np.random.default_rng(stage_seed(config, "head")))
+    schedule = Schedule(load_textures(config.textures), head, np.random.default_rng(stage_seed(config, "schedule")),
+                        saccades_per_scene=config.saccades_per_scene, vergence_sampling=config.vergence_sampling,
+                        texture_orientation=config.texture_orientation)
+    sensor = None
+    if config.input == "events":
+        sensor = EventSensor(head, sensor_config(config), seed=_int_seed(config, "sensor"))
+    return head, schedule, sensor
+
+
+def build_address_filter(config: TrainConfig) -> AddressFilter:
+    sensor = sensor_config(config)
+    return AddressFilter(sensor.window_px, sensor.margin_px, capacity=(1 << 17) * sensor.post_slices)
+
+
+def post_slice_us(config: TrainConfig) -> int | None:
+    """The slice each sample is scored on when the samples are unpaired, else None (all on one)."""
+    if config.input != "events":
+        return None
+    sensor = sensor_config(config)
+    return sensor.slice_us if sensor.post_slices > 1 else None
+
+
+def post_window_us(config: TrainConfig) -> int:
+    """How long after the saccade's offset the encoder looks (all post-saccadic slices)."""
+    sensor = sensor_config(config)
+    return sensor.slice_us * sensor.post_slices
+
+
+def build_encoder(config: TrainConfig) -> Encoder:
+    encoder = Encoder(config.n_subspaces, config.gassom, _int_seed(config, "encoder"))
+    if config.gassom_from:  # e.g. the feature extractors of a simulated run (paper §4.2.3)
+        from .checkpoint import read_checkpoint
+        state = read_checkpoint(Path(config.gassom_from))
+        if "gassoms" not in state:
+            raise ConfigError(f"{config.gassom_from}: holds no GASSOMs (a training checkpoint "
+                              "or an encoder.pt does)")
+        encoder.load_state_dict(state)
+    return encoder
+
+
+def build_controller(config: TrainConfig) -> Controller:
+    return Controller(config.actor, config.explore_pre, _int_seed(config, "controller"), config.learn)

@@ -1,0 +1,129 @@
+"""Evaluation against Listing's law (paper §4.2-4.3; docs/evaluation.md), used by the CLI,
+tests and docs alike.
+
+Grid: pan and tilt -20..20 deg, vergence 3..15 deg, 100 points per axis (the paper's 10^6).
+RMSE (deg) of the policy mean to Eq. 1, offset-aware (Cg target = V T/2 - o), beside the
+zero-torsion RMSE; the same RMSE over the gaze states training visited; and the quadratic fit
+``C = a + b x + c y + d x^2 + e y^2 + f x y`` in radians, x = pan (Cs) or vergence (Cg),
+y = tilt, Cg fitted after adding back o. Listing's law gives f = -0.5 (Cs) and +0.5 (Cg).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .geometry import listing_l2
+from .policy import TorsionNet
+from .policy_file import Policy, _net, net_means, tail_average
+
+PAN_RANGE = TILT_RANGE = (-20.0, 20.0)
+VERGENCE_RANGE = (3.0, 15.0)
+FIT_TERMS = ("a", "b", "c", "d", "e", "f")
+
+
+def evaluation_grid(n: int = 100) -> np.ndarray:
+    """(n^3, 3) states (P, T, V) in degrees."""
+    axes = [np.linspace(*r, n) for r in (PAN_RANGE, TILT_RANGE, VERGENCE_RANGE)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+
+
+def quadratic_fit(x_rad, y_rad, c_rad) -> dict[str, float]:
+    """Least-squares a..f of Eq. 8."""
+    A = np.stack([np.ones_like(x_rad), x_rad, y_rad, x_rad ** 2, y_rad ** 2, x_rad * y_rad], 1)
+    coef, *_ = np.linalg.lstsq(A, c_rad, rcond=None)
+    return dict(zip(FIT_TERMS, map(float, coef)))
+
+
+def rmse(a, b) -> float:
+    return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
+
+
+def evaluate(policy: Policy, n: int = 100) -> dict:
+    """The metrics of a policy (docs/evaluation.md)."""
+    o = policy.offset_deg
+    grid = evaluation_grid(n)
+    P, T, V = grid.T
+    cs_l2, cg_l2 = listing_l2(P, T, V, o)
+    cs = policy.cycloversion(P, T, V)
+    cg = policy.cyclovergence(P, T, V)
+    out = {
+        "offset_deg": o,
+        "grid_points": int(len(grid)),
+        "cycloversion": {"rmse_deg": rmse(cs, cs_l2), "zero_torsion_rmse_deg": rmse(0.0, cs_l2),
+                         "fit": quadratic_fit(np.radians(P), np.radians(T), np.radians(cs))},
+        "cyclovergence": {"rmse_deg": rmse(cg, cg_l2), "zero_torsion_rmse_deg": rmse(0.0, cg_l2),
+                          "fit": quadratic_fit(np.radians(V), np.radians(T), np.radians(cg + o))},
+    }
+    visited = np.asarray(policy.visited_states, dtype=float)
+    if len(visited):
+        vs_l2, vg_l2 = listing_l2(*visited.T, o)
+        out["cycloversion"]["visited_rmse_deg"] = rmse(policy.cycloversion(*visited.T), vs_l2)
+        out["cyclovergence"]["visited_rmse_deg"] = rmse(policy.cyclovergence(*visited.T), vg_l2)
+        out["visited_states"] = int(len(visited))
+    out["config"] = {k: policy.config.get(k) for k in ("input", "offset_deg", "motor_noise_deg",
+                                                       "seed", "iterations", "vergence_sampling",
+                                                       "texture_orientation")}
+    if policy.train_stats:
+        out["train"] = {k: policy.train_stats[k] for k in ("iterations", "wall_seconds",
+                                                          "iterations_per_second")
+                        if k in policy.train_stats}
+    if policy.snapshots:
+        # from which snapshot on both policies stay within 0.5 deg (21^3 grid)
+        out["iterations_to_rmse_0.5"] = iterations_to(rmse_history(policy), 0.5)
+    return out
+
+
+def coarse_rmse(cs_net: TorsionNet | None, cg_net: TorsionNet | None, offset_deg: float, n: int = 11) -> dict:
+    """RMSE to L2 on a coarse grid; a net of None is a policy held at zero."""
+    grid = evaluation_grid(n)
+    cs_l2, cg_l2 = listing_l2(*grid.T, offset_deg)
+    means = [np.zeros(len(grid)) if net is None else net_means(net, grid) for net in (cs_net, cg_net)]
+    return {"cs_rmse": f"{rmse(means[0], cs_l2):.2f}", "cg_rmse": f"{rmse(means[1], cg_l2):.2f}"}
+
+
+def rmse_history(policy: Policy, n: int = 21) -> dict:
+    """RMSE to L2 of the policy that evaluation would give had training stopped at each
+    snapshot (its last-quarter average), on a coarser grid: the curve, not the headline."""
+    snaps = policy.snapshots
+    if not snaps or not len(snaps.get("iteration", [])):
+        return {"iteration": [], "cycloversion": [], "cyclovergence": []}
+    grid = evaluation_grid(n)
+    cs_l2, cg_l2 = listing_l2(*grid.T, policy.offset_deg)
+    iterations = list(snaps["iteration"])
+    hist = {"iteration": iterations, "cycloversion": [], "cyclovergence": []}
+    anchors = policy.anchors or {"cycloversion": False, "cyclovergence": False}
+    for name, target in (("cycloversion", cs_l2), ("cyclovergence", cg_l2)):
+        stack = snaps[name] if isinstance(snaps[name], torch.Tensor) else torch.stack(list(snaps[name]))
+        for k in range(len(iterations)):
+            if not policy.learned(name):  # held at zero
+                hist[name].append(rmse(0.0, target))
+                continue
+            vec = tail_average({"iteration": iterations[:k + 1], name: stack[:k + 1]}, name, stack[k])
+            hist[name].append(rmse(net_means(_net(vec, anchors[name]), grid), target))
+    return hist
+
+
+def iterations_to(history: dict, threshold_deg: float = 0.5):
+    """First snapshot iteration from which both policies stay within ``threshold_deg`` RMSE."""
+    ok = np.logical_and(np.asarray(history["cycloversion"]) <= threshold_deg,
+                        np.asarray(history["cyclovergence"]) <= threshold_deg)
+    if not len(ok) or not ok[-1]:
+        return None
+    first = len(ok) - int(np.argmin(ok[::-1])) if not ok.all() else 0
+    return int(history["iteration"][first])
+
+
+def format_table(result: dict) -> str:
+    rows = [f"{'policy':<14} {'RMSE to L2':>10} {'zero torsion':>12} {'visited':>8}   "
+            + " ".join(f"{t:>7}" for t in FIT_TERMS)]
+    for name in ("cycloversion", "cyclovergence"):
+        r = result[name]
+        rows.append(f"{name:<14} {r['rmse_deg']:>10.3f} {r['zero_torsion_rmse_deg']:>12.3f} "
+                    f"{r.get('visited_rmse_deg', float('nan')):>8.3f}   "
+                    + " ".join(f"{r['fit'][t]:>7.3f}" for t in FIT_TERMS))
+    cfg = result["config"]
+    head = (f"input={cfg['input']} offset={cfg['offset_deg']} deg motor_noise={cfg['motor_noise_deg']}"
+            f" deg seed={cfg['seed']} iterations={cfg['iterations']}  (RMSE in deg; fit in rad, "
+            f"Listing: f = -0.5 / +0.5)")
+    return "\n".join([head] + rows)

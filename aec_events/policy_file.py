@@ -1,0 +1,138 @@
+"""Policy files: the learned torsion policies of a run, saved and loaded.
+
+The evaluated policy of a run is the Polyak average of its last quarter: the mean of the
+averaged parameters at the snapshots taken over the last ``TAIL_FRACTION`` of training. The
+policies keep moving at the reward's noise level instead of settling; over the last quarter the
+fluctuation averages out (docs/evaluation.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
+from .policy import TorsionNet, load_parameters_vector
+
+POLICY_FORMAT = "aec-events-policy/1"
+TAIL_FRACTION = 0.25
+
+
+def tail_average(snapshots: dict, name: str, fallback: torch.Tensor,
+                 fraction: float = TAIL_FRACTION) -> torch.Tensor:
+    """Mean parameters of policy ``name`` over the snapshots of the last ``fraction`` of
+    training; ``fallback`` (the running average) when the run kept no snapshots."""
+    stack = snapshots.get(name) if snapshots else None
+    iterations = list(snapshots.get("iteration", [])) if snapshots else []
+    if stack is None or len(stack) == 0:
+        return fallback
+    stack = torch.stack(list(stack)) if not isinstance(stack, torch.Tensor) else stack
+    last = iterations[-1] if iterations else len(stack)
+    tail = [k for k, it in enumerate(iterations) if it >= (1 - fraction) * last] or [len(stack) - 1]
+    return stack[tail].mean(0)
+
+
+def net_means(net: TorsionNet, states_deg: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        return net(torch.as_tensor(np.asarray(states_deg), dtype=torch.float32)).double().numpy()
+
+
+@dataclass
+class Policy:
+    """Learned torsion policies: means in degrees for commanded (P, T, V) in degrees."""
+    cycloversion_net: TorsionNet
+    cyclovergence_net: TorsionNet
+    config: dict
+    visited_states: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    snapshots: dict = field(default_factory=dict)
+    train_stats: dict = field(default_factory=dict)
+    anchors: dict = field(default_factory=dict)
+
+    @staticmethod
+    def _states(P, T, V) -> np.ndarray:
+        P, T, V = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (P, T, V)))
+        states = np.stack([P, T, V], -1)
+        if not np.all(np.isfinite(states)):
+            raise ValueError("policy input angles must be finite (got NaN or inf)")
+        return states
+
+    def learned(self, name: str) -> bool:
+        """A run that learns one policy holds the other at zero torsion (``learn``)."""
+        return self.config.get("learn", "both") in ("both", name)
+
+    def cycloversion(self, P, T, V) -> np.ndarray:
+        return self._means("cycloversion", self.cycloversion_net, P, T, V)
+
+    def cyclovergence(self, P, T, V) -> np.ndarray:
+        return self._means("cyclovergence", self.cyclovergence_net, P, T, V)
+
+    def _means(self, name, net, P, T, V) -> np.ndarray:
+        states = self._states(P, T, V)
+        if not self.learned(name):
+            return np.zeros(states.shape[:-1])
+        return net_means(net, states.reshape(-1, 3)).reshape(states.shape[:-1])
+
+    @property
+    def offset_deg(self) -> float:
+        return float(self.config.get("offset_deg", 0.0))
+
+
+def _net(vector: torch.Tensor, anchor_primary: bool = False) -> TorsionNet:
+    net = TorsionNet(anchor_primary=anchor_primary)
+    load_parameters_vector(net, vector.clone().float())
+    return net
+
+
+def _anchors(state: dict) -> dict[str, bool]:
+    """Which nets are anchored at the primary position: stored with the run's resolved actor
+    parameters, so a later change of defaults cannot change how an old file loads."""
+    if "actor_params" in state:
+        return {n: bool(p.get("anchor_primary", False)) for n, p in state["actor_params"].items()}
+    if "actors" in state:
+        return {n: bool(a["params"].get("anchor_primary", False)) for n, a in state["actors"].items()}
+    raise KeyError("actor_params")
+
+
+def load_policy(path) -> Policy:
+    """Load a policy file (or a training checkpoint: its averaged policies)."""
+    state = read_checkpoint(Path(path))
+    fmt = state.get("format")
+    try:
+        if fmt == POLICY_FORMAT:
+            averages = state["policies"]
+        elif fmt == "aec-events-checkpoint/1":
+            averages = {name: tail_average(state.get("snapshots", {}), name, a["average"])
+                        for name, a in state["actors"].items()}
+        else:
+            raise CheckpointError(f"{path}: unknown format {fmt!r}")
+        anchors = _anchors(state)
+        return Policy(_net(averages["cycloversion"], anchors["cycloversion"]),
+                      _net(averages["cyclovergence"], anchors["cyclovergence"]),
+                      dict(state["config"]), state.get("visited_states", torch.zeros(0, 3)).numpy(),
+                      state.get("snapshots", {}), dict(state.get("train_stats", {})), anchors)
+    except (KeyError, RuntimeError, TypeError) as exc:
+        raise CheckpointError(f"{path}: damaged policy ({type(exc).__name__}: {exc})") from None
+
+
+def policy_state(trainer) -> dict:
+    """The small shippable file of a run: averaged policies, config, history, timing."""
+    state = trainer.state_dict()
+    iterations, wall = int(state["iteration"]), float(state["wall_seconds"])
+    rewards = state["fixation_rewards"].numpy()
+    return {"format": POLICY_FORMAT, "config": state["config"],
+            "policies": {n: tail_average(state["snapshots"], n, a["average"])
+                         for n, a in state["actors"].items()},
+            "actor_params": {n: a["params"] for n, a in state["actors"].items()},
+            "visited_states": state["visited_states"].float(),
+            "snapshots": state["snapshots"],
+            "train_stats": {"iterations": iterations, "wall_seconds": wall,
+                            "iterations_per_second": iterations / max(wall, 1e-9),
+                            "stage_seconds": state["stage_seconds"],
+                            "final_reward": float(rewards[-100:].mean()) if len(rewards) else float("nan")}}
+
+
+def save_policy(trainer, path) -> None:
+    write_checkpoint(Path(path), policy_state(trainer))
