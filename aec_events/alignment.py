@@ -29,12 +29,12 @@ def recorded_fixations(recording, fixations: int, config) -> list:
     out = []
     for _ in range(fixations):
         try:
-            fixation = sensor.next_fixation()
+            delivery = sensor.deliver()
         except ValueError:  # the recording ended
             break
-        for message in sensor.fixation_stream(fixation):
+        for message in delivery.messages:
             address_filter.handle(message)
-        out.append((fixation.post_commanded.as_array(), address_filter.fixation_events()))
+        out.append((delivery.joints_post.as_array(), address_filter.fixation_events()))
     return out
 
 

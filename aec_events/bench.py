@@ -229,9 +229,9 @@ def bench_latency(iterations: int = 1000, warmup: int = 200, n_subspaces: int = 
         trainer.run_fixation()
         diff = {s: trainer.stage_seconds[s] - before[s] for s in trainer.stage_seconds}
         diff["filter"] = diff["filter_post"]  # the messages after the offset: the latency's
-        for s in LATENCY_STAGES:
+        diff["encode"] += diff["windows"]      # as the encoder node times it
+        for s in (*LATENCY_STAGES, "sample"):
             embedded[s].append(diff[s])
-        embedded["sample"].append(diff["schedule"])  # the controller's sampling, timed with the schedule's
     trainer.source.close()
     embedded = {s: np.array(v[skip:]) * 1e3 for s, v in embedded.items()}
     embedded_ms = sum(embedded.values())
@@ -307,11 +307,11 @@ def bench_recording(fixations: int = 20, seed: int = 0, roi: bool = False) -> di
 
     from .messages import EventPacket
     from .recording import RecordingReader, RecordingWriter
-    from .build import build_sensor_side
+    from .build import build_eyes
 
     config = TrainConfig(seed=seed, sensor={"roi": roi})
-    _, schedule, sensor = build_sensor_side(config)
-    messages = [m for _ in range(fixations) for m in sensor.fixation_stream(schedule.next_fixation())]
+    _, eyes = build_eyes(config)
+    messages = [m for _ in range(fixations) for m in eyes.deliver().messages]
     events = sum(len(m.events) for m in messages if isinstance(m, EventPacket))
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "bench.mcap")

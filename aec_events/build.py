@@ -20,6 +20,7 @@ from .address_filter import AddressFilter
 from .config import ConfigError, TrainConfig
 from .controller import Controller
 from .encoder import Encoder
+from .fixation_source import EmulatedHead, FixationSource
 
 SEED_CHILDREN = ("head", "schedule", "encoder", "controller", "sensor")
 
@@ -47,14 +48,13 @@ def sensor_config(config: TrainConfig) -> SensorConfig:
     return sensor
 
 
-def build_sensor_side(config: TrainConfig):
-    """(head, schedule, event sensor or None for frames); for a recording (None, the recorded
-    sensor in both roles)."""
+def build_eyes(config: TrainConfig):
+    """(head, eyes): the emulated head (``EmulatedHead``: the schedule and, for events, the event
+    camera), or for a recording (None, the recording as the eyes)."""
     if config.recording:
         from .recording import RecordedSensor
         start_s, end_s = config.recording_window_s or (None, None)
-        recorded = RecordedSensor(config.recording, loop=True, start_s=start_s, end_s=end_s)
-        return None, recorded, recorded
+        return None, RecordedSensor(config.recording, loop=True, start_s=start_s, end_s=end_s)
     head = Head(config.motor_noise_deg, config.offset_deg, rng=np.random.default_rng(stage_seed(config, "head")))
     schedule = Schedule(load_textures(config.textures), head, np.random.default_rng(stage_seed(config, "schedule")),
                         saccades_per_scene=config.saccades_per_scene, vergence_sampling=config.vergence_sampling,
@@ -62,7 +62,19 @@ def build_sensor_side(config: TrainConfig):
     sensor = None
     if config.input == "events":
         sensor = EventSensor(head, sensor_config(config), seed=_int_seed(config, "sensor"))
-    return head, schedule, sensor
+    return head, EmulatedHead(schedule, sensor)
+
+
+def build_source(config: TrainConfig, eyes, address_filter: AddressFilter | None = None,
+                 stage_seconds: dict | None = None, keep_messages: bool = False,
+                 worker: str | None = None) -> FixationSource:
+    """The run's fixation source over ``eyes``: events run ahead of the learner in ``worker``
+    (default: the run's sensor worker; a recording is read in a thread); frames are delivered
+    on demand."""
+    events = config.input == "events"
+    worker = worker or ("thread" if config.recording else config.sensor_worker)
+    return FixationSource(eyes, address_filter, config.prefetch_fixations if events else 0,
+                          stage_seconds, keep_messages, worker)
 
 
 def build_address_filter(config: TrainConfig) -> AddressFilter:
@@ -97,4 +109,5 @@ def build_encoder(config: TrainConfig) -> Encoder:
 
 
 def build_controller(config: TrainConfig) -> Controller:
-    return Controller(config.actor, config.explore_pre, _int_seed(config, "controller"), config.learn)
+    return Controller(config.actor, config.explore_pre, _int_seed(config, "controller"), config.learn,
+                      config.iterations_per_fixation)

@@ -1,15 +1,12 @@
-"""The embedded runner: every stage in one process, called directly (DESIGN §2).
+"""The embedded runner: every stage in one process, called directly; it only wires them.
 
-One fixation is one step of the loop, read top to bottom: the schedule saccades to a salient
-target; ``iterations_per_fixation`` torsion samples are drawn at the pre-saccadic gaze and at the
-new gaze; the four windows of each sample are made:
-- ``input="frames"`` (the paper's setting): rendered with the sample's torsion, the pre-saccadic
-  ones at the target in each eye, the post-saccadic ones at the fovea;
-- ``input="events"`` (default): the event camera (emulator.sensor) emits the saccade's markers
-  and events, the address filter routes them into pre and post buffers, and the event encoding
-  remaps their addresses by each sample's torsion into count windows;
-the GASSOM of each scale encodes and learns from the fixation; the reward (Eq. 7) of every
-sample, less the mean of the others, drives both natural-gradient actors.
+One fixation is one step of the loop, read top to bottom: the fixation source delivers the next
+saccade (for events the sensor and the address filter run ahead of the learner, in a process);
+the controller turns its efference copy into ``iterations_per_fixation`` torsion commands; the
+windows of each command are made (``input="frames"``, the paper's setting: rendered by the
+emulator with the command's torsion; ``input="events"``: the fixation's events remapped by it
+and counted); the encoder scores the windows against the commands and learns (a GASSOM per
+scale); the controller learns from the rewards (natural gradient with the fixation baseline).
 """
 
 from __future__ import annotations
@@ -18,40 +15,35 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from emulator import render_window
-from emulator.renderer import project_to_eye
+from emulator import render_fixation_windows
 
+from .build import (build_address_filter, build_controller, build_encoder, build_eyes, build_source,
+                    post_slice_us, post_window_us, use_threads)
 from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from .config import ConfigError, TrainConfig
-from .controller import POLICIES, eye_torsions
-from .input_vectors import WINDOW_PX
-from .event_windows import event_windows
-from .geometry import PRINCIPAL_POINT
+from .controller import POLICIES
+from .event_windows import fixation_windows
 from .history import TrainingHistory
-from .messages import Joints, Reward, TorsionCommand
-from .fixation_source import FixationSource
-from .build import (build_address_filter, build_controller, build_encoder,
-                     build_sensor_side, post_slice_us, use_threads)
 
-# "sensor" and "filter" run in the fixation source's thread for events; "wait" is the learner
-# waiting for it
-STAGES = ("wait", "schedule", "render", "sensor", "filter", "encode", "gassom", "policy")
+# "sensor" and "filter" run in the fixation source's worker for events; "wait" is the learner
+# waiting for it; "encode" and "gassom" are the encoder's own
+STAGES = ("wait", "sample", "render", "windows", "sensor", "filter", "encode", "gassom", "policy")
 
 
 class EmbeddedTrainer:
-    """``record``: an MCAP file the run's messages go to (sensor, torsion, rewards), as the
-    distributed nodes would have sent them."""
+    """``record``: an MCAP file the run's messages go to (sensor, torsion, rewards), in the
+    order the distributed nodes exchange them."""
 
     def __init__(self, config: TrainConfig, record: Path | None = None):
         self.config = config
         use_threads(config.threads)
-        self.head, self.schedule, self.sensor = build_sensor_side(config)
+        self.head, eyes = build_eyes(config)
         self.encoder = build_encoder(config)
         self.controller = build_controller(config)
-        self.address_filter = build_address_filter(config) if self.sensor is not None else None
+        address_filter = build_address_filter(config) if config.input == "events" else None
         self.post_slice_us = post_slice_us(config)
+        self.post_window_us = post_window_us(config) if config.input == "events" else 0
         self.stage_seconds = dict.fromkeys(STAGES, 0.0)
         self.recorder = None
         if record is not None:
@@ -60,76 +52,48 @@ class EmbeddedTrainer:
             from .recording import RecordingWriter
             self.recorder = RecordingWriter(record, {"config": config.to_dict(), "seed": config.seed,
                                                      "source": "aec-events train (embedded)"})
-        self.source = FixationSource(self.schedule, self.sensor, self.address_filter,
-                                     config.prefetch_fixations, self.stage_seconds,
-                                     keep_messages=self.recorder is not None,
-                                     worker="thread" if config.recording else config.sensor_worker)
+        self.source = build_source(config, eyes, address_filter, self.stage_seconds,
+                                   keep_messages=self.recorder is not None)
         self.history = TrainingHistory(config)
         self.wall_seconds = 0.0
         self.snapshots_taken = 0
 
     # --- one fixation -----------------------------------------------------------------------
-    def run_fixation(self) -> np.ndarray:
-        n = self.config.iterations_per_fixation
+    def run_fixation(self) -> list:
+        """One fixation through every stage; its Rewards."""
         timer = time.perf_counter()
-        fixation, buffers = self.source.next()
+        delivery = self.source.next()
         timer = self._lap("wait", timer)
-        state_pre = fixation.pre_commanded.as_array()
-        state_post = fixation.post_commanded.as_array()
-        samples_pre, samples = self.controller.torsion_samples(state_pre, state_post, n)
-        timer = self._lap("schedule", timer)
-
+        commands = self.controller.commands(delivery.joints_pre, delivery.joints_post)
+        timer = self._lap("sample", timer)
         if self.config.input == "frames":
-            windows = self._render_windows(fixation, samples_pre, samples)
+            windows = render_fixation_windows(self.head, delivery.fixation, commands)
+            t_us = delivery.joints_post.t_us
             timer = self._lap("render", timer)
         else:
-            windows = event_windows(buffers, eye_torsions(samples_pre), eye_torsions(samples),
-                                    post_slice_us=self.post_slice_us,
-                                    interpolation=self.config.event_interpolation)
-        x = self.encoder.vectors(windows)
-        timer = self._lap("encode", timer)
-
-        rewards = self.encoder.step(x)
-        timer = self._lap("gassom", timer)
-
-        self.controller.learn(state_pre, state_post, samples_pre, samples, rewards)
+            windows = fixation_windows(delivery.events, commands, post_slice_us=self.post_slice_us,
+                                       interpolation=self.config.event_interpolation)
+            t_us = delivery.events.post_start_us + self.post_window_us
+            timer = self._lap("windows", timer)
+        before = dict(self.encoder.seconds)
+        rewards = self.encoder.score(windows, commands, t_us)
+        for stage, seconds in self.encoder.seconds.items():
+            self.stage_seconds[stage] += seconds - before[stage]
+        timer = time.perf_counter()
+        samples = self.controller.learn(rewards)
         self._lap("policy", timer)
         if self.recorder is not None:
-            self._record(self.source.messages, samples_pre, samples, rewards)
-
-        self.snapshots_taken = self.history.record_fixation(state_post, rewards, self.actors)
+            self._record(delivery.messages, commands, rewards)
+        self.snapshots_taken = self.history.record_fixation(samples.state_post, [r.reward for r in rewards],
+                                                            self.actors)
         return rewards
 
-    def _record(self, messages, samples_pre, samples, rewards) -> None:
+    def _record(self, messages, commands, rewards) -> None:
         """The fixation's messages in the order the nodes exchange them: the sensor's up to the
         post-saccadic joints, the torsion commands, the post-saccadic packets, the rewards."""
-        n = len(rewards)
-        k = self.iteration // n
-        post = next(i for i, m in enumerate(messages) if isinstance(m, Joints) and m.phase == "post")
-        t_post, t_end = messages[post].t_us, messages[-1].t_end_us
-        (cs_pre, cg_pre), (cs, cg) = ([s[p][1] for p in POLICIES] for s in (samples_pre, samples))
-        commands = [TorsionCommand(t_post, k * n + i, float(cs[i]), float(cg[i]), float(cs_pre[i]),
-                                   float(cg_pre[i]), k) for i in range(n)]
-        scored = [Reward(t_end, k * n + i, float(r), tuple(map(float, e)))
-                  for i, (r, e) in enumerate(zip(rewards, self.encoder.scale_errors))]
-        for message in (*messages[:post + 1], *commands, *messages[post + 1:], *scored):
+        post = next(i for i, m in enumerate(messages) if getattr(m, "phase", None) == "post")
+        for message in (*messages[:post + 1], *commands, *messages[post + 1:], *rewards):
             self.recorder.write(message)
-
-    def _render_windows(self, fixation, samples_pre, samples) -> np.ndarray:
-        """(4, n, 110, 110) rendered windows [L pre, L post, R pre, R post] of the samples."""
-        n = self.config.iterations_per_fixation
-        scene, target = fixation.scene, fixation.target_m
-        windows = np.empty((4, n, WINDOW_PX, WINDOW_PX), np.float32)
-        for i in range(n):  # one warp per sample, eye and phase: 40 small images, not a pixel loop
-            (R_l, c_l), (R_r, c_r) = self.head.poses(
-                fixation.pre_actual, samples_pre["cycloversion"][1][i], samples_pre["cyclovergence"][1][i])
-            windows[0, i] = render_window(scene, R_l, c_l, project_to_eye(target, R_l, c_l), WINDOW_PX)
-            windows[2, i] = render_window(scene, R_r, c_r, project_to_eye(target, R_r, c_r), WINDOW_PX)
-            (R_l, c_l), (R_r, c_r) = self.head.poses(
-                fixation.post_actual, samples["cycloversion"][1][i], samples["cyclovergence"][1][i])
-            windows[1, i] = render_window(scene, R_l, c_l, PRINCIPAL_POINT, WINDOW_PX)
-            windows[3, i] = render_window(scene, R_r, c_r, PRINCIPAL_POINT, WINDOW_PX)
-        return windows
 
     @property
     def actors(self) -> dict:

@@ -16,8 +16,8 @@ from functools import partial
 import numpy as np
 
 from .address_filter import FixationEvents
-from .input_vectors import WINDOW_PX, input_vectors
-from .geometry import PRINCIPAL_POINT, SENSOR_HEIGHT, SENSOR_WIDTH
+from .geometry import PRINCIPAL_POINT, SENSOR_HEIGHT, SENSOR_WIDTH, eye_torsions
+from .input_vectors import WINDOW_PX
 
 
 def remap_torsion(x, y, torsion_deg, principal_point=PRINCIPAL_POINT):
@@ -137,6 +137,19 @@ def event_windows(fixation: FixationEvents, pre_torsions: tuple, post_torsions: 
     ])
 
 
-def event_input_vectors(fixation: FixationEvents, pre_torsions, post_torsions) -> dict:
-    """Eq. 2 on event-count windows: {scale: (n, 100, 400)}."""
-    return input_vectors(*event_windows(fixation, pre_torsions, post_torsions))
+def command_torsions(commands) -> tuple[tuple, tuple]:
+    """Eq. 4 for a fixation's torsion commands: ((C_L, C_R) at the pre-saccadic gaze,
+    (C_L, C_R) at the new one), each a length-n array in degrees."""
+    pre = eye_torsions(np.array([c.pre_cycloversion for c in commands]),
+                       np.array([c.pre_cyclovergence for c in commands]))
+    post = eye_torsions(np.array([c.cycloversion for c in commands]),
+                        np.array([c.cyclovergence for c in commands]))
+    return pre, post
+
+
+def fixation_windows(fixation: FixationEvents, commands, post_slice_us: int | None = None,
+                     interpolation: str = "nearest") -> np.ndarray:
+    """(4, n, 110, 110) count windows [L pre, L post, R pre, R post] of one fixation's events
+    for its n torsion commands (``event_windows``)."""
+    pre, post = command_torsions(commands)
+    return event_windows(fixation, pre, post, post_slice_us=post_slice_us, interpolation=interpolation)

@@ -1,9 +1,10 @@
 """The fixation source: what the eyes deliver for each fixation, ahead of the learner.
 
-The schedule's next saccade and, for events, the sensor's messages for it, routed through the
-address filter when the filter runs in the same process (embedded) or handed over as messages
-(the sensor node). An emulated head and a recording (``recording.RecordedSensor``, which is its
-own schedule) are both sources of this kind.
+Two kinds of eyes deliver fixations through one interface (``Eyes``): the emulated head
+(``EmulatedHead``: the schedule's saccades and, for events, the event camera's messages) and a
+recording (``recording.RecordedSensor``). ``FixationSource`` takes their deliveries one by one,
+routes the events through the address filter when the filter runs in the same process (the
+embedded runner) and, for events, runs all of it ahead of the learner in a thread or a process.
 """
 
 from __future__ import annotations
@@ -12,84 +13,149 @@ import dataclasses
 import queue
 import threading
 import time
+from typing import Protocol
 
 import cv2
 
-from .messages import SaccadeMarker
+from .address_filter import AddressFilter, FixationEvents
+from .messages import Joints, SaccadeMarker
 
 SENSOR_WORKERS = ("thread", "process")  # where the sensor runs ahead of the learner (events)
 
 
-def _produce_in_process(stages, items, stop) -> None:
-    """A fixation source's loop in a process of its own: items (and the stage times they took)
-    go to ``items`` until ``stop`` is set."""
+@dataclasses.dataclass(frozen=True)
+class FixationDelivery:
+    """One saccade and the fixation after it, as the eyes deliver it: the schedule's fixation
+    (scene, target, gazes), the efference copy before and after the saccade, the sensor's
+    messages in time order (None for frames) and, where the address filter ran in the source,
+    the events it routed into the four buffers."""
+    fixation: object
+    joints_pre: Joints
+    joints_post: Joints
+    messages: list | None = None
+    events: FixationEvents | None = None
+
+
+class Eyes(Protocol):
+    """What delivers fixations, one per call, with its state for checkpoints."""
+
+    def deliver(self) -> FixationDelivery: ...
+
+    def state_dict(self) -> dict: ...
+
+    def load_state_dict(self, state: dict) -> None: ...
+
+
+def joints_of(messages) -> tuple[Joints, Joints]:
+    """The pre- and post-saccadic ``Joints`` of one saccade's messages."""
+    joints = {m.phase: m for m in messages if isinstance(m, Joints)}
+    return joints["pre"], joints["post"]
+
+
+class EmulatedHead:
+    """The emulated head as eyes: the schedule's saccades and, with an event ``sensor``, the
+    event camera's messages for each; without one (frames) the efference copy alone, at t = 0
+    (rendered frames carry no sensor clock)."""
+
+    def __init__(self, schedule, sensor=None):
+        self.schedule, self.sensor = schedule, sensor
+
+    @property
+    def textures(self) -> list:
+        return self.schedule.textures
+
+    def deliver(self) -> FixationDelivery:
+        fixation = self.schedule.next_fixation()
+        if self.sensor is None:
+            k = self.schedule.saccade_index - 1
+            return FixationDelivery(fixation, Joints(0, *map(float, fixation.pre_commanded.as_array()), k, "pre"),
+                                    Joints(0, *map(float, fixation.post_commanded.as_array()), k, "post"))
+        messages = self.sensor.fixation_stream(fixation)
+        return FixationDelivery(fixation, *joints_of(messages), messages)
+
+    def state_dict(self) -> dict:
+        state = {"schedule": self.schedule.state_dict()}
+        if self.sensor is not None:
+            state["sensor"] = self.sensor.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.schedule.load_state_dict(state["schedule"])
+        if self.sensor is not None:
+            self.sensor.load_state_dict(state["sensor"])
+
+
+def _produce_in_process(eyes, address_filter, keep_messages, items, stop) -> None:
+    """A fixation source's loop in a process of its own: deliveries (and the stage times they
+    took) go to ``items`` until ``stop`` is set."""
     cv2.setNumThreads(1)
-    schedule, sensor, address_filter, keep_messages = stages
     seconds: dict = {}
-    source = FixationSource(schedule, sensor, address_filter, 0, seconds, keep_messages)
+    source = FixationSource(eyes, address_filter, 0, seconds, keep_messages)
     source._queue, source._stop = items, stop      # its hand-over, across processes
+    textures = eyes.textures
     try:
         while not stop.is_set():
-            fixation, *rest = source._produce()
-            scene, textures = fixation.scene, schedule.textures
+            delivery, state = source._produce()
+            scene = delivery.fixation.scene
             if 0 <= scene.texture_index < len(textures) and textures[scene.texture_index] is scene.texture:
                 # the learner holds the same textures: 2 MB a fixation less to pickle
-                fixation = dataclasses.replace(fixation, scene=dataclasses.replace(scene, texture=None))
-            item = (fixation, *rest)
-            handed, _ = (item, dict(seconds)), seconds.clear()
+                fixation = dataclasses.replace(delivery.fixation, scene=dataclasses.replace(scene, texture=None))
+                delivery = dataclasses.replace(delivery, fixation=fixation)
+            handed, _ = ((delivery, state), dict(seconds)), seconds.clear()
             source._hand_over(handed)
     except BaseException as exc:  # raised in the learner's process
         items.put(exc)
 
 
 class FixationSource:
-    """The schedule and, for events, the sensor and address filter: what the eyes deliver for
-    each fixation. None of it depends on the policies (torsion is applied downstream, by
-    rendering or by address remap), so for events a thread or a process (``worker``) can run it
-    ahead of the learner on the second core; items come out in the same order either way, so
-    results do not change.
-    ``state_dict`` is the state after the last item taken, which is what a checkpoint needs."""
+    """The eyes and, where it runs here, the address filter: what the eyes deliver for each
+    fixation. None of it depends on the policies (torsion is applied downstream, by rendering
+    or by address remap), so a thread or a process (``worker``) can run it ``prefetch``
+    fixations ahead of the learner on the second core; deliveries come out in the same order
+    either way, so results do not change. ``keep_messages``: deliveries keep the sensor's
+    messages even when the address filter consumed them (to record them).
+    ``state_dict`` is the state after the last delivery taken, which is what a checkpoint needs."""
 
-    def __init__(self, schedule: Schedule, sensor=None, address_filter=None, prefetch: int = 0,
+    def __init__(self, eyes: Eyes, address_filter: AddressFilter | None = None, prefetch: int = 0,
                  stage_seconds: dict | None = None, keep_messages: bool = False, worker: str = "thread"):
         if worker not in SENSOR_WORKERS:
             raise ValueError(f"worker must be one of {', '.join(SENSOR_WORKERS)}, got {worker!r}")
         self.worker = worker
-        self.schedule, self.sensor, self.address_filter = schedule, sensor, address_filter
+        self.eyes, self.address_filter = eyes, address_filter
         self.keep_messages = keep_messages
-        self.messages = None  # of the last item, with keep_messages (to record them)
-        self.prefetch = prefetch if sensor is not None else 0
+        self.prefetch = prefetch
         self.stage_seconds = stage_seconds if stage_seconds is not None else {}
         self._state = self._snapshot()
         self._queue = None
         self._runner = None
         self._stop = threading.Event()
 
-    def _produce(self):
+    def _add_seconds(self, stage: str, seconds: float) -> None:
+        self.stage_seconds[stage] = self.stage_seconds.get(stage, 0.0) + seconds
+
+    def _produce(self) -> tuple[FixationDelivery, dict]:
         timer = time.perf_counter()
-        fixation = self.schedule.next_fixation()
-        out = messages = None
-        if self.sensor is not None:
-            out = messages = self.sensor.fixation_stream(fixation)
-            now = time.perf_counter()
-            self.stage_seconds["sensor"] = self.stage_seconds.get("sensor", 0.0) + now - timer
-            if self.address_filter is not None:
-                offset = max(i for i, m in enumerate(out) if isinstance(m, SaccadeMarker) and m.kind == "offset")
-                for message in out[:offset]:
-                    self.address_filter.handle(message)
-                post = time.perf_counter()  # what follows the offset is on the latency path
-                for message in out[offset:]:
-                    self.address_filter.handle(message)
-                out = self.address_filter.fixation_events()
-                end = time.perf_counter()
-                self.stage_seconds["filter"] = self.stage_seconds.get("filter", 0.0) + end - now
-                self.stage_seconds["filter_post"] = self.stage_seconds.get("filter_post", 0.0) + end - post
-        return fixation, out, self._snapshot(), messages if self.keep_messages else None
+        delivery = self.eyes.deliver()
+        now = time.perf_counter()
+        if delivery.messages is not None:
+            self._add_seconds("sensor", now - timer)
+        if self.address_filter is not None and delivery.messages is not None:
+            messages = delivery.messages
+            offset = max(i for i, m in enumerate(messages) if isinstance(m, SaccadeMarker) and m.kind == "offset")
+            for message in messages[:offset]:
+                self.address_filter.handle(message)
+            post = time.perf_counter()  # what follows the offset is on the latency path
+            for message in messages[offset:]:
+                self.address_filter.handle(message)
+            delivery = dataclasses.replace(delivery, events=self.address_filter.fixation_events(),
+                                           messages=messages if self.keep_messages else None)
+            end = time.perf_counter()
+            self._add_seconds("filter", end - now)
+            self._add_seconds("filter_post", end - post)
+        return delivery, self._snapshot()
 
     def _snapshot(self) -> dict:
-        state = {"schedule": self.schedule.state_dict()}
-        if self.sensor is not None:
-            state["sensor"] = self.sensor.state_dict()
+        state = self.eyes.state_dict()
         if self.address_filter is not None:
             state["filter"] = self.address_filter.state_dict()
         return state
@@ -110,26 +176,28 @@ class FixationSource:
             except queue.Full:
                 continue
 
-    def next(self):
-        """(fixation, FixationEvents with a filter, the sensor's messages without, None for frames)."""
+    def next(self) -> FixationDelivery:
+        """The next fixation's delivery."""
         if self.prefetch <= 0:
-            fixation, buffers, self._state, self.messages = self._produce()
-            return fixation, buffers
+            delivery, self._state = self._produce()
+            return delivery
         if self._runner is None:
             self._start_worker()
         item = self._queue.get()
         if isinstance(item, BaseException):
             raise item
         if self.worker == "process":  # the stage times come with each item, the texture does not
-            (fixation, *rest), seconds = item
-            if fixation.scene.texture is None:
-                texture = self.schedule.textures[fixation.scene.texture_index]
-                fixation = dataclasses.replace(fixation, scene=dataclasses.replace(fixation.scene, texture=texture))
-            item = (fixation, *rest)
+            item, seconds = item
+            delivery = item[0]
+            scene = delivery.fixation.scene
+            if scene.texture is None:
+                scene = dataclasses.replace(scene, texture=self.eyes.textures[scene.texture_index])
+                item = (dataclasses.replace(delivery, fixation=dataclasses.replace(delivery.fixation, scene=scene)),
+                        item[1])
             for stage, value in seconds.items():
-                self.stage_seconds[stage] = self.stage_seconds.get(stage, 0.0) + value
-        fixation, buffers, self._state, self.messages = item
-        return fixation, buffers
+                self._add_seconds(stage, value)
+        delivery, self._state = item
+        return delivery
 
     def _start_worker(self) -> None:
         if self.worker == "process":
@@ -140,9 +208,9 @@ class FixationSource:
             context = multiprocessing.get_context("spawn")
             self._queue = context.Queue(maxsize=self.prefetch)
             self._stop = context.Event()
-            stages = (self.schedule, self.sensor, self.address_filter, self.keep_messages)
             self._runner = context.Process(target=_produce_in_process, name="fixation-source",
-                                           args=(stages, self._queue, self._stop), daemon=True)
+                                           args=(self.eyes, self.address_filter, self.keep_messages,
+                                                 self._queue, self._stop), daemon=True)
             self._runner.start()
             return
         self._queue = queue.Queue(maxsize=self.prefetch)
@@ -171,9 +239,7 @@ class FixationSource:
         return self._state
 
     def load_state_dict(self, state: dict) -> None:
-        self.schedule.load_state_dict(state["schedule"])
-        if self.sensor is not None:
-            self.sensor.load_state_dict(state["sensor"])
+        self.eyes.load_state_dict(state)
         if self.address_filter is not None:
             self.address_filter.load_state_dict(state["filter"])
         self._state = state

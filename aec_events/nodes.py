@@ -1,9 +1,10 @@
-"""The distributed runner (DESIGN §2, §7): sensor, encoder and torsion controller as zenoh nodes.
+"""The distributed runner: sensor, encoder and torsion controller as zenoh nodes that only wire
+stages (docs/processes.md).
 
 Each node is one process with its own zenoh session. It builds only its own stages from the run
-config (``aec_events.stages``: the same objects and seeds as the embedded runner), declares the
-liveliness token ``aec/alive/<node>``, waits for its peers' tokens, and exchanges the codec's
-messages on the DESIGN §7 keys. Per fixation k (iterations k n ... k n + n - 1):
+config (``aec_events.build``: the same objects and seeds as the embedded runner), declares the
+liveliness token ``aec/alive/<node>``, waits for its peers' tokens, and exchanges the stages'
+messages, serialized by the codec, on the keys of ``transport.KEYS``. Per fixation k (iterations k n ... k n + n - 1):
 
     sensor     -> Joints(pre), plan, pre-saccadic packets, onset, saccade packets, offset,
                   Joints(post), post-saccadic packets
@@ -37,13 +38,11 @@ import numpy as np
 import torch
 
 from .config import ConfigError, TrainConfig
-from .event_windows import event_windows
-from .geometry import eye_torsions
+from .build import (build_address_filter, build_controller, build_encoder, build_eyes, build_source,
+                    post_slice_us, post_window_us, use_threads)
+from .event_windows import fixation_windows
 from .history import TrainingHistory
 from .messages import EYES, EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
-from .fixation_source import FixationSource
-from .build import (build_address_filter, build_controller, build_encoder,
-                     build_sensor_side, post_slice_us, post_window_us, use_threads)
 from .recording import message_time_ns
 from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, Pacer, declare_publisher,
                         key_for, open_session, sample_message)
@@ -181,12 +180,12 @@ class SensorNode(Node):
         self.pacer = Pacer()
 
     def run(self) -> None:
-        _, schedule, sensor = build_sensor_side(self.config)
-        source = FixationSource(schedule, sensor, None, prefetch=self.config.prefetch_fixations)
+        _, eyes = build_eyes(self.config)
+        source = build_source(self.config, eyes, worker="thread")  # beside zenoh's own threads
         self.wait_for_peers()
         try:
             for k in range(self.fixations):
-                _, messages = source.next()
+                messages = source.next().messages
                 for message in messages:
                     if self.clock == "realtime":  # like a camera: when the sensor time comes
                         self.pacer.wait(message_time_ns(message))
@@ -226,7 +225,7 @@ class SensorNode(Node):
 
 
 class EncoderNode(Node):
-    """Address filter, event encoding and GASSOM: the middle column of DESIGN §2."""
+    """Address filter, event windows and the encoder (GASSOM): scores the torsion commands."""
     name = "encoder"
     # one subscriber for all the sensor's keys: zenoh may run the callbacks of different
     # subscribers on different threads, and the address filter needs the sensor's order
@@ -299,21 +298,15 @@ class EncoderNode(Node):
     def _score(self, k: int, buffers, commands: dict) -> None:
         t0 = time.perf_counter()
         ordered = [commands[k * self.n + i] for i in range(self.n)]
-        pre = eye_torsions(np.array([c.pre_cycloversion for c in ordered]),
-                           np.array([c.pre_cyclovergence for c in ordered]))
-        post = eye_torsions(np.array([c.cycloversion for c in ordered]), np.array([c.cyclovergence for c in ordered]))
-        windows = event_windows(buffers, pre, post, post_slice_us=self.post_slice_us,
-                                interpolation=self.config.event_interpolation)
-        x = self.encoder.vectors(windows)
-        t1 = time.perf_counter()
-        rewards = self.encoder.step(x)
-        t2 = time.perf_counter()
-        t_us = buffers.post_start_us + self.post_window_us
-        for command, reward, errors in zip(ordered, rewards, self.encoder.scale_errors):
-            self.publish(Reward(t_us, command.iteration, float(reward), tuple(map(float, errors))))
+        windows = fixation_windows(buffers, ordered, post_slice_us=self.post_slice_us,
+                                   interpolation=self.config.event_interpolation)
+        windows_s = time.perf_counter() - t0
+        before = dict(self.encoder.seconds)
+        for reward in self.encoder.score(windows, ordered, buffers.post_start_us + self.post_window_us):
+            self.publish(reward)
         self.stamp(k, "rewards_published_ns")
-        self.stamp(k, "encode_s", t1 - t0)
-        self.stamp(k, "gassom_s", t2 - t1)
+        self.stamp(k, "encode_s", windows_s + self.encoder.seconds["encode"] - before["encode"])
+        self.stamp(k, "gassom_s", self.encoder.seconds["gassom"] - before["gassom"])
         self.scored = k
 
     def stats(self) -> dict:
@@ -332,9 +325,9 @@ class ControllerNode(Node):
         torch.set_num_threads(1)  # two 3-input MLPs: a thread pool would only add latency
         self.controller = build_controller(self.config)
         self.history = TrainingHistory(self.config)
-        self.pre_states: dict[int, np.ndarray] = {}
-        self.waiting: deque = deque()       # post-saccadic Joints not yet sampled
-        self.pending: dict[int, dict] = {}  # fixation -> samples and rewards so far
+        self.pre_joints: dict[int, Joints] = {}
+        self.waiting: deque = deque()        # post-saccadic Joints not yet commanded
+        self.rewards: dict[int, dict] = {}   # fixation -> {iteration: Reward} so far
         self.learned = -1
         self.wall_seconds = 0.0
         self.stage_seconds = {"sample": 0.0, "policy": 0.0}
@@ -348,64 +341,55 @@ class ControllerNode(Node):
                 self._on_joints(message)
             else:
                 self._on_reward(message)
-            # lock-step: sample k + 1 only after learning k, as the embedded loop does
-            while self.waiting and (self.clock == "realtime" or not self.pending):
-                self._sample(self.waiting.popleft())
+            # lock-step: command k + 1 only after learning k, as the embedded loop does
+            while self.waiting and (self.clock == "realtime" or not self.controller.pending):
+                self._command(self.waiting.popleft())
         self.wall_seconds = time.perf_counter() - started
 
     def _on_joints(self, joints: Joints) -> None:
-        state = np.array([joints.version, joints.tilt, joints.vergence])
-        if not np.all(np.isfinite(state)):
-            self.drop("non_finite", f"joints of fixation {joints.fixation}: {state}")
+        if not np.all(np.isfinite(joints.as_array())):
+            self.drop("non_finite", f"joints of fixation {joints.fixation}: {joints.as_array()}")
         elif joints.phase == "pre":
-            self.pre_states[joints.fixation] = state
-        elif joints.phase != "post" or joints.fixation not in self.pre_states:
+            self.pre_joints[joints.fixation] = joints
+        elif joints.phase != "post" or joints.fixation not in self.pre_joints:
             self.drop("bad_joints", f"{joints.phase!r} joints of fixation {joints.fixation} "
                                     "without the pre-saccadic ones")
         else:
             self.waiting.append(joints)
 
-    def _sample(self, joints: Joints) -> None:
+    def _command(self, joints: Joints) -> None:
         t0 = time.perf_counter()
-        k = joints.fixation
-        state_pre, state_post = self.pre_states.pop(k), joints.as_array()
-        samples_pre, samples = self.controller.torsion_samples(state_pre, state_post, self.n)
-        (cs_pre, cg_pre), (cs, cg) = ([s[p][1] for p in ("cycloversion", "cyclovergence")]
-                                      for s in (samples_pre, samples))
-        for i in range(self.n):
-            self.publish(TorsionCommand(joints.t_us, k * self.n + i, float(cs[i]), float(cg[i]),
-                                        float(cs_pre[i]), float(cg_pre[i]), k))
-        self.pending[k] = {"states": (state_pre, state_post), "samples": (samples_pre, samples),
-                           "rewards": {}}
+        for command in self.controller.commands(self.pre_joints.pop(joints.fixation), joints):
+            self.publish(command)
+        self.rewards[joints.fixation] = {}
         self.stage_seconds["sample"] += time.perf_counter() - t0
 
     def _on_reward(self, reward: Reward) -> None:
         k = reward.iteration // self.n
         if not math.isfinite(reward.reward):
             self.drop("non_finite", f"reward of iteration {reward.iteration}: {reward.reward}")
-        elif k not in self.pending:
+        elif k not in self.controller.pending:
             self.drop("unknown_iteration", f"reward for iteration {reward.iteration}: no samples pending")
         else:
-            rewards = self.pending[k]["rewards"]
-            rewards[reward.iteration - k * self.n] = reward.reward
+            rewards = self.rewards[k]
+            rewards[reward.iteration] = reward
             if len(rewards) == self.n:
                 self.stamp(k, "rewards_received_ns")
-                self._learn(k, self.pending.pop(k))
+                self._learn(k, list(self.rewards.pop(k).values()))
 
-    def _learn(self, k: int, fixation: dict) -> None:
+    def _learn(self, k: int, rewards: list) -> None:
         t0 = time.perf_counter()
-        rewards = np.array([fixation["rewards"][i] for i in range(self.n)])
-        (state_pre, state_post), (samples_pre, samples) = fixation["states"], fixation["samples"]
-        self.controller.learn(state_pre, state_post, samples_pre, samples, rewards)
-        self.history.record_fixation(state_post, rewards, self.controller.actors)
+        samples = self.controller.learn(rewards)
+        self.history.record_fixation(samples.state_post, [r.reward for r in sorted(rewards, key=lambda r: r.iteration)],
+                                     self.controller.actors)
         dt = time.perf_counter() - t0
         self.stage_seconds["policy"] += dt
         self.stamp(k, "updated_ns")
         self.stamp(k, "policy_s", dt)
         self.learned = k
-        for older in [j for j in self.pending if j < k]:  # real time: their rewards were skipped
+        for older in self.controller.forget(before=k):  # real time: their rewards were skipped
             self.drop("unrewarded", f"fixation {older}: the encoder skipped it")
-            del self.pending[older]
+            self.rewards.pop(older, None)
 
     def state_dict(self) -> dict:
         """As the embedded trainer's, less the stages this node does not run."""

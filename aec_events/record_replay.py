@@ -76,10 +76,10 @@ def record_session(session, path, duration_s: float | None = None, idle_s: float
 def record_emulator(path, config: TrainConfig, fixations: int, progress: bool = True) -> dict:
     """The event camera's messages over ``fixations`` saccades of the schedule (no agent: the
     torsion is applied downstream, so what the eyes deliver does not depend on it)."""
-    from .build import build_sensor_side
+    from .build import build_eyes
     if config.recording:
         raise ValueError("record --emulator makes a recording; it does not read one")
-    _, schedule, sensor = build_sensor_side(config)
+    _, eyes = build_eyes(config)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -87,7 +87,7 @@ def record_emulator(path, config: TrainConfig, fixations: int, progress: bool = 
     with RecordingWriter(path, {"source": "emulator", "config": config.to_dict(), "seed": config.seed,
                                 "fixations": fixations}) as writer:
         for _ in range(fixations):
-            for message in sensor.fixation_stream(schedule.next_fixation()):
+            for message in eyes.deliver().messages:
                 writer.write(message)
             if bar is not None:
                 bar.update()

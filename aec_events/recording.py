@@ -261,9 +261,8 @@ def _shifted(message, shift_us: int, fixation: int):
 
 
 class RecordedSensor:
-    """The sensor's messages of a recording, one saccade at a time, in the roles the embedded
-    runner and the sensor node give the schedule and the event camera (``next_fixation``,
-    ``fixation_stream``). A saccade runs from its pre-saccadic ``Joints`` to the next one's;
+    """The sensor's messages of a recording, one saccade at a time: the eyes of a fixation
+    source (``deliver``), as the emulated head is. A saccade runs from its pre-saccadic ``Joints`` to the next one's;
     fixations are numbered from 0 in file order. With ``loop`` the recording starts over at its
     end, later on the sensor clock, so time never goes backwards for the address filter."""
 
@@ -323,13 +322,18 @@ class RecordedSensor:
             raise RecordingError(f"{self.reader.path}: saccade {k} has no post-saccadic joints")
         return RecordedFixation(k, joints[0], post, tuple(messages))
 
-    def fixation_stream(self, fixation: RecordedFixation) -> list:
-        return list(fixation.messages)
+    def deliver(self):
+        """The next saccade as the eyes deliver it (``fixation_source.Eyes``)."""
+        from .fixation_source import FixationDelivery
+        fixation = self.next_fixation()
+        return FixationDelivery(fixation, fixation.pre_commanded, fixation.post_commanded, list(fixation.messages))
 
     def state_dict(self) -> dict:
         return {"position": self.position}
 
     def load_state_dict(self, state: dict) -> None:
+        if "position" not in state:  # checkpoints that kept it twice, as schedule and sensor
+            state = state["schedule"]
         if state["position"] != self.position:
             self.position = 0
             self._open(int(state["position"]))

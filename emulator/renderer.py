@@ -1,4 +1,4 @@
-"""Exact perspective images of the scene plane at DAVIS346 geometry (DESIGN §4).
+"""Exact perspective images of the scene plane at DAVIS346 geometry (docs/conventions.md).
 
 A plane maps to each eye's image by a homography ``H = K R^T [A - c]`` (texture pixels to image
 pixels), so an image or a window of it is one ``cv2.warpPerspective``. Torsion is part of the eye
@@ -96,6 +96,25 @@ def render_window(scene: Scene, rotation, centre_m, window_centre_px, window_px:
     half = (window_px - 1) / 2.0
     origin = (window_centre_px[0] - half, window_centre_px[1] - half)
     return render(scene, rotation, centre_m, origin, (window_px, window_px), K)
+
+
+def render_fixation_windows(head, fixation, commands, window_px: int = 110) -> np.ndarray:
+    """(4, n, window, window) intensity windows [L pre, L post, R pre, R post] of one fixation
+    for its n torsion commands (the frames input): the pre-saccadic ones at the target's image
+    in each eye, seen with the command's pre-saccadic torsion, the post-saccadic ones at the
+    fovea, seen with its torsion. ``head``: an ``emulator.Head``; ``fixation``: the schedule's
+    ``Fixation``; ``commands``: objects with ``cycloversion``, ``cyclovergence``,
+    ``pre_cycloversion`` and ``pre_cyclovergence`` in degrees (``TorsionCommand``)."""
+    scene, target = fixation.scene, fixation.target_m
+    windows = np.empty((4, len(commands), window_px, window_px), np.float32)
+    for i, c in enumerate(commands):  # one warp per sample, eye and phase: small images, no pixel loop
+        (R_l, c_l), (R_r, c_r) = head.poses(fixation.pre_actual, c.pre_cycloversion, c.pre_cyclovergence)
+        windows[0, i] = render_window(scene, R_l, c_l, project_to_eye(target, R_l, c_l), window_px)
+        windows[2, i] = render_window(scene, R_r, c_r, project_to_eye(target, R_r, c_r), window_px)
+        (R_l, c_l), (R_r, c_r) = head.poses(fixation.post_actual, c.cycloversion, c.cyclovergence)
+        windows[1, i] = render_window(scene, R_l, c_l, PRINCIPAL_POINT, window_px)
+        windows[3, i] = render_window(scene, R_r, c_r, PRINCIPAL_POINT, window_px)
+    return windows
 
 
 def project_to_eye(points_m, rotation, centre_m, K: np.ndarray | None = None) -> np.ndarray:

@@ -11,15 +11,15 @@ from aec_events.embedded import EmbeddedTrainer
 from aec_events.policy_file import policy_state
 from aec_events.messages import EventPacket, Reward
 from aec_events.recording import RecordedSensor, RecordingError, RecordingReader, RecordingWriter
-from aec_events.build import build_sensor_side
+from aec_events.build import build_eyes
 
 CONFIG = TrainConfig(iterations=30, n_subspaces=16, threads=1, seed=2)
 
 
 @pytest.fixture(scope="module")
 def sensor_messages():
-    _, schedule, sensor = build_sensor_side(CONFIG)
-    return [m for _ in range(3) for m in sensor.fixation_stream(schedule.next_fixation())]
+    _, eyes = build_eyes(CONFIG)
+    return [m for _ in range(3) for m in eyes.deliver().messages]
 
 
 def write(path, messages, chunk_size=1 << 20, **info):
@@ -109,7 +109,7 @@ def test_training_from_a_recording_learns_what_the_live_run_learned(tmp_path):
     # a run longer than its recording goes round it again
     longer = EmbeddedTrainer(TrainConfig(**{**replayed.to_dict(), "iterations": 70}))
     longer.train(progress=False)
-    assert longer.iteration == 70 and longer.source.state_dict()["schedule"]["position"] == 7
+    assert longer.iteration == 70 and longer.source.state_dict()["position"] == 7
 
 
 RECORDINGS = Path(__file__).resolve().parents[1] / "recordings"

@@ -10,6 +10,7 @@ from aec_events import evaluate, load_policy
 from aec_events.cli import main
 from aec_events.config import TrainConfig
 from aec_events.embedded import EmbeddedTrainer
+from aec_events.messages import Joints
 from aec_events.policy_file import save_policy
 
 
@@ -129,9 +130,9 @@ def test_cli_errors_are_one_clear_line(tmp_path, capsys):
 def test_learning_cyclovergence_alone_holds_cycloversion_at_zero(tmp_path):
     trainer = EmbeddedTrainer(small_config(iterations=60, learn="cyclovergence"))
     before = {n: a.average.clone() for n, a in trainer.actors.items()}
-    samples_pre, samples = trainer.controller.torsion_samples(np.zeros(3), np.array([5.0, 5.0, 8.0]), 10)
-    assert np.all(samples["cycloversion"][1] == 0) and np.all(samples_pre["cycloversion"][1] == 0)
-    assert np.std(samples["cyclovergence"][1]) > 0
+    commands = trainer.controller.commands(Joints(0, 0.0, 0.0, 0.0, 0, "pre"), Joints(0, 5.0, 5.0, 8.0, 0, "post"))
+    assert len(commands) == 10 and all(c.cycloversion == 0 and c.pre_cycloversion == 0 for c in commands)
+    assert np.std([c.cyclovergence for c in commands]) > 0
     trainer.train(progress=False)
     assert torch.equal(trainer.actors["cycloversion"].average, before["cycloversion"])
     assert not torch.equal(trainer.actors["cyclovergence"].average, before["cyclovergence"])
