@@ -10,14 +10,9 @@ by k; the reward is compared with k = 1 (Eq. 1 exactly) and with the policy's ow
 import sys
 
 import numpy as np
-import torch
 
-from aec_events.embedded import EmbeddedTrainer
-from aec_events.encoder import reward_from_errors
-from aec_events.input_vectors import SCALES, input_vectors
-from aec_events.geometry import PRINCIPAL_POINT, listing_l2
-from emulator import render_window
-from emulator.renderer import project_to_eye
+from aec_events.geometry import listing_l2
+from probes import commands, frozen_run, policy_torsion, rewards
 
 args = sys.argv[1:]
 orientation = None
@@ -26,9 +21,9 @@ if "--texture-orientation" in args:
     orientation = args.pop(k + 1)
     args.pop(k)
 sys.argv[1:] = args
-tr = EmbeddedTrainer.resume(sys.argv[1])
+tr, frozen = frozen_run(sys.argv[1])
 if orientation is not None:
-    tr.schedule.texture_orientation = orientation
+    tr.source.eyes.schedule.texture_orientation = orientation
 which = 0 if sys.argv[2] == "cs" else 1
 gains = [float(k) for k in sys.argv[3].split(",")]
 n_fix = int(sys.argv[4]) if len(sys.argv) > 4 else 100
@@ -38,36 +33,22 @@ o = tr.config.offset_deg
 constant = (0.0, -o)  # Eq. 1's part that does not depend on the gaze
 
 
-def policy(s):
-    return [tr.actors["cycloversion"].mean(s), tr.actors["cyclovergence"].mean(s)]
-
-
 def law(s, k):
-    torsion = policy(s)
+    torsion = list(policy_torsion(tr, s))
     torsion[which] = constant[which] + k * (float(listing_l2(*s, o)[which]) - constant[which])
     return torsion
 
 
-def reward(f, torsion_pre, torsion_post):
-    (Rl, cl), (Rr, cr) = tr.head.poses(f.pre_actual, *torsion_pre)
-    lp = render_window(f.scene, Rl, cl, project_to_eye(f.target_m, Rl, cl))
-    rp = render_window(f.scene, Rr, cr, project_to_eye(f.target_m, Rr, cr))
-    (Rl, cl), (Rr, cr) = tr.head.poses(f.post_actual, *torsion_post)
-    x = input_vectors(lp, render_window(f.scene, Rl, cl, PRINCIPAL_POINT),
-                      rp, render_window(f.scene, Rr, cr, PRINCIPAL_POINT))
-    return float(reward_from_errors({s: tr.gassoms[s].reconstruction_error(torch.from_numpy(x[s]))
-                                     for s in SCALES}))
-
-
 rows, seen = [], 0
 while len(rows) < n_fix:
-    f = tr.schedule.next_fixation()
+    delivery = tr.source.next()
     seen += 1
-    sp, so = f.pre_commanded.as_array(), f.post_commanded.as_array()
+    sp, so = delivery.joints_pre.as_array(), delivery.joints_post.as_array()
     if abs(float(listing_l2(*so, o)[which]) - constant[which]) < min_l2 or so[2] < min_vergence:
         continue
-    r = [reward(f, law(sp, k), law(so, k)) for k in gains]
-    rows.append(r + [reward(f, policy(sp), policy(so))])
+    laws = [(law(sp, k), law(so, k)) for k in gains] + [(policy_torsion(tr, sp), policy_torsion(tr, so))]
+    rows.append(rewards(tr, frozen, delivery, commands([post for _, post in laws], [pre for pre, _ in laws])))
+tr.source.close()
 d = np.array(rows) - np.array(rows)[:, [gains.index(1.0)]]
 print(f"{len(rows)} of {seen} fixations with |gaze part of Eq. 1| >= {min_l2} deg, vergence >= {min_vergence} deg")
 for name, col in zip([f"k={k}" for k in gains] + ["policy"], d.T):

@@ -1,4 +1,4 @@
-"""Why the torsion samples of a fixation share one slice of events (DESIGN §8, "paired").
+"""Why the torsion samples of a fixation share one slice of events (docs/event-path.md, "paired").
 
 Under a checkpoint's frozen code, the sensor emits one post-saccadic slice per sample (the same
 fixational circle each time, so slices differ only by sensor noise) and every sample is scored
@@ -10,32 +10,24 @@ Scoring all samples on one slice makes it zero by construction.
 import sys
 
 import numpy as np
-import torch
 
 from aec_events.address_filter import EventBuffer
-from aec_events.controller import POLICIES
-from aec_events.embedded import EmbeddedTrainer
-from aec_events.encoder import reward_from_errors
-from aec_events.input_vectors import SCALES, input_vectors
-from aec_events.event_windows import event_windows
-from aec_events.geometry import eye_torsions
+from probes import commands, frozen_run, policy_torsion, rewards
 
-tr = EmbeddedTrainer.resume(sys.argv[1])
+tr, frozen = frozen_run(sys.argv[1])
 n_fix = int(sys.argv[2]) if len(sys.argv) > 2 else 40
 n = tr.config.iterations_per_fixation
-tr.source.prefetch = 0
-tr.sensor.config.post_slices = n
-tr.address_filter.post = {eye: EventBuffer(1 << 20) for eye in tr.address_filter.post}  # n slices
+source = tr.source
+source.prefetch = 0
+source.eyes.sensor.config.post_slices = n
+source.address_filter.post = {eye: EventBuffer(1 << 20) for eye in source.address_filter.post}  # n slices
 spread = []
 for _ in range(n_fix):
-    fixation, buffers = tr.source.next()
-    pre = [tr.actors[p].mean(fixation.pre_commanded.as_array()) for p in POLICIES]
-    post = [tr.actors[p].mean(fixation.post_commanded.as_array()) for p in POLICIES]
-    windows = event_windows(buffers, eye_torsions(np.full(n, pre[0]), np.full(n, pre[1])),
-                            eye_torsions(np.full(n, post[0]), np.full(n, post[1])),
-                            post_slice_us=tr.sensor.config.slice_us)
-    x = input_vectors(*windows)
-    rewards = reward_from_errors({s: tr.gassoms[s].reconstruction_error(torch.from_numpy(x[s])) for s in SCALES})
-    spread.append(float(rewards.std()))
+    delivery = source.next()
+    pre = policy_torsion(tr, delivery.joints_pre.as_array())
+    post = policy_torsion(tr, delivery.joints_post.as_array())
+    r = rewards(tr, frozen, delivery, commands([post] * n, [pre] * n),
+                post_slice_us=source.eyes.sensor.config.slice_us)
+    spread.append(float(r.std()))
 print(f"one slice per sample: reward sd within a fixation at fixed torsion x1e3: "
       f"median {np.median(spread) * 1e3:.2f}, mean {np.mean(spread) * 1e3:.2f} ({n_fix} fixations)")

@@ -1,0 +1,41 @@
+"""What the probe scripts share: a checkpoint's stages with its code frozen, and the reward of
+chosen torsions on a fixation, made by the same functions training uses."""
+
+import numpy as np
+
+from aec_events.embedded import EmbeddedTrainer
+from aec_events.encoder import FrozenEncoder
+from aec_events.event_windows import fixation_windows
+from aec_events.messages import TorsionCommand
+from emulator import render_fixation_windows
+
+
+def frozen_run(checkpoint):
+    """(the run resumed from ``checkpoint``, an encoder with its code frozen)."""
+    run = EmbeddedTrainer.resume(checkpoint)
+    run.source.worker = "thread"  # these scripts run at module level: no process to spawn from them
+    return run, FrozenEncoder.of(run.encoder.state_dict())
+
+
+def commands(post, pre=None) -> list:
+    """Torsion commands of (Cs, Cg) pairs (deg) at the new gaze and, optionally, the pre-saccadic one
+    (default: the same as ``post``)."""
+    pre = post if pre is None else pre
+    return [TorsionCommand(0, i, float(cs), float(cg), float(pcs), float(pcg))
+            for i, ((cs, cg), (pcs, pcg)) in enumerate(zip(post, pre))]
+
+
+def rewards(run, encoder, delivery, torsion_commands, interpolation=None, post_slice_us=None) -> np.ndarray:
+    """The reward of each command on one delivered fixation, under the frozen code: rendered with
+    its torsion (frames) or the fixation's events remapped by it (events)."""
+    if delivery.events is None:
+        windows = render_fixation_windows(run.head, delivery.fixation, torsion_commands)
+    else:
+        windows = fixation_windows(delivery.events, torsion_commands, post_slice_us=post_slice_us,
+                                   interpolation=interpolation or run.config.event_interpolation)
+    return np.array([r.reward for r in encoder.score(windows, torsion_commands, 0)])
+
+
+def policy_torsion(run, state) -> tuple[float, float]:
+    """The policies' mean (Cs, Cg) at a commanded gaze (P, T, V)."""
+    return run.actors["cycloversion"].mean(state), run.actors["cyclovergence"].mean(state)
