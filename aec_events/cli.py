@@ -4,18 +4,21 @@ replay | import | export``."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
+import typing
 from pathlib import Path
 
 from .checkpoint import CheckpointError
-from .config import (EVENT_INTERPOLATIONS, EXPLORE_PRE, INPUTS, LEARN, SENSOR_WORKERS,
-                     TEXTURE_ORIENTATIONS, VERGENCE_SAMPLINGS, ConfigError, TrainConfig)
+from .config import DVS_KEYS, ConfigError, TrainConfig, resolve_sensor_config
 from .recording import RecordingError
-from .transport import NodeError
+from .transport import WAIT_S, NodeError
 
 
-def _parse_overrides(items: list[str] | None, what: str) -> dict:
+def parse_overrides(items: list[str] | None, what: str) -> dict:
+    """KEY=VALUE items as a dict; each value read as JSON, or kept as a word (e.g.
+    estimator=fisher). Their keys and values are checked by the config."""
     out = {}
     for item in items or []:
         key, sep, value = item.partition("=")
@@ -24,78 +27,71 @@ def _parse_overrides(items: list[str] | None, what: str) -> dict:
         try:
             out[key] = json.loads(value)
         except json.JSONDecodeError:
-            out[key] = value  # a word (e.g. estimator=fisher); its type is checked below
+            out[key] = value
     return out
 
 
-def _check_overrides(overrides: dict, cls, what: str) -> None:
-    """Unknown keys and values of the wrong type are one clear error, not a crash later."""
-    fields = cls.__dataclass_fields__
-    unknown = {k.split(".")[-1] for k in overrides} - set(fields)
-    if unknown:
-        raise ConfigError(f"--{what}: unknown parameter(s) {', '.join(sorted(unknown))}; "
-                          f"known: {', '.join(fields)}")
-    defaults = cls()
-    for key, value in overrides.items():
-        default = getattr(defaults, key.split(".")[-1])
-        numeric = isinstance(default, (int, float)) and not isinstance(default, bool)
-        ok = (isinstance(value, (int, float)) and not isinstance(value, bool) if numeric
-              else isinstance(value, type(default)))
-        if not ok:
-            raise ConfigError(f"--{what} {key}: value {value!r} should be a {type(default).__name__}")
-        try:
-            cls(**{key.split(".")[-1]: value})
-        except ValueError as exc:
-            raise ConfigError(f"--{what} {key}: {exc}") from None
-
-
-def _sensor_overrides(sensor_items, dvs_items) -> dict:
-    """--sensor KEY=VALUE (emulator.sensor.SensorConfig) and --dvs KEY=VALUE (emulator.DVS)."""
-    import inspect
-
-    from emulator import DVS
-    from emulator.sensor import SensorConfig
-    sensor = _parse_overrides(sensor_items, "sensor")
-    sensor.pop("dvs", None)
-    _check_overrides(sensor, SensorConfig, "sensor")
-    dvs = _parse_overrides(dvs_items, "dvs")
-    known = set(inspect.signature(DVS).parameters) - {"width", "height", "origin", "seed"}
-    for key, value in dvs.items():
-        if key not in known:
-            raise ConfigError(f"--dvs: unknown parameter {key}; known: {', '.join(sorted(known))}")
-        if not isinstance(value, (int, float)) or isinstance(value, bool):
-            raise ConfigError(f"--dvs {key}: value {value!r} should be a number")
+def sensor_overrides(sensor_items, dvs_items=None) -> dict:
+    """--sensor KEY=VALUE (emulator.sensor.SensorConfig) with --dvs KEY=VALUE (emulator.DVS) as
+    its ``dvs``."""
+    sensor = parse_overrides(sensor_items, "sensor")
+    dvs = parse_overrides(dvs_items, "dvs")
     if dvs:
-        sensor["dvs"] = {**SensorConfig().dvs, **dvs}
+        sensor["dvs"] = {**sensor.get("dvs", {}), **dvs}
     return sensor
 
 
+def run_options(exclude=()) -> list:
+    """The TrainConfig fields that are options of a run."""
+    return [f for f in dataclasses.fields(TrainConfig) if f.metadata.get("cli") and f.name not in exclude]
+
+
+def add_config_option(parser: argparse.ArgumentParser, name: str, **changes) -> None:
+    """The option of the TrainConfig field ``name``: flag, type, default, choices and help from
+    the field (``changes``: what differs here, e.g. a bench's default)."""
+    f = TrainConfig.__dataclass_fields__[name]
+    meta, hint = f.metadata, typing.get_type_hints(TrainConfig)[name]
+    flag = meta["flag"] or "--" + name.replace("_", "-")
+    if hint is dict:  # KEY=VALUE overrides, checked by the config
+        kw = dict(nargs="*", action="extend", metavar="KEY=VALUE", default=None)
+    else:
+        default = meta.get("cli_default", f.default)
+        kw = dict(type=next(t for t in (int, float, str) if t in typing.get_args(hint) + (hint,)),
+                  default=default, choices=meta["choices"],
+                  metavar=meta["metavar"] or (None if meta["choices"] else flag[2:].upper().replace("-", "_")))
+    kw["help"] = meta["help"]
+    kw.update(changes)
+    if kw.get("default") is not None and "cli_default" not in meta:
+        kw["help"] += f" (default {kw['default']})"
+    parser.add_argument(flag, dest=name, **kw)
+
+
+def add_run_options(parser: argparse.ArgumentParser, exclude=()) -> None:
+    """The options of a run configuration (TrainConfig), shared by train, up and record."""
+    for f in run_options(exclude):
+        add_config_option(parser, f.name)
+        if f.name == "sensor":
+            parser.add_argument("--dvs", nargs="*", action="extend", metavar="KEY=VALUE",
+                                help=f"DVS pixel overrides, the sensor's dvs (emulator.DVS: "
+                                f"{', '.join(DVS_KEYS)})")
+
+
 def config_from_args(args) -> TrainConfig:
-    """The run configuration of the ``train``/``up`` options, every override checked."""
-    from .gassom import GassomParams
-    from .learner import ActorParams
-    gassom = _parse_overrides(args.gassom, "gassom")
-    actor = _parse_overrides(args.actor, "actor")
-    _check_overrides(gassom, GassomParams, "gassom")
-    _check_overrides(actor, ActorParams, "actor")
-    sensor = _sensor_overrides(args.sensor, args.dvs)
-    recording = getattr(args, "from_recording", None)
-    recording = str(recording) if recording else None
-    offset = args.offset
-    if offset is None:  # a recording's own offset, if it says (it is what evaluation needs)
-        offset = 0.0
+    """The run configuration of a run's options, every override checked (by the config)."""
+    values = {f.name: getattr(args, f.name) for f in run_options() if hasattr(args, f.name)}
+    for name in ("gassom", "actor"):
+        values[name] = parse_overrides(values[name], name)
+    values["sensor"] = sensor_overrides(values["sensor"], args.dvs)
+    recording = values.get("recording")
+    if values["offset_deg"] is None:  # a recording's own offset, if it says (evaluation needs it)
+        del values["offset_deg"]
         if recording:
             from .recording import RecordingReader
             with RecordingReader(recording) as reader:
-                offset = float(reader.info.get("config", {}).get("offset_deg", 0.0))
-    return TrainConfig(input=args.input, iterations=args.iterations, offset_deg=offset,
-                       motor_noise_deg=args.motor_noise, seed=args.seed,
-                       n_subspaces=args.subspaces, vergence_sampling=args.vergence_sampling,
-                       textures=args.textures, texture_orientation=args.texture_orientation,
-                       threads=args.threads, sensor_worker=args.sensor_worker,
-                       checkpoint_every=args.checkpoint_every, gassom=gassom, actor=actor, sensor=sensor,
-                       explore_pre=args.explore_pre, event_interpolation=args.event_interpolation,
-                       learn=args.learn, gassom_from=args.gassom_from, recording=recording)
+                offset = reader.info.get("config", {}).get("offset_deg")
+            if offset is not None:
+                values["offset_deg"] = float(offset)
+    return TrainConfig(**values)
 
 
 def evaluate_run(out: Path):
@@ -154,17 +150,17 @@ def cmd_eval(args) -> int:
 
 def cmd_bench(args) -> int:
     from .bench import bench_emulator, bench_latency, bench_recording, bench_train
+    sensor = sensor_overrides(args.sensor)
+    resolve_sensor_config(sensor, TrainConfig.iterations_per_fixation)  # checked before timing
     if args.what == "recording":
         result = bench_recording(fixations=args.fixations or 10, seed=args.seed)
     elif args.what == "emulator":
-        result = bench_emulator(fixations=args.fixations or 24, seed=args.seed,
-                                sensor=_sensor_overrides(args.sensor, None))
+        result = bench_emulator(fixations=args.fixations or 24, seed=args.seed, sensor=sensor)
     elif args.what == "latency":
-        result = bench_latency(iterations=args.iterations, n_subspaces=args.subspaces,
+        result = bench_latency(iterations=args.iterations, n_subspaces=args.n_subspaces,
                                threads=args.threads, seed=args.seed)
     else:
-        sensor = _sensor_overrides(args.sensor, None)
-        result = bench_train(iterations=args.iterations, n_subspaces=args.subspaces,
+        result = bench_train(iterations=args.iterations, n_subspaces=args.n_subspaces,
                              threads=args.threads, seed=args.seed, start_iteration=args.late,
                              input=args.input, sensor=sensor, sensor_worker=args.sensor_worker)
     print(json.dumps(result, indent=2) if args.json else result["table"])
@@ -215,11 +211,12 @@ def cmd_replay(args) -> int:
         from .nodes import run_node
         with RecordingReader(args.recording) as reader:
             config = TrainConfig.from_dict(reader.info.get("config", {}))
-        config.recording = str(args.recording)
+        changes = {"recording": str(args.recording)}
         if args.start_s is not None or args.end_s is not None:
-            config.recording_window_s = [args.start_s, args.end_s]
+            changes["recording_window_s"] = [args.start_s, args.end_s]
         if args.iterations is not None:
-            config.iterations = args.iterations
+            changes["iterations"] = args.iterations
+        config = dataclasses.replace(config, **changes)  # checked again
         run_node("sensor", config, listen=args.listen or (), connect=args.connect or (),
                  clock="lockstep", wait_s=args.wait_s)
         return 0
@@ -257,73 +254,59 @@ def cmd_export(args) -> int:
 def cmd_node(args) -> int:
     from .nodes import run_node
     config = TrainConfig.from_dict(json.loads(Path(args.config).read_text())) if args.config else TrainConfig()
-    if args.iterations is not None:
-        config.iterations = args.iterations
-    if args.seed is not None:
-        config.seed = args.seed
+    changes = {name: getattr(args, name) for name in ("iterations", "seed") if getattr(args, name) is not None}
+    config = dataclasses.replace(config, **changes)  # checked again
     run_node(args.command, config, listen=args.listen or (), connect=args.connect or (), clock=args.clock,
              wait_s=args.wait_s, out_dir=Path(args.out) if args.out else None,
              stats_path=Path(args.stats) if args.stats else None)
     return 0
 
 
-def add_run_options(t: argparse.ArgumentParser) -> None:
-    """The options of a run configuration (TrainConfig), shared by train and up."""
-    t.add_argument("--input", choices=INPUTS, default="events",
-                   help="what the eyes deliver: address events (default) or intensity frames (the paper)")
-    t.add_argument("--iterations", type=int, default=20_000)
-    t.add_argument("--offset", type=float, help="camera orientation offset o (deg; default 0, or "
-                   "a recording's own)")
-    t.add_argument("--motor-noise", type=float, default=0.0, help="motor noise sd (deg)")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--subspaces", type=int, default=900, help="GASSOM subspaces per scale (square)")
-    t.add_argument("--vergence-sampling", choices=VERGENCE_SAMPLINGS, default="uniform",
-                   help="depth: plane depth U(0.3, 1.5) m (paper); uniform: vergence U(3, 15) deg")
-    t.add_argument("--textures", metavar="FOLDER", help="folder of texture images "
-                   "(default: the photographs scikit-image bundles)")
-    t.add_argument("--texture-orientation", choices=TEXTURE_ORIENTATIONS, default="aligned",
-                   help="aligned: each texture upright in the head frame; random: turned by a "
-                   "uniform angle per scene (no edge orientation favoured)")
-    t.add_argument("--threads", type=int, default=2)
-    t.add_argument("--sensor-worker", choices=SENSOR_WORKERS, default=TrainConfig.sensor_worker,
-                   help="events: the sensor runs ahead of the learner in a thread or in a process "
-                   "of its own (no interpreter lock shared; the same results)")
-    t.add_argument("--checkpoint-every", type=int, default=5000, metavar="ITERATIONS")
-    t.add_argument("--gassom", nargs="*", metavar="KEY=VALUE", help="GASSOM parameter overrides")
-    t.add_argument("--actor", nargs="*", metavar="KEY=VALUE", help="actor parameter overrides; prefix "
-                   "cycloversion. or cyclovergence. for one policy only")
-    t.add_argument("--explore-pre", choices=EXPLORE_PRE, default="cycloversion",
-                   help="policies whose pre-saccadic torsion is sampled and credited too; the "
-                   "others render the pre-saccadic windows at their mean")
-    t.add_argument("--sensor", nargs="*", metavar="KEY=VALUE",
-                   help="event camera overrides (emulator.sensor.SensorConfig: slice_us, subframes, "
-                   "fixational_radius_px, roi, ...)")
-    t.add_argument("--dvs", nargs="*", metavar="KEY=VALUE",
-                   help="DVS pixel overrides (emulator.DVS: pos_threshold, refractory_us, ...)")
-    t.add_argument("--event-interpolation", choices=EVENT_INTERPOLATIONS, default="smooth",
-                   help="how a torsion-remapped event address is counted: at the nearest pixel, "
-                   "shared among the four around it, or smoothed (Gaussian 1 px) and warped cubically")
-    t.add_argument("--learn", choices=LEARN, default="both",
-                   help="the policies that learn; another is held at zero torsion")
-    t.add_argument("--gassom-from", metavar="CHECKPOINT",
-                   help="start from the GASSOMs of a checkpoint (e.g. trained in simulation)")
+def add_endpoint_options(parser: argparse.ArgumentParser, router: bool = False) -> None:
+    """Where a command's zenoh session meets the others (the endpoint options of zenoh-python's
+    examples). A node, ``record`` and ``replay`` connect to a router (``--connect``, default
+    ``DEFAULT_ENDPOINT``) or are it (``--listen``); ``up`` (``router``) is the router, on one
+    endpoint."""
+    from .transport import DEFAULT_ENDPOINT
+    if router:
+        parser.add_argument(ENDPOINT_FLAGS["listen"], dest="listen", default=DEFAULT_ENDPOINT,
+                            metavar="ENDPOINT", help=f"where up routes zenoh traffic "
+                            f"(default {DEFAULT_ENDPOINT})")
+    else:
+        parser.add_argument(ENDPOINT_FLAGS["connect"], dest="connect", action="append",
+                            metavar="ENDPOINT", help=f"a zenoh router to join (default {DEFAULT_ENDPOINT})")
+        parser.add_argument(ENDPOINT_FLAGS["listen"], dest="listen", action="append", metavar="ENDPOINT",
+                            help="route here instead: be the router the others connect to")
+    parser.add_argument(ENDPOINT_FLAGS["wait_s"], dest="wait_s", type=float, default=WAIT_S,
+                        help=f"how long to wait for the router and the peers (default {WAIT_S:g} s)")
+
+
+ENDPOINT_FLAGS = {"connect": "--connect", "listen": "--listen", "wait_s": "--wait-s"}
+
+
+def endpoint_arguments(connect=(), listen=(), wait_s: float = WAIT_S) -> list[str]:
+    """The command-line words of ``add_endpoint_options``' options (for a command to start)."""
+    words = [word for endpoint in connect for word in (ENDPOINT_FLAGS["connect"], endpoint)]
+    words += [word for endpoint in listen for word in (ENDPOINT_FLAGS["listen"], endpoint)]
+    return words + [ENDPOINT_FLAGS["wait_s"], str(wait_s)]
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .messages import EYES
+    from .transport import CLOCKS, NODES
     parser = argparse.ArgumentParser(prog="aec-events", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train the agent (embedded runner)")
     add_run_options(t)
-    t.add_argument("--from-recording", metavar="MCAP", help="events, markers and joints from a "
-                   "recording instead of the emulator (it loops if shorter than the run)")
     t.add_argument("--record", metavar="MCAP", help="record the run's messages")
     t.add_argument("--out", default="runs/train")
     t.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from its checkpoint.pt")
     t.add_argument("--no-progress", action="store_true", help="a line per checkpoint, no bar")
     t.set_defaults(func=cmd_train)
 
-    e = sub.add_parser("eval", help="DESIGN §9 metrics of a policy or checkpoint")
+    e = sub.add_parser("eval", help="the evaluation of a policy or checkpoint: RMSE against "
+                       "Listing's law on the gaze grid, the fitted Listing's plane (docs/evaluation.md)")
     e.add_argument("checkpoint")
     e.add_argument("--json", action="store_true")
     e.add_argument("--grid", type=int, default=100, help="points per grid axis (paper: 100)")
@@ -335,45 +318,31 @@ def build_parser() -> argparse.ArgumentParser:
                        "embedded and distributed; recording: MCAP record and replay throughput")
     b.add_argument("what", nargs="?", choices=("train", "emulator", "latency", "recording"),
                    default="train")
-    b.add_argument("--input", choices=INPUTS, default="events")
-    b.add_argument("--sensor", nargs="*", metavar="KEY=VALUE", help="as for train")
+    add_config_option(b, "input")
+    add_config_option(b, "sensor")
     b.add_argument("--fixations", type=int, default=None,
                    help="emulator: saccades to time (24: two in each of 12 scenes); recording: 10")
-    b.add_argument("--iterations", type=int, default=2000)
-    b.add_argument("--subspaces", type=int, default=900)
-    b.add_argument("--threads", type=int, default=2)
-    b.add_argument("--sensor-worker", choices=SENSOR_WORKERS, default=TrainConfig.sensor_worker)
-    b.add_argument("--seed", type=int, default=0)
+    add_config_option(b, "iterations", default=2000, help="iterations to time")
+    for name in ("n_subspaces", "threads", "sensor_worker", "seed"):
+        add_config_option(b, name)
     b.add_argument("--late", type=int, default=0, metavar="ITERATION",
                    help="start the GASSOM's clock here to time late training (narrow neighbourhood)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
 
-    from .transport import CLOCKS, DEFAULT_ENDPOINT, NODES
     u = sub.add_parser("up", help="sensor, encoder and controller as separate processes over zenoh")
     add_run_options(u)
     u.add_argument("--out", default="runs/up", help="config, policy, node stats")
     u.add_argument("--clock", choices=CLOCKS, default="lockstep",
                    help="lockstep: deterministic, as fast as compute goes; realtime: the sensor "
                    "paces by the wall clock, late work is counted")
-    u.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
-                   help=f"where up routes zenoh traffic (default {DEFAULT_ENDPOINT})")
-    u.add_argument("--wait-s", type=float, default=60.0, help="how long a node waits for its peers")
+    add_endpoint_options(u, router=True)
     u.add_argument("--record", metavar="MCAP", help="record all aec/** traffic")
-    u.add_argument("--from-recording", metavar="MCAP", help="the sensor node replays a recording "
-                   "instead of emulating")
     u.set_defaults(func=cmd_up)
-
-    def endpoints(p):
-        p.add_argument("--connect", action="append", metavar="ENDPOINT",
-                       help=f"a zenoh router to join (default {DEFAULT_ENDPOINT})")
-        p.add_argument("--listen", action="append", metavar="ENDPOINT",
-                       help="be the router the others connect to, here")
-        p.add_argument("--wait-s", type=float, default=60.0, help="how long to wait for the router")
 
     r = sub.add_parser("record", help="record aec/** traffic (or the emulator alone) to MCAP")
     r.add_argument("out", metavar="OUT.mcap")
-    endpoints(r)
+    add_endpoint_options(r)
     r.add_argument("--duration-s", type=float, help="stop after this long (default: Ctrl-C)")
     r.add_argument("--idle-s", type=float, help="stop this long after the last message")
     r.add_argument("--config", metavar="JSON", help="the run's config.json, kept in the metadata")
@@ -381,13 +350,13 @@ def build_parser() -> argparse.ArgumentParser:
                    "no zenoh, no agent: --fixations saccades of the run options' schedule")
     r.add_argument("--fixations", type=int, default=100)
     r.add_argument("--no-progress", action="store_true")
-    add_run_options(r)
+    add_run_options(r, exclude=("recording",))
     r.set_defaults(func=cmd_record)
 
     p = sub.add_parser("replay", help="publish a recording on zenoh")
     p.add_argument("recording", metavar="IN.mcap")
-    endpoints(p)
-    p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
+    add_endpoint_options(p)
+    p.add_argument("--clock", choices=CLOCKS, default="realtime",
                    help="realtime: at the recorded pace, every channel; lockstep: as the sensor "
                    "node, one saccade at a time as fast as the encoder and controller go")
     p.add_argument("--start-s", type=float, help="from this long after the first message")
@@ -409,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
     x = sub.add_parser("export", help="one eye's events of a recording to AEDAT4 (for DV)")
     x.add_argument("recording", metavar="IN.mcap")
     x.add_argument("out", metavar="OUT.aedat4")
-    x.add_argument("--eye", choices=("left", "right"), default="left")
+    x.add_argument("--eye", choices=EYES, default=EYES[0])
     x.set_defaults(func=cmd_export)
 
     for name, what in zip(NODES, ("the emulated head and event camera", "address filter, encoding, "
@@ -419,15 +388,10 @@ def build_parser() -> argparse.ArgumentParser:
                        "default: the defaults")
         n.add_argument("--iterations", type=int, help="override the config's")
         n.add_argument("--seed", type=int, help="override the config's")
-        n.add_argument("--connect", action="append", metavar="ENDPOINT",
-                       help=f"a zenoh router to join (default {DEFAULT_ENDPOINT})")
-        n.add_argument("--listen", action="append", metavar="ENDPOINT",
-                       help="route here instead: this node is the router the others connect to")
+        add_endpoint_options(n)
         n.add_argument("--clock", choices=CLOCKS, default="lockstep")
         n.add_argument("--out", metavar="DIR", help="controller: policy.pt; encoder: encoder.pt")
         n.add_argument("--stats", metavar="JSON", help="write counts and per-fixation timings here")
-        n.add_argument("--wait-s", type=float, default=60.0, help="how long to wait for the router "
-                       "and the peers")
         n.set_defaults(func=cmd_node)
     return parser
 

@@ -1,95 +1,308 @@
-"""Run configuration: one dataclass, validated, stored with every checkpoint and policy."""
+"""Run configuration: one dataclass, validated, stored with every checkpoint and policy.
+
+Every field carries its help text in its metadata, and the fields that are options of a run
+(``aec-events train``, ``up``, ``record``) their flag and choices too: the command line is
+derived from these fields (``cli.add_run_options``), so a default or a choice changes in one
+place. Validation runs when a config is made (``__post_init__``), from Python as from the
+command line: an unknown override key, a value of the wrong type or an invalid value is one
+``ConfigError`` naming the field and the key. Each choice list is the one of the module that
+implements the choice.
+"""
 
 from __future__ import annotations
 
+import inspect
+import json
+import os
+import types
+import typing
 from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
+from emulator.dvs import DVS
+from emulator.schedule import TEXTURE_ORIENTATIONS, VERGENCE_SAMPLINGS
+from emulator.sensor import SensorConfig
+
+from .controller import EXPLORED, LEARNED, POLICIES
+from .event_windows import INTERPOLATIONS
 from .fixation_source import SENSOR_WORKERS
+from .gassom import GassomParams
+from .learner import ESTIMATORS, ActorParams
 
 INPUTS = ("events", "frames")
-EVENT_INTERPOLATIONS = ("nearest", "bilinear", "smooth")  # event_encoding.count_windows
-VERGENCE_SAMPLINGS = ("depth", "uniform")
-TEXTURE_ORIENTATIONS = ("aligned", "random")  # as emulator.schedule
-EXPLORE_PRE = ("none", "cycloversion", "both")
-LEARN = ("both", "cycloversion", "cyclovergence")
+# the keyword overrides of emulator.DVS a run may set (the size, origin and seed are the sensor's)
+DVS_KEYS = tuple(name for name in inspect.signature(DVS).parameters
+                 if name not in ("width", "height", "origin", "seed"))
+# GassomParams fields the run sets itself: not overrides
+GASSOM_SET_BY_RUN = {"n_subspaces": "the run's n_subspaces, --subspaces",
+                     "dim": "the input vectors' dimension, fixed by the encoding"}
+# fields that files of earlier versions hold and this one dropped: ignored on reading
+RETIRED_KEYS: frozenset[str] = frozenset()
+# fields every version's to_dict wrote (and a config written by hand seldom holds): a file
+# with them is a run's own, whose missing fields are options it predates
+WRITTEN_KEYS = frozenset({"iterations_per_fixation", "saccades_per_scene", "snapshots"})
 
 
 class ConfigError(ValueError):
     pass
 
 
+def option(default, help: str, *, cli: bool = True, flag: str | None = None, choices=None,
+           metavar: str | None = None, cli_default=...):
+    """A field of the run configuration with its help text. ``cli``: it is an option of a run
+    (flag ``--name-with-dashes`` unless ``flag``); ``cli_default``: the parser's default where
+    it is not the field's (None: not given, resolved by the command)."""
+    metadata = {"help": help, "cli": cli, "flag": flag, "choices": choices, "metavar": metavar}
+    if cli_default is not ...:
+        metadata["cli_default"] = cli_default
+    if default is dict or default is list:
+        return field(default_factory=default, metadata=metadata)
+    return field(default=default, metadata=metadata)
+
+
+def _keys(cls, exclude=()) -> list[str]:
+    return [f.name for f in fields(cls) if f.name not in exclude]
+
+
 @dataclass
 class TrainConfig:
-    input: str = "events"
-    iterations: int = 20_000
-    offset_deg: float = 0.0
-    motor_noise_deg: float = 0.0
-    seed: int = 0
-    iterations_per_fixation: int = 10
-    saccades_per_scene: int = 10
-    n_subspaces: int = 900
-    vergence_sampling: str = "uniform"
-    explore_pre: str = "cycloversion"  # which policies sample and credit the pre-saccadic torsion
-    textures: str | None = None
-    texture_orientation: str = "aligned"  # "random": each scene's texture turned by U(0, 360) deg
-    snapshots: int = 119
-    checkpoint_every: int = 5_000
-    threads: int = 2
-    prefetch_fixations: int = 2  # events: fixations the sensor may run ahead (0: none)
-    # events: the emulated sensor runs ahead in a process of its own (or a thread: the GIL it
-    # shares with the learner cost 10-15%); a recording is always read in a thread
-    sensor_worker: str = "process"
-    gassom: dict = field(default_factory=dict)  # overrides of GassomParams
-    actor: dict = field(default_factory=dict)   # overrides of ActorParams
-    sensor: dict = field(default_factory=dict)  # overrides of emulator.sensor.SensorConfig (events)
-    event_interpolation: str = "smooth"  # how a remapped event address is counted (events)
-    learn: str = "both"                   # the policies that learn; another is held at zero
-    gassom_from: str | None = None        # start from the GASSOMs of this checkpoint
-    recording: str | None = None          # events from this MCAP recording, not the emulator
-    recording_window_s: list | None = None  # [start, end] s after its first message (None: all)
+    input: str = option("events", "what the eyes deliver: address events, or intensity frames "
+                        "(the paper)", choices=INPUTS)
+    iterations: int = option(20_000, "training iterations (torsion samples; each fixation has "
+                             "iterations_per_fixation of them)")
+    offset_deg: float = option(0.0, "the right camera's orientation offset o (deg; default 0, "
+                               "or a recording's own)", flag="--offset", cli_default=None)
+    motor_noise_deg: float = option(0.0, "motor noise sd (deg)", flag="--motor-noise")
+    seed: int = option(0, "run seed: each stage draws from a child of it")
+    # the paper's protocol (the evaluation and the shipped results assume it): not an option
+    iterations_per_fixation: int = option(10, "torsion samples a fixation, all scored on its "
+                                          "events (>= 2: the fixation baseline)", cli=False)
+    saccades_per_scene: int = option(10, "saccades before a new scene (texture, depth)", cli=False)
+    n_subspaces: int = option(900, "GASSOM subspaces per scale (a square: the map's side squared)",
+                              flag="--subspaces")
+    vergence_sampling: str = option("uniform", "depth: plane depth U(0.3, 1.5) m (paper); "
+                                    "uniform: vergence straight ahead U(3, 15) deg, the "
+                                    "evaluation grid's range", choices=VERGENCE_SAMPLINGS)
+    explore_pre: str = option("cycloversion", "the policies whose pre-saccadic torsion is sampled "
+                              "and credited too; the others render the pre-saccadic windows at "
+                              "their mean", choices=tuple(EXPLORED))
+    textures: str | None = option(None, "folder of texture images (default: the photographs "
+                                  "scikit-image bundles)", metavar="FOLDER")
+    texture_orientation: str = option(
+        "random", "random: each scene's texture turned by a uniform angle, so that no edge "
+        "orientation is favoured; aligned: each photograph upright in the head frame (upright "
+        "photographs carry many vertical edges, and the learned cyclovergence then overshoots "
+        "L2 at high vergence: f about +0.75 instead of +0.5)", choices=TEXTURE_ORIENTATIONS)
+    # plot resolution and runner internals: set from Python, not options
+    snapshots: int = option(119, "snapshots of the averaged policies over training (plots)",
+                            cli=False)
+    checkpoint_every: int = option(5_000, "iterations between checkpoints (checkpoint.pt)",
+                                   metavar="ITERATIONS")
+    threads: int = option(2, "cores a stage's compute may use (torch's and OpenCV's pools)")
+    prefetch_fixations: int = option(2, "events: fixations the sensor may run ahead of the "
+                                     "learner (0: none)", cli=False)
+    sensor_worker: str = option("process", "events: the sensor runs ahead of the learner in a "
+                                "thread or in a process of its own (no interpreter lock "
+                                "shared; the same results)", choices=SENSOR_WORKERS)
+    gassom: dict = option(dict, f"GASSOM parameter overrides (gassom.GassomParams: "
+                          f"{', '.join(_keys(GassomParams, GASSOM_SET_BY_RUN))})")
+    actor: dict = option(dict, f"actor parameter overrides (learner.ActorParams: "
+                         f"{', '.join(_keys(ActorParams))}; estimator one of "
+                         f"{', '.join(ESTIMATORS)}); prefix {' or '.join(p + '.' for p in POLICIES)} "
+                         f"for one policy only")
+    sensor: dict = option(dict, f"event camera overrides (emulator.sensor.SensorConfig: "
+                          f"{', '.join(_keys(SensorConfig))})")
+    event_interpolation: str = option("smooth", "how a torsion-remapped event address is counted: "
+                                      "at the nearest pixel, shared among the four around it, or "
+                                      "smoothed (Gaussian 1 px) and warped cubically",
+                                      choices=INTERPOLATIONS)
+    learn: str = option("both", "the policies that learn; another is held at zero torsion",
+                        choices=tuple(LEARNED))
+    gassom_from: str | None = option(None, "start from the GASSOMs of this checkpoint (e.g. "
+                                     "trained in simulation)", metavar="CHECKPOINT")
+    recording: str | None = option(None, "events, markers and joints from this MCAP recording "
+                                   "instead of the emulator (it loops if shorter than the run)",
+                                   flag="--from-recording", metavar="MCAP")
+    recording_window_s: list | None = option(None, "[start, end] s after the recording's first "
+                                             "message (None: all; replay's --start-s, --end-s)",
+                                             cli=False)
 
     def __post_init__(self):
-        if self.input not in INPUTS:
-            raise ConfigError(f"unknown input {self.input!r}: choose one of {', '.join(INPUTS)}")
-        if self.vergence_sampling not in VERGENCE_SAMPLINGS:
-            raise ConfigError(f"unknown vergence sampling {self.vergence_sampling!r}: "
-                              f"choose one of {', '.join(VERGENCE_SAMPLINGS)}")
-        if self.texture_orientation not in TEXTURE_ORIENTATIONS:
-            raise ConfigError(f"unknown texture orientation {self.texture_orientation!r}: "
-                              f"choose one of {', '.join(TEXTURE_ORIENTATIONS)}")
-        if self.sensor_worker not in SENSOR_WORKERS:
-            raise ConfigError(f"unknown sensor worker {self.sensor_worker!r}: "
-                              f"choose one of {', '.join(SENSOR_WORKERS)}")
-        if self.event_interpolation not in EVENT_INTERPOLATIONS:
-            raise ConfigError(f"unknown event interpolation {self.event_interpolation!r}: "
-                              f"choose one of {', '.join(EVENT_INTERPOLATIONS)}")
+        self.validate()
+
+    def validate(self) -> None:
+        """Types, choices, ranges and every override; the event camera's config resolved."""
+        hints = typing.get_type_hints(type(self))
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, os.PathLike):  # a folder or file given as a Path
+                value = os.fspath(value)
+            if not _is_a(value, hints[f.name]):
+                raise ConfigError(f"{f.name}: value {value!r} should be {_type_name(hints[f.name])}")
+            if hints[f.name] is float:
+                value = float(value)
+            setattr(self, f.name, value)
+            choices = f.metadata.get("choices")
+            if choices and value not in choices:
+                raise ConfigError(f"{f.name}: unknown {f.name.replace('_', ' ')} {value!r}: "
+                                  f"choose one of {', '.join(choices)}")
         if self.recording and self.input != "events":
-            raise ConfigError("a recording holds events: it cannot feed --input frames")
-        if self.learn not in LEARN:
-            raise ConfigError(f"unknown learn {self.learn!r}: choose one of {', '.join(LEARN)}")
-        if self.explore_pre not in EXPLORE_PRE:
-            raise ConfigError(f"unknown explore_pre {self.explore_pre!r}: choose one of {', '.join(EXPLORE_PRE)}")
+            raise ConfigError("recording: a recording holds events: it cannot feed input 'frames'")
         for name in ("offset_deg", "motor_noise_deg"):
             if not np.isfinite(getattr(self, name)):
                 raise ConfigError(f"{name} must be finite, got {getattr(self, name)}")
         if self.motor_noise_deg < 0:
-            raise ConfigError(f"motor noise must be >= 0 deg, got {self.motor_noise_deg}")
+            raise ConfigError(f"motor_noise_deg: motor noise must be >= 0 deg, got {self.motor_noise_deg}")
         if self.iterations < 0:
             raise ConfigError(f"iterations must be >= 0, got {self.iterations}")
         if self.iterations_per_fixation < 2:
-            raise ConfigError("iterations per fixation must be >= 2 (the fixation baseline)")
+            raise ConfigError("iterations_per_fixation must be >= 2 (the fixation baseline)")
+        for name in ("saccades_per_scene", "threads", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.prefetch_fixations < 0:
+            raise ConfigError(f"prefetch_fixations must be >= 0, got {self.prefetch_fixations}")
+        if self.recording_window_s is not None and (
+                len(self.recording_window_s) != 2
+                or not all(t is None or _is_a(t, float) for t in self.recording_window_s)):
+            raise ConfigError(f"recording_window_s must be [start, end] (s, or None), "
+                              f"got {self.recording_window_s!r}")
+        check_gassom_overrides(self.gassom, self.n_subspaces)
+        check_actor_overrides(self.actor)
+        self.sensor_config  # resolves and checks the sensor overrides
+
+    @property
+    def sensor_config(self) -> SensorConfig:
+        """The run's event camera, resolved once from ``sensor`` (again only if it changed)."""
+        key = (json.dumps(self.sensor, sort_keys=True, default=str), self.iterations_per_fixation)
+        if getattr(self, "_sensor_key", None) != key:
+            self._sensor_config = resolve_sensor_config(self.sensor, self.iterations_per_fixation)
+            self._sensor_key = key
+        return self._sensor_config
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
+        """A config of a file (config.json, a checkpoint's, a recording's). Missing keys take
+        their defaults (a file of an earlier version: the ones that version used, below); a key
+        this version does not know is an error, so that a typo is not silently a default."""
         known = {f.name for f in fields(cls)}
+        unknown = set(d) - known - RETIRED_KEYS
+        if unknown:
+            raise ConfigError(f"config: unknown key(s) {', '.join(sorted(unknown))}; "
+                              f"known: {', '.join(f.name for f in fields(cls))}")
         d = {k: v for k, v in d.items() if k in known}
-        if "input" in d:  # runs from before the option counted remapped events at the nearest pixel
-            d.setdefault("event_interpolation", "nearest")
+        if WRITTEN_KEYS <= set(d):  # written by to_dict, before these options: what it ran
+            d.setdefault("event_interpolation", "nearest")  # counted at the nearest pixel
+            d.setdefault("texture_orientation", "aligned")  # textures upright
         if isinstance(d.get("explore_pre"), bool):  # files of 0.1.0 development runs
             d["explore_pre"] = "both" if d["explore_pre"] else "none"
         return cls(**d)
+
+
+def _options(hint) -> tuple:
+    return typing.get_args(hint) if isinstance(hint, types.UnionType) else (hint,)
+
+
+def _is_a(value, hint) -> bool:
+    """Whether ``value`` is of the field type ``hint``: an int is a float too, a bool is no number."""
+    for t in _options(hint):
+        if t is type(None) and value is None:
+            return True
+        if t is bool and isinstance(value, bool):
+            return True
+        if isinstance(value, bool):
+            continue
+        if (t is float and isinstance(value, (int, float))) or (t is int and isinstance(value, int)):
+            return True
+        if t is list and isinstance(value, (list, tuple)):
+            return True
+        if t in (str, dict) and isinstance(value, t):
+            return True
+    return False
+
+
+def _type_name(hint) -> str:
+    names = ["None" if t is type(None) else t.__name__ for t in _options(hint)]
+    first = names[0]
+    return f"{'an' if first[0] in 'aeiou' else 'a'} {' or '.join(names)}"
+
+
+def check_overrides(what: str, overrides, cls, exclude: dict | None = None,
+                    prefixes: tuple = ()) -> None:
+    """Keyword overrides of the dataclass ``cls``: unknown keys, values of the wrong type and
+    invalid values are one ConfigError naming ``what`` and the key. A key may carry one of
+    ``prefixes`` (``prefix.key``); ``exclude``: keys the run sets itself, with the reason."""
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{what}: overrides are a dict of parameter: value, got {overrides!r}")
+    exclude = exclude or {}
+    known = _keys(cls, exclude)
+    names = {}
+    for key in overrides:
+        prefix, _, name = key.rpartition(".")
+        if prefix and prefix not in prefixes:
+            raise ConfigError(f"{what} {key}: unknown prefix {prefix!r}"
+                              + (f"; one of {', '.join(prefixes)}" if prefixes else ""))
+        if name in exclude:
+            raise ConfigError(f"{what} {key}: not an override ({exclude[name]})")
+        names[key] = name
+    unknown = sorted({name for name in names.values() if name not in known})
+    if unknown:
+        raise ConfigError(f"{what}: unknown parameter(s) {', '.join(unknown)}; known: {', '.join(known)}")
+    hints = typing.get_type_hints(cls)
+    for key, value in overrides.items():
+        name = names[key]
+        if not _is_a(value, hints[name]):
+            raise ConfigError(f"{what} {key}: value {value!r} should be {_type_name(hints[name])}")
+        try:
+            cls(**{name: value})
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{what} {key}: {exc}") from None
+
+
+def check_gassom_overrides(gassom, n_subspaces: int) -> None:
+    check_overrides("gassom", gassom, GassomParams, exclude=GASSOM_SET_BY_RUN)
+    try:
+        GassomParams(n_subspaces=n_subspaces, **gassom)
+    except ValueError as exc:  # the run's n_subspaces: each override passed alone
+        raise ConfigError(str(exc)) from None
+
+
+def check_actor_overrides(actor) -> None:
+    """Shared keys, and ``policy.key`` for one policy only."""
+    check_overrides("actor", actor, ActorParams, prefixes=POLICIES)
+
+
+def check_dvs_overrides(dvs, what: str = "sensor.dvs") -> None:
+    """Keyword overrides of emulator.DVS: known keys, numbers, values the DVS accepts."""
+    if not isinstance(dvs, dict):
+        raise ConfigError(f"{what}: overrides are a dict of parameter: value, got {dvs!r}")
+    unknown = sorted(set(dvs) - set(DVS_KEYS))
+    if unknown:
+        raise ConfigError(f"{what}: unknown parameter(s) {', '.join(unknown)}; known: {', '.join(DVS_KEYS)}")
+    for key, value in dvs.items():
+        if not _is_a(value, float):
+            raise ConfigError(f"{what} {key}: value {value!r} should be a number")
+        try:
+            DVS(width=1, height=1, **{key: value})
+        except ValueError as exc:
+            raise ConfigError(f"{what} {key}: {exc}") from None
+
+
+def resolve_sensor_config(sensor, iterations_per_fixation: int) -> SensorConfig:
+    """The SensorConfig of a run's ``sensor`` overrides, each checked; its post-saccadic slices
+    are 1 (every torsion sample scored on one slice) or one per sample."""
+    check_overrides("sensor", {k: v for k, v in sensor.items() if k != "dvs"}
+                    if isinstance(sensor, dict) else sensor, SensorConfig)
+    check_dvs_overrides(sensor.get("dvs", {}))
+    try:
+        resolved = SensorConfig(**sensor)
+    except ValueError as exc:
+        raise ConfigError(f"sensor: {exc}") from None
+    if resolved.post_slices not in (1, iterations_per_fixation):
+        raise ConfigError(f"sensor post_slices: must be 1 (paired) or the iterations per fixation "
+                          f"({iterations_per_fixation}), got {resolved.post_slices}")
+    return resolved

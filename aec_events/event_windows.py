@@ -50,7 +50,7 @@ def count_image(events: np.ndarray) -> np.ndarray:
 
 
 def count_windows(events: np.ndarray, centre_px, torsions_deg, window_px: int = WINDOW_PX,
-                  principal_point=PRINCIPAL_POINT, interpolation: str = "nearest") -> np.ndarray:
+                  principal_point=PRINCIPAL_POINT, interpolation: str = "smooth") -> np.ndarray:
     """(n, window, window) float32 event counts of the window centred at ``centre_px`` (before
     torsion), for each of n torsions: events and centre are remapped together, so the window
     follows its target as the eye turns about its line of sight. A remapped address falls
@@ -113,7 +113,7 @@ def _warped_windows(image: np.ndarray, centre_px, torsions_deg, window_px: int, 
 
 def event_windows(fixation: FixationEvents, pre_torsions: tuple, post_torsions: tuple,
                   principal_point=PRINCIPAL_POINT, post_slice_us: int | None = None,
-                  interpolation: str = "nearest") -> np.ndarray:
+                  interpolation: str = "smooth") -> np.ndarray:
     """(4, n, 110, 110) windows [L pre, L post, R pre, R post] of one fixation, for n torsion
     samples per eye: ``pre_torsions = (C_L, C_R)`` at the pre-saccadic gaze, ``post_torsions``
     at the target; each a length-n array in degrees. With ``post_slice_us``, sample i sees

@@ -40,6 +40,21 @@ class GassomParams:
     tau: float = 5000.0       # in updates' samples along the sequence (iterations)
     weight_floor: float = 1e-4  # neighbourhood weights below this are dropped
 
+    def __post_init__(self):
+        side = int(round(np.sqrt(max(self.n_subspaces, 0))))
+        if self.n_subspaces < 1 or side * side != self.n_subspaces:
+            raise ValueError(f"n_subspaces must be a square, got {self.n_subspaces}")
+        if self.dim < 1:
+            raise ValueError(f"dim must be >= 1, got {self.dim}")
+        for name in ("sigma_n", "sigma_w", "transition_sigma", "nb_start", "nb_end", "tau"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("lr_start", "lr_end", "weight_floor"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.transition_a <= 1:
+            raise ValueError(f"transition_a must be in [0, 1], got {self.transition_a}")
+
 
 class Gassom:
     """One scale's GASSOM. ``bases`` is (dim, 2, N): the two basis vectors of every subspace,
@@ -47,9 +62,7 @@ class Gassom:
 
     def __init__(self, params: GassomParams | None = None, seed: int = 0):
         self.params = p = params or GassomParams()
-        side = int(round(np.sqrt(p.n_subspaces)))
-        if side * side != p.n_subspaces:
-            raise ValueError(f"n_subspaces must be a square, got {p.n_subspaces}")
+        side = int(round(np.sqrt(p.n_subspaces)))  # a square: GassomParams checks it
         self.side = side
         g = torch.Generator().manual_seed(seed)
         self.bases = _orthonormalize(torch.randn(p.dim, 2, p.n_subspaces, generator=g))

@@ -1,4 +1,4 @@
-"""``aec-events up``: the three nodes as separate OS processes, supervised (DESIGN §2, §7).
+"""``aec-events up``: the three nodes as separate OS processes, supervised (docs/processes.md).
 
 ``up`` hosts the zenoh router on its endpoint (default ``DEFAULT_ENDPOINT``: any outside session
 that connects there sees all ``aec/**`` traffic), starts ``sensor``, ``encoder`` and
@@ -16,17 +16,19 @@ import sys
 import time
 from pathlib import Path
 
+from .cli import endpoint_arguments
 from .config import TrainConfig
-from .transport import ALIVE, DEFAULT_ENDPOINT, NODES, open_session
+from .transport import ALIVE, DEFAULT_ENDPOINT, NODES, WAIT_S, open_session
 
 STOP_GRACE_S = 10.0  # after SIGINT, before SIGKILL
 
 
 def node_command(name: str, config_path: Path, endpoint: str, clock: str, out_dir: Path,
                  wait_s: float) -> list[str]:
+    """The command line of one node, a client of ``up``'s router on ``endpoint``."""
     return [sys.executable, "-m", "aec_events.cli", name, "--config", str(config_path),
-            "--connect", endpoint, "--clock", clock, "--out", str(out_dir),
-            "--stats", str(out_dir / f"{name}_stats.json"), "--wait-s", str(wait_s)]
+            *endpoint_arguments(connect=[endpoint], wait_s=wait_s), "--clock", clock,
+            "--out", str(out_dir), "--stats", str(out_dir / f"{name}_stats.json")]
 
 
 def stop(processes: dict) -> None:
@@ -44,7 +46,7 @@ def stop(processes: dict) -> None:
 
 
 def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: str = DEFAULT_ENDPOINT,
-       wait_s: float = 60.0, log=None, record: Path | None = None) -> int:
+       wait_s: float = WAIT_S, log=None, record: Path | None = None) -> int:
     log = log or (lambda line: print(f"aec-events up: {line}", file=sys.stderr, flush=True))
     out_dir.mkdir(parents=True, exist_ok=True)
     config_path = out_dir / "config.json"

@@ -1,4 +1,4 @@
-"""Zenoh sessions for the distributed runner and recorder (DESIGN §7).
+"""Zenoh sessions for the distributed runner and recorder (docs/processes.md).
 
 Thin and explicit, after zenoh-python's examples: explicit endpoints, multicast scouting off,
 so nothing leaves loopback unless asked. Topology: one session listens and routes (``up``, or a
@@ -21,6 +21,7 @@ KEYS = {"left_events": "aec/sensor/left/events", "right_events": "aec/sensor/rig
 ALIVE = "aec/alive"          # + "/<node>": each node's liveliness token
 NODES = ("sensor", "encoder", "controller")
 CLOCKS = ("lockstep", "realtime")
+WAIT_S = 60.0                # how long a session waits for its router, a node for its peers
 
 
 class NodeError(RuntimeError):
@@ -73,7 +74,7 @@ def publish(session_or_publisher, message, key: str | None = None) -> None:
 
 
 def key_for(message) -> str:
-    """The DESIGN §7 key of a stage message."""
+    """The key (``KEYS``) a stage message is published on."""
     from .messages import EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
     if isinstance(message, EventPacket):
         return KEYS[f"{message.eye}_events"]

@@ -40,15 +40,19 @@ class Fixation:
 # "aligned": each photograph upright in the head frame, its rows horizontal (the paper does not
 # say); "random": turned by a uniform angle per scene, so no edge orientation is favoured
 TEXTURE_ORIENTATIONS = ("aligned", "random")
+# "depth": the plane's depth uniform over DEPTH_RANGE_M (the paper); "uniform": vergence straight
+# ahead uniform over the evaluation grid's 3-15 deg
+VERGENCE_SAMPLINGS = ("depth", "uniform")
 
 
 class Schedule:
     def __init__(self, textures, head: Head, rng: np.random.Generator,
                  saccades_per_scene: int = 10, gaze_limit_deg: float = 25.0,
-                 vergence_sampling: str = "depth", window_px: int = 110,
-                 texel_px: float = 1.0, texture_orientation: str = "aligned"):
-        if vergence_sampling not in ("depth", "uniform"):
-            raise ValueError(f"vergence sampling must be 'depth' or 'uniform', got {vergence_sampling!r}")
+                 vergence_sampling: str = "uniform", window_px: int = 110,
+                 texel_px: float = 1.0, texture_orientation: str = "random"):
+        if vergence_sampling not in VERGENCE_SAMPLINGS:
+            raise ValueError(f"vergence sampling must be one of {', '.join(VERGENCE_SAMPLINGS)}, "
+                             f"got {vergence_sampling!r}")
         if texture_orientation not in TEXTURE_ORIENTATIONS:
             raise ValueError(f"texture orientation must be one of {', '.join(TEXTURE_ORIENTATIONS)}, "
                              f"got {texture_orientation!r}")

@@ -30,6 +30,9 @@ from .renderer import project_to_eye, render
 from .schedule import Fixation
 
 
+SACCADE_MODES = ("emulate", "skip")  # SensorConfig.saccade
+
+
 @dataclass
 class SensorConfig:
     # one closed fixational circle: 2 px (1 deg) of radius at 63 deg/s, a microsaccade's speed.
@@ -52,8 +55,16 @@ class SensorConfig:
     dvs: dict = field(default_factory=dict)   # emulator.DVS keyword overrides (default: DAVIS346)
 
     def __post_init__(self):
-        if self.saccade not in ("emulate", "skip"):
-            raise ValueError(f"saccade must be 'emulate' or 'skip', got {self.saccade!r}")
+        if self.saccade not in SACCADE_MODES:
+            raise ValueError(f"saccade must be one of {', '.join(SACCADE_MODES)}, got {self.saccade!r}")
+        for name in ("slice_us", "subframes", "post_slices", "window_px"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.max_step_px > 0:
+            raise ValueError(f"max_step_px must be > 0, got {self.max_step_px}")
+        for name in ("fixational_radius_px", "margin_px"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
     def to_dict(self) -> dict:
         return asdict(self)

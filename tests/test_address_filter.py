@@ -93,7 +93,7 @@ def test_remap_agrees_with_the_renderer_and_inverts_to_a_neighbour():
 def test_count_windows_follow_the_target_under_torsion():
     target = (100.0, 80.0)
     events = make_events([1, 2, 3], [100, 100, 110], [80, 80, 80], [True, False, True])
-    windows = count_windows(events, target, [0.0, 10.0, -10.0])
+    windows = count_windows(events, target, [0.0, 10.0, -10.0], interpolation="nearest")
     assert windows.shape == (3, 110, 110)
     c = 54  # the window's centre pixel: (110 - 1) / 2 rounded down
     for w in windows:

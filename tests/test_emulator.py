@@ -74,7 +74,7 @@ def test_texture_folder_is_read(tmp_path):
 def test_schedule_follows_the_protocol():
     textures = [np.random.default_rng(0).random((128, 128)).astype(np.float32)]
     head = emulator.Head(rng=np.random.default_rng(0))
-    schedule = emulator.Schedule(textures, head, np.random.default_rng(1))
+    schedule = emulator.Schedule(textures, head, np.random.default_rng(1), vergence_sampling="depth")
     fixations = [schedule.next_fixation() for _ in range(30)]
     assert [f.scene_changed for f in fixations].count(True) == 3
     for f in fixations:
