@@ -96,9 +96,25 @@ def _anchors(state: dict) -> dict[str, bool]:
     raise KeyError("actor_params")
 
 
-def load_policy(path) -> Policy:
-    """Load a policy file (or a training checkpoint: its averaged policies)."""
-    state = read_checkpoint(Path(path))
+def policy_path(path_or_name) -> Path:
+    """The file ``load_policy`` reads: a path that exists, else the shipped policy of that
+    name (``aec_events.pretrained``)."""
+    path = Path(path_or_name)
+    if path.exists():
+        return path
+    from . import pretrained
+    names = pretrained.shipped_names()
+    if str(path_or_name) in names:
+        return pretrained.pretrained_path(str(path_or_name))
+    raise CheckpointError(f"{path_or_name}: no such file, nor the name of a shipped policy "
+                          f"(shipped: {', '.join(names) or 'none'})")
+
+
+def load_policy(path_or_name) -> Policy:
+    """Load a policy file (or a training checkpoint: its averaged policies), by path or by
+    the name of a shipped policy (e.g. ``events-o+15-seed0``; a path that exists wins)."""
+    path = policy_path(path_or_name)
+    state = read_checkpoint(path)
     fmt = state.get("format")
     try:
         if fmt == POLICY_FORMAT:

@@ -1,38 +1,127 @@
-"""Copy the policies of reported runs into aec_events/pretrained/ and print the README table.
+"""Ship the policies of canonical runs: aec_events/pretrained/, docs/ pictures, results.json.
 
-    python scripts/ship_results.py NAME=RUN_DIR [NAME=RUN_DIR ...]
+    python scripts/ship_results.py RUN_DIR [RUN_DIR ...] [--commit SHA]
 
-Each RUN_DIR is an `aec-events train --out` folder; the policy file is written anew from its
-checkpoint.pt to aec_events/pretrained/NAME.pt and re-evaluated on the paper's grid (no figure
-is typed by hand); its picture goes to docs/NAME.png.
+Each RUN_DIR is an `aec-events train --out` folder. Its policy is named by what it is,
+``{kind}-o{offset:+g}-seed{seed}`` (events-o+15-seed0, frames-o-15-seed0, recorded-o+10-seed0),
+and shipped only if its configuration is at the defaults of its kind in every field that
+changes what it learns (aec_events.pretrained.departures_from_defaults); a run that is not is
+refused and nothing is written. For each run: policy.pt is copied to
+aec_events/pretrained/NAME.pt, its picture drawn to docs/NAME.png (and a recorded run's
+anaglyphs copied to docs/NAME-anaglyphs.png), and results.json gets its evaluation on the
+paper's grid (no figure is typed by hand) with the full configuration, the command that trains
+it again and the commit of the code that trained it (--commit; default: this checkout's HEAD).
+Prints the table of all shipped policies.
 """
+import argparse
 import json
+import shlex
+import shutil
+import subprocess
 import sys
 from pathlib import Path
 
 from aec_events import evaluate, load_policy
-from aec_events.embedded import EmbeddedTrainer
 from aec_events.plots import plot_policies
-from aec_events.policy_file import save_policy
+from aec_events.pretrained import (EXECUTION_FIELDS, PRETRAINED_DIR, RESULTS_FILE, bars_met,
+                                   defaults_of, departures_from_defaults, kind_of, name_for)
 
-root = Path(__file__).resolve().parents[1]
-dest = root / "aec_events" / "pretrained"
-results = json.loads((dest / "results.json").read_text()) if (dest / "results.json").exists() else {}
-for item in sys.argv[1:]:
-    name, run = item.split("=", 1)
-    save_policy(EmbeddedTrainer.resume(Path(run) / "checkpoint.pt"), dest / f"{name}.pt")
-    policy = load_policy(dest / f"{name}.pt")
-    (root / "docs").mkdir(exist_ok=True)
-    plot_policies(policy, root / "docs" / f"{name}.png")
-    results[name] = evaluate(policy)
-(dest / "results.json").write_text(json.dumps(results, indent=2))
+ROOT = Path(__file__).resolve().parents[1]
+# run fields whose `aec-events train` option is named otherwise (by its destination)
+OPTION_DESTS = {"offset_deg": "offset", "motor_noise_deg": "motor_noise", "n_subspaces": "subspaces",
+                "recording": "from_recording"}
+ALWAYS = ("input", "iterations", "offset_deg", "seed")
 
-print("| run | Cs RMSE (zero torsion, visited) | Cs f | Cg RMSE (zero torsion, visited) | Cg f | iterations | to 0.5 deg | wall s | it/s |")
-print("|---|---|---|---|---|---|---|---|---|")
-for name, r in results.items():
-    cs, cg, t = r["cycloversion"], r["cyclovergence"], r.get("train", {})
-    print(f"| `{name}` | {cs['rmse_deg']:.2f} ({cs['zero_torsion_rmse_deg']:.2f}, {cs.get('visited_rmse_deg', float('nan')):.2f}) "
-          f"| {cs['fit']['f']:+.2f} | {cg['rmse_deg']:.2f} ({cg['zero_torsion_rmse_deg']:.2f}, {cg.get('visited_rmse_deg', float('nan')):.2f}) "
-          f"| {cg['fit']['f']:+.2f} | {t.get('iterations', '?')} | {r.get('iterations_to_rmse_0.5') or '-'} "
-          f"| {t.get('wall_seconds', float('nan')):.0f} "
-          f"| {t.get('iterations_per_second', float('nan')):.0f} |")
+
+def train_options() -> dict[str, str]:
+    """The options of `aec-events train`, by destination."""
+    from aec_events.cli import build_parser
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return {a.dest: a.option_strings[0] for a in sub.choices["train"]._actions if a.option_strings}
+
+
+def train_command(config: dict, out: str) -> str:
+    """The `aec-events train` command of a configuration: its setting, and every other field
+    that differs from the defaults of its kind (execution-only fields left out)."""
+    defaults = defaults_of(kind_of(config))
+    options = train_options()
+    args = ["aec-events", "train"]
+    for key, value in config.items():
+        if key in EXECUTION_FIELDS or (key not in ALWAYS and value == defaults.get(key)):
+            continue
+        option = options.get(key) or options.get(OPTION_DESTS.get(key, ""))
+        if option is None or isinstance(value, (dict, list)):
+            raise ValueError(f"{key} = {value!r} has no `aec-events train` option")
+        args += [option, f"{value:g}" if isinstance(value, float) else str(value)]
+    return shlex.join(args + ["--out", out])
+
+
+def head_commit() -> str:
+    return subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                          check=True).stdout.strip()
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR")
+    parser.add_argument("--commit", help="commit of the code that trained the runs (default: HEAD)")
+    args = parser.parse_args(argv)
+
+    runs, refused = {}, []
+    for run in args.runs:
+        policy = load_policy(run / "policy.pt")
+        name = name_for(policy.config)
+        departures = departures_from_defaults(policy.config)
+        if departures:
+            refused.append(f"{run}: not at the defaults of {kind_of(policy.config)}:\n  "
+                           + "\n  ".join(departures))
+        elif name in runs:
+            refused.append(f"{run}: the same setting as {runs[name][0]} ({name})")
+        else:
+            try:
+                runs[name] = (run, policy, train_command(policy.config, f"runs/{name}"))
+            except ValueError as exc:
+                refused.append(f"{run}: {exc}")
+    if refused:
+        print("ship_results: nothing shipped\n" + "\n".join(refused), file=sys.stderr)
+        return 2
+
+    commit = args.commit or head_commit()
+    results_path = PRETRAINED_DIR / RESULTS_FILE
+    results = json.loads(results_path.read_text()) if results_path.is_file() else {}
+    (ROOT / "docs").mkdir(exist_ok=True)
+    for name, (run, policy, command) in runs.items():
+        shutil.copyfile(run / "policy.pt", PRETRAINED_DIR / f"{name}.pt")
+        shipped = load_policy(PRETRAINED_DIR / f"{name}.pt")
+        plot_policies(shipped, ROOT / "docs" / f"{name}.png", title=name)
+        entry = evaluate(shipped)
+        entry["config"] = dict(shipped.config)
+        entry["command"] = command
+        entry["commit"] = commit
+        if (run / "alignment.json").is_file():   # a recorded run: the eyes' residual offset
+            entry["alignment"] = json.loads((run / "alignment.json").read_text())
+        if (run / "anaglyphs.png").is_file():
+            shutil.copyfile(run / "anaglyphs.png", ROOT / "docs" / f"{name}-anaglyphs.png")
+        results[name] = entry
+        print(f"{run} -> {name}" + ("" if bars_met(name, entry) else
+                                    " (its bars are NOT met: tests/test_pretrained.py will fail)"),
+              file=sys.stderr)
+    results_path.write_text(json.dumps(dict(sorted(results.items())), indent=2) + "\n")
+
+    print("| policy | Cs RMSE (zero torsion, visited) | Cs f | Cg RMSE (zero torsion, visited) | Cg f "
+          "| iterations | to 0.5 deg | wall s | it/s |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    nan = float("nan")
+    for name, r in sorted(results.items()):
+        cs, cg, t = r["cycloversion"], r["cyclovergence"], r.get("train", {})
+        print(f"| `{name}` | {cs['rmse_deg']:.2f} ({cs['zero_torsion_rmse_deg']:.2f}, "
+              f"{cs.get('visited_rmse_deg', nan):.2f}) | {cs['fit']['f']:+.2f} "
+              f"| {cg['rmse_deg']:.2f} ({cg['zero_torsion_rmse_deg']:.2f}, "
+              f"{cg.get('visited_rmse_deg', nan):.2f}) | {cg['fit']['f']:+.2f} "
+              f"| {t.get('iterations', '?')} | {r.get('iterations_to_rmse_0.5') or '-'} "
+              f"| {t.get('wall_seconds', nan):.0f} | {t.get('iterations_per_second', nan):.0f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

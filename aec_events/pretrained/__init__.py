@@ -1,14 +1,109 @@
-"""Policies of the runs reported in the README, loadable with ``aec_events.load_policy``."""
+"""The canonical policies that ship with the package, loadable by name.
 
+Each file is named by what it is, ``{kind}-o{offset:+g}-seed{seed}``: ``kind`` is the input
+(``events`` or ``frames``) or ``recorded`` for a policy learned from a recording, ``offset`` the
+camera orientation offset o in degrees. For example::
+
+    import aec_events
+    policy = aec_events.load_policy("events-o+15-seed0")   # a shipped name, or a path
+    aec_events.pretrained.results()["events-o+15-seed0"]   # its evaluation, config, command
+
+Every shipped policy was trained at the defaults of its kind (``departures_from_defaults``
+finds none); ``results.json`` holds its evaluation, its full configuration, the command that
+trains it again and the commit of the code that did. ``scripts/ship_results.py`` writes both.
+"""
+
+from __future__ import annotations
+
+import json
 from pathlib import Path
 
 PRETRAINED_DIR = Path(__file__).parent
+RESULTS_FILE = "results.json"
+
+# Fields that change how a run executes, not what it learns: any value is at the defaults.
+EXECUTION_FIELDS = ("threads", "sensor_worker", "prefetch_fixations", "checkpoint_every")
+# Fields that say which setting a policy is of: they are in its name or are its length.
+SETTING_FIELDS = ("input", "iterations", "offset_deg", "seed")
+# What a policy learned from a recording has besides: the recording, and which GASSOMs and
+# policies it starts from and learns.
+RECORDED_FIELDS = ("recording", "recording_window_s", "gassom_from", "learn")
+
+
+def shipped_names() -> list[str]:
+    """Names of the shipped policies, sorted."""
+    return sorted(p.stem for p in PRETRAINED_DIR.glob("*.pt"))
 
 
 def pretrained_path(name: str) -> Path:
-    """Path of a shipped policy by run name (e.g. ``frames-offset+15``)."""
+    """Path of a shipped policy by name (e.g. ``events-o+15-seed0``)."""
     path = PRETRAINED_DIR / f"{name}.pt"
     if not path.is_file():
-        names = sorted(p.stem for p in PRETRAINED_DIR.glob("*.pt"))
-        raise FileNotFoundError(f"no pretrained policy {name!r}; shipped: {', '.join(names) or 'none'}")
+        raise FileNotFoundError(f"no shipped policy {name!r}; shipped: {', '.join(shipped_names()) or 'none'}")
     return path
+
+
+def results() -> dict:
+    """``results.json``: per shipped name, its evaluation (``aec_events.evaluate``) with the
+    full run configuration (``config``), the command that trains it (``command``) and the
+    commit of the code that trained it (``commit``)."""
+    path = PRETRAINED_DIR / RESULTS_FILE
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def kind_of(config: dict) -> str:
+    """``recorded`` for a run fed by a recording, else its input (``events``, ``frames``)."""
+    return "recorded" if config.get("recording") else str(config.get("input", "events"))
+
+
+def name_for(config: dict) -> str:
+    """The shipped name of a run's policy: ``{kind}-o{offset:+g}-seed{seed}``."""
+    return f"{kind_of(config)}-o{float(config.get('offset_deg', 0.0)):+g}-seed{int(config.get('seed', 0))}"
+
+
+def defaults_of(kind: str) -> dict:
+    """The run configuration at the defaults of a kind (a recorded run is an events run)."""
+    from ..config import TrainConfig
+    if kind not in ("events", "frames", "recorded"):
+        raise ValueError(f"unknown kind {kind!r}: events, frames or recorded")
+    return TrainConfig(input="events" if kind == "recorded" else kind).to_dict()
+
+
+def departures_from_defaults(config: dict) -> list[str]:
+    """Where a run's configuration differs from the defaults of its kind in a field that
+    changes what it learns, or lacks a field, one line each; empty for a run that may ship.
+    Free are the execution fields, the setting fields and, for a recorded run, its recording
+    fields."""
+    kind = kind_of(config)
+    defaults = defaults_of(kind)
+    free = set(EXECUTION_FIELDS) | set(SETTING_FIELDS) | (set(RECORDED_FIELDS) if kind == "recorded" else set())
+    out = []
+    for key in sorted(set(defaults) | set(config)):
+        if key not in config:
+            out.append(f"{key}: absent (trained before the field existed; default {defaults[key]!r})")
+        elif key not in defaults:
+            out.append(f"{key}: not a field of today's run configuration ({config[key]!r})")
+        elif key not in free and _normal(config[key]) != _normal(defaults[key]):
+            out.append(f"{key}: {config[key]!r}, default {defaults[key]!r}")
+    return out
+
+
+def _normal(value):
+    """Compare as JSON does: a tuple is a list."""
+    return json.loads(json.dumps(value))
+
+
+def bars_met(name: str, result: dict) -> bool:
+    """Whether an evaluation (``aec_events.evaluate``) meets the bars of its kind.
+
+    A policy learned at the emulator's defaults, from events or frames, meets the paper's
+    result: RMSE to Listing's law <= 0.5 deg for both policies and the quadratic fit's f in
+    [-0.6, -0.4] for cycloversion and in [0.4, 0.6] for cyclovergence. A ``recorded-*`` policy
+    learns cyclovergence alone (cycloversion held at zero) from a short recording: its bar is a
+    cyclovergence RMSE <= 1.0 deg.
+    """
+    cs, cg = result["cycloversion"], result["cyclovergence"]
+    if name.startswith("recorded-"):
+        return cg["rmse_deg"] <= 1.0
+    return (cs["rmse_deg"] <= 0.5 and cg["rmse_deg"] <= 0.5
+            and -0.6 <= cs["fit"]["f"] <= -0.4 and 0.4 <= cg["fit"]["f"] <= 0.6)
