@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# Set up .venv with everything aec-events needs (idempotent). The CPU build of torch goes first:
-# a plain `pip install torch` would pull a several-GB CUDA build.
+# Set up .venv with everything aec-events needs (idempotent). torch goes first and alone, so an
+# importable torch (a CPU or a CUDA build you installed) is kept. Otherwise torch 2.13.0 comes
+# from the configured index; on Linux, PyPI's build is the CUDA one (several GB): set
+# TORCH_INDEX_URL to PyTorch's CPU-only index to get the small CPU build instead.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python3}
@@ -9,5 +11,5 @@ if [ ! -x .venv/bin/python ]; then
 fi
 . .venv/bin/activate
 python -m pip install --quiet --upgrade pip >/dev/null 2>&1 || true
-python -c "import torch" 2>/dev/null || python -m pip install --quiet torch==2.13.0
+python -c "import torch" 2>/dev/null || python -m pip install --quiet torch==2.13.0 ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"}
 python -m pip install --quiet -e ".[test]"

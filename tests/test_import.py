@@ -9,10 +9,9 @@ from aec_events.importers import export_aedat4, import_recording
 from aec_events.recording import RecordingError, RecordingReader
 from aec_events.transport import KEYS
 
-SAMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "davis346-sample.aedat4"
+SAMPLE = Path(__file__).resolve().parent / "data" / "davis346-sample.aedat4"   # tests/data/README.md
 
 
-@pytest.mark.skipif(not SAMPLE.is_file(), reason="../shared/data/davis346-sample.aedat4 is absent")
 def test_the_real_davis346_file_imports_as_the_aedat_reader_sees_it(tmp_path):
     import aedat
     decoder = aedat.Decoder(str(SAMPLE))

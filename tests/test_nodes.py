@@ -20,7 +20,7 @@ from aec_events.policy_file import policy_state
 from aec_events.messages import Joints, Reward
 from aec_events.transport import KEYS, open_session, publish
 
-from test_transport import free_endpoint, wait_for
+from helpers import free_endpoint, wait_for
 
 CONFIG = TrainConfig(iterations=30, n_subspaces=16, threads=1, seed=3)
 

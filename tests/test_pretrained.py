@@ -5,6 +5,10 @@ import importlib.util
 import json
 import re
 import shlex
+import shutil
+import subprocess
+import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -202,3 +206,23 @@ def test_the_package_reaches_its_shipped_policies_and_its_docstring_examples_are
     assert all(re.fullmatch(r"(events|frames|recorded)-o[+-]\d+(\.\d+)?-seed\d+", e) for e in examples), examples
     shipped = set(shipped_names())
     assert not shipped or examples <= shipped, examples - shipped   # once policies ship, real ones
+
+
+def test_the_wheel_holds_the_message_definitions_and_the_shipped_policies_without_a_warning(tmp_path):
+    source = tmp_path / "src"   # a copy: building writes build/ and *.egg-info beside the sources
+    source.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(ROOT / name, source / name)
+    for package in ("aec_events", "emulator", "firmware_model"):
+        shutil.copytree(ROOT / package, source / package, ignore=shutil.ignore_patterns("__pycache__"))
+    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                            "--no-index", "-w", str(tmp_path / "wheel"), str(source)],
+                           capture_output=True, text=True, timeout=300)
+    assert built.returncode == 0, built.stderr[-2000:]
+    assert "warning" not in (built.stdout + built.stderr).lower(), built.stdout[-3000:]
+    with zipfile.ZipFile(next((tmp_path / "wheel").glob("*.whl"))) as wheel:
+        names = set(wheel.namelist())
+    assert {f"aec_events/msg/{p.name}" for p in (ROOT / "aec_events" / "msg").glob("*.msg")} <= names
+    assert len(list((ROOT / "aec_events" / "msg").glob("*.msg"))) >= 5
+    shipped = {f"aec_events/pretrained/{p.name}" for p in (ROOT / "aec_events" / "pretrained").glob("*.pt")}
+    assert shipped | {"aec_events/pretrained/results.json", "firmware_model/README.md"} <= names

@@ -1,29 +1,12 @@
 """Real zenoh sessions on loopback carry the codec's messages; liveliness shows who is up."""
 
-import socket
-import time
-
 import numpy as np
 import pytest
 
 from aec_events.events import make_events
 from aec_events.messages import EventPacket, Joints, SaccadeMarker
 from aec_events.transport import ALIVE, key_for, open_session, publish, sample_message
-
-
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-def wait_for(condition, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return False
+from helpers import free_endpoint, wait_for
 
 
 @pytest.fixture
