@@ -1,4 +1,4 @@
-"""Address filter (the paper's discussion; DESIGN §2): route events by window and saccade phase.
+"""Address filter (the paper's discussion; docs/event-path.md): route events by window and saccade phase.
 
 A state machine driven by the sensor's saccade markers:
 

@@ -1,4 +1,4 @@
-"""Address events in memory (DESIGN §4): a numpy structured array sorted by time.
+"""Address events in memory (docs/conventions.md): a numpy structured array sorted by time.
 
 Fields ``t`` int64 (microseconds), ``x`` uint16, ``y`` uint16, ``p`` bool (ON = True): the names
 and units of tonic and faery, so their transforms apply unchanged.

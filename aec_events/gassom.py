@@ -1,4 +1,4 @@
-"""GASSOM: generative adaptive subspace self-organizing map (paper §3.2, Eq. 3-6; DESIGN §6).
+"""GASSOM: generative adaptive subspace self-organizing map (paper §3.2, Eq. 3-6).
 
 N two-dimensional subspaces B_k (orthonormal columns) sit on a square map. The output for a unit
 input x is the vector of squared projection lengths P_k = ||B_k^T x||^2 (Eq. 3); the
@@ -22,7 +22,7 @@ from dataclasses import dataclass, asdict
 import numpy as np
 import torch
 
-torch.set_flush_denormal(True)  # shrinking neighbourhood weights underflow into denormals: 100x slower
+torch.set_flush_denormal(True)  # shrinking neighbourhood weights underflow into slow denormals
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""Head and eye geometry: the conventions of DESIGN §4 in one place.
+"""Head and eye geometry: the conventions of docs/conventions.md in one place.
 
 Head frame: right-handed, x right, y down, z forward (OpenCV). Eyes sit at x = -b/2 (left) and
 +b/2 (right). Eye orientation is a Helmholtz gimbal ``R = Rx(T) @ Ry(theta) @ Rz(psi)``: tilt T
@@ -17,7 +17,7 @@ import numpy as np
 
 BASELINE_M = 0.068  # iCub inter-ocular distance
 
-# DAVIS346 geometry (DESIGN §4): 346 x 260 pixels, f ~ 114.5 px, principal point at the centre.
+# DAVIS346 geometry: 346 x 260 pixels, f ~ 114.5 px, principal point at the centre.
 SENSOR_WIDTH = 346
 SENSOR_HEIGHT = 260
 FOCAL_PX = 114.5

@@ -1,11 +1,11 @@
-"""Real recordings into our MCAP, and events back out for DV users (issue: import / export).
+"""Real recordings into our MCAP, and events back out for DV users.
 
 - AEDAT4 (iniVation DV: DAVIS346 and other DV cameras), read by the ``aedat`` package: the
   events stream of the file, one eye;
 - ``.npz``: event arrays, either one structured array ``events`` (fields t, x, y, p) or four
   arrays ``t``, ``x``, ``y``, ``p``;
 - a side file (JSON) may add what a camera file cannot hold: the commanded gaze and the
-  saccade markers (DESIGN §7), and the camera offset. Without it those channels are marked
+  saccade markers, and the camera offset. Without it those channels are marked
   absent in the metadata, and training from the file says they are missing.
 
 Events become ``EventPacket`` messages of ``packet_us`` each, merged in time with the side

@@ -1,4 +1,4 @@
-"""Messages between the stages (DESIGN §2, §7), as plain frozen dataclasses.
+"""Messages between the stages (docs/processes.md), as plain frozen dataclasses.
 
 The embedded runner passes these objects directly; the zenoh runners and recordings carry the
 same content serialized by one codec. Times are integer microseconds of the sensor clock, angles
@@ -17,7 +17,7 @@ MARKER_KINDS = ("plan", "onset", "offset")
 
 @dataclass(frozen=True)
 class EventPacket:
-    """Events of one eye over [t_start_us, t_end_us) (sorted structured array, DESIGN §4), from
+    """Events of one eye over [t_start_us, t_end_us) (sorted structured array, ``aec_events.events``), from
     a sensor of width x height pixels (DAVIS346 unless an imported camera says otherwise)."""
     eye: str
     t_start_us: int

@@ -2,7 +2,7 @@
 
 Each is 3 -> 10 tanh -> 1 linear from the efference copy s = (P, T, V) (degrees, scaled to order
 one) to the mean torsion in degrees; actions are drawn from N(mean, sigma^2) during training and
-the mean is the policy at test (DESIGN §5).
+the mean is the policy at test.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ class TorsionNet(nn.Module):
     """``anchor_primary``: output net(P, T, V) - net(0, 0, V), i.e. torsion relative to the
     primary position (straight ahead). Listing's law fixes torsion there to zero; the reward
     cannot (a constant cycloversion rotates pre- and post-saccadic images alike and costs
-    almost nothing, DESIGN §6), so the cycloversion net carries it as an inductive bias."""
+    almost nothing), so the cycloversion net carries it as an inductive bias."""
 
     def __init__(self, hidden: int = HIDDEN, generator: torch.Generator | None = None,
                  output_init_std: float = 0.1, anchor_primary: bool = False):

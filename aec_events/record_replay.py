@@ -1,4 +1,4 @@
-"""Record and replay over zenoh, and record the emulator alone (DESIGN §2, §7).
+"""Record and replay over zenoh, and record the emulator alone (docs/processes.md).
 
 - ``ZenohRecorder``: every sample on ``aec/**`` into a recording, the CDR bytes as they came
   (a payload that does not decode is counted, not written: a recording always replays).

@@ -1,8 +1,8 @@
-"""Recordings (DESIGN §2, §7): the message stream persisted in MCAP, and read back.
+"""Recordings (docs/processes.md): the message stream persisted in MCAP, and read back.
 
 After the mcap package, a writer and a reader kept apart. A recording is MCAP with the ``ros2``
-profile: one channel per DESIGN §7 key (topic ``/`` + key, as zenoh-bridge-ros2dds names
-them), ``ros2msg`` schemas (each type's definition with its dependencies, from the codec's
+profile: one channel per message key of ``transport.KEYS`` (topic ``/`` + key, as
+zenoh-bridge-ros2dds names them), ``ros2msg`` schemas (each type's definition with its dependencies, from the codec's
 typestore), ``cdr`` messages (the codec's bytes: the same bytes zenoh carries), in zstd chunks.
 ``log_time`` is the sensor clock (ns), ``publish_time`` the wall clock when it was written.
 A metadata record ``aec-events`` says what made the file: the run config, seed, versions, and

@@ -1,20 +1,34 @@
-"""DVS pixel model: linear-intensity frames to DAVIS346-style address events (DESIGN §8).
+"""DVS pixel model: linear-intensity frames to DAVIS346-style address events (docs/event-path.md).
 
-Each pixel compares its log intensity with a memorized reference level and emits an ON (OFF)
-event each time the difference reaches +theta_on (-theta_off); the reference then moves by one
-threshold, so a rise of k thresholds gives exactly k events (v2e's and ESIM's model). Between two
-frames the log intensity is taken to be linear in time, so each crossing gets the time at which
-that line meets its level, not a time spread uniformly over the interval. Further, as on a real
-sensor:
+The model's choices, and where they differ from v2e's (SensorsINI/v2e, ``v2ecore/emulator.py``
+as of 2025), the published emulator closest to it:
 
-- per-pixel threshold mismatch: theta ~ N(threshold, threshold_sigma), drawn once per sensor;
-- refractory period: a pixel that fired cannot fire again for ``refractory_us``; crossings in
-  that time are lost (counted), while the reference still moves (as in v2e);
-- leak: junction leakage lowers every reference by ``leak_rate_hz * pos_threshold`` per second,
-  so a static pixel of threshold theta emits ON events at ``leak_rate_hz * pos_threshold /
-  theta`` (``leak_rate_hz`` at the nominal threshold, spread by the mismatch as on a chip);
-- shot noise: Poisson ON/OFF events at ``shot_noise_rate_hz`` per pixel, independent of the
-  signal and of the reference.
+- Change detection: each pixel compares its log intensity ``log(I + log_eps)`` with a memorized
+  reference and emits an ON (OFF) event each time the difference reaches +theta_on
+  (-theta_off). v2e does the same on a lin-log curve (linear near black) behind an optional
+  low-pass photoreceptor; here the photoreceptor is instantaneous.
+- Event times: between two frames the log intensity is taken to be linear in time, and each
+  crossing gets the time at which that line meets its level. v2e spaces the k-th event of every
+  pixel at the same time, k/n of the way through the interval (n the most events of any pixel).
+- Threshold mismatch: theta ~ N(threshold, threshold_sigma) per pixel, clipped at 0.01, drawn
+  once per sensor: as in v2e.
+- Refractory period: a pixel that fired cannot fire again for ``refractory_us``; the crossings in
+  that time are lost (counted), and the reference still moves by every threshold crossed, so a
+  rise of k thresholds moves it by k whether or not all k events came out. v2e (since 2021)
+  moves the reference only by the events it emitted: a change lost to the refractory period
+  stays in the difference and fires at a later frame. Here it is lost, as on a chip whose reset
+  switch holds the reference at the photoreceptor's level until the dead time ends.
+- Leak: junction leakage lowers every reference by ``leak_rate_hz * pos_threshold`` per second
+  (one scalar for the array), so a static pixel of threshold theta emits ON events at
+  ``leak_rate_hz * pos_threshold / theta``: ``leak_rate_hz`` at the nominal threshold, spread by
+  the mismatch as on a chip. v2e lowers each reference by its own threshold times a rate with a
+  log-normal spread over pixels and a per-frame jitter, so its leak rates do not follow the
+  mismatch.
+- Shot noise: Poisson ON/OFF events at ``shot_noise_rate_hz`` per pixel, at uniform random times,
+  independent of the signal, of the intensity and of the reference. v2e draws at most one noise
+  event per pixel and frame, at the frame's last time, more often at low intensity and low
+  threshold, and resets that pixel's reference to its current log intensity.
+- Order: events come out sorted by time (v2e shuffles the events of one time step).
 
 Everything is vectorized over pixels; a stack of sub-frames works only on the pixels that can
 cross in it, and the per-crossing work only on the pixels that do.
@@ -229,7 +243,7 @@ class DVS:
         j0 = np.maximum(np.ceil(((state.last_event_us[pixels] + dead - t0) * slope + a) / theta), 1)
         every = np.maximum(np.ceil(dead * slope / theta), 1)
         kept = np.where(j0 <= n, (n - j0) // every + 1, 0).astype(np.int64)
-        # the reference moves by every threshold crossed, the lost ones too (as in v2e)
+        # the reference moves by every threshold crossed, the lost ones too (v2e: emitted only)
         state.reference[pixels] += (sign * n * theta).astype(np.float32)
         fired = kept > 0
         last_level = j0 + (kept - 1) * every

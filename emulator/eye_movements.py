@@ -1,9 +1,9 @@
-"""Eye movements that make events (DESIGN §8): fixational motion and main-sequence saccades.
+"""Eye movements that make events (docs/event-path.md): fixational motion and main-sequence saccades.
 
 An event camera sees nothing of a still scene, so during a fixation the eyes make a small
 conjugate fixational movement: here a closed circle of ``radius_px`` (about 2 px at the fovea)
 in ``subframes`` steps, identical in every slice, so that edges of every orientation fire and
-the slices of a fixation differ only by sensor noise (DESIGN §8, "paired"). A saccade follows
+the slices of a fixation differ only by sensor noise (they are "paired"). A saccade follows
 the main sequence, duration 21 ms + 2.2 ms/deg (Baloh et al.; Carpenter), with a
 minimum-jerk position profile, sampled finely enough that no image point moves more than
 ``max_step_px`` between two sub-frames.

@@ -1,4 +1,4 @@
-"""The iCub-like head (DESIGN §4-5): version, tilt, vergence, motor noise, camera offset.
+"""The iCub-like head (docs/conventions.md): version, tilt, vergence, motor noise, camera offset.
 
 The head is commanded in (P, T, V); the eyes go to the command plus motor noise
 N(0, sigma) per angle (paper §4.3), while the agent only sees the command (efference copy).

@@ -1,4 +1,4 @@
-"""Scenes of the paper's protocol (§3.1, DESIGN §5): a fronto-parallel textured plane at a depth.
+"""Scenes of the paper's protocol (§3.1; docs/defaults.md): a fronto-parallel textured plane at a depth.
 
 Textures are natural photographs, by default those scikit-image bundles, or any folder of images.
 The plane is unbounded (the texture repeats mirrored), so it covers both eyes' fields at every

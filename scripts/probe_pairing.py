@@ -1,4 +1,4 @@
-"""Why the torsion samples of a fixation share one slice of events (DESIGN §8, "paired").
+"""Why the torsion samples of a fixation share one slice of events (docs/event-path.md: "paired" samples).
 
 Under a checkpoint's frozen code, the sensor emits one post-saccadic slice per sample (the same
 fixational circle each time, so slices differ only by sensor noise) and every sample is scored

@@ -1,6 +1,6 @@
 """The learner alone on a synthetic reward with known optimum: R = -k (a_s - Cs*)^2 - k (a_g - Cg*)^2
 + fixation nuisance + sample noise, states drawn like training. Shows whether the actor can
-learn Listing-shaped policies at the reward's real scale (k ~ 2e-3 per deg^2, DESIGN §6), and
+learn Listing-shaped policies at the reward's real scale (k ~ 2e-3 per deg^2), and
 how well the fits' f settle (the RMSE and f of the averaged policies along the run).
     python scripts/synthetic_learner.py [fixations=N] [offset=O] [seed=S] [k=..] [noise=..]
                                         [ACTOR_KEY=VALUE ...]   (as --actor of train)"""

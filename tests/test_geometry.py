@@ -38,7 +38,7 @@ def test_eq1_agrees_with_exact_listing_to_second_order():
         eq1, _ = g.listing_l2(P, T, 0.0)
         return abs(exact - eq1), abs(float(eq1))
     e20, m20 = err(20.0)
-    assert abs(e20) < 0.1 and m20 > 3.4          # DESIGN: -3.56 exact against -3.49
+    assert abs(e20) < 0.1 and m20 > 3.4          # exact -3.56 against Eq. 1's -3.49
     # the residual is of higher than second order: halving the angles shrinks it > 4x
     for a in (20.0, 10.0, 5.0):
         assert err(a / 2)[0] < err(a)[0] / 6

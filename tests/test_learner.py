@@ -46,8 +46,7 @@ def test_no_signal_no_drift():
 @pytest.mark.parametrize("estimator, tolerance", [("fixation", 0.2), ("fisher", 0.3)])
 def test_learns_a_function_of_the_state_without_interference(estimator, tolerance):
     """Across states, each fixation's update must not undo the others: a linear target over
-    random gazes, rewarded at the real reward's scale (2e-3 per deg^2, DESIGN §6), is learned.
-    (The running-LMS estimator failed this: RMSE 1-2 deg.)"""
+    random gazes, rewarded at the real reward's scale (about 2e-3 per deg^2), is learned."""
     from aec_events.metrics import evaluation_grid, rmse
     from aec_events.policy_file import net_means
     rng = np.random.default_rng(0)

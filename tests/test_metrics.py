@@ -26,8 +26,8 @@ def test_grid_is_the_papers():
 def test_zero_torsion_baseline_matches_design():
     r = evaluate(zero_policy())
     assert np.isclose(r["cycloversion"]["rmse_deg"], r["cycloversion"]["zero_torsion_rmse_deg"])
-    # Eq. 1 on the grid: sqrt(mean((P T / 2)^2)) = 1.187 deg (DESIGN quotes 1.22; exact
-    # Listing's law, not Eq. 1, gives 1.24)
+    # Eq. 1 on the grid: sqrt(mean((P T / 2)^2)) = 1.187 deg (exact Listing's law, not Eq. 1,
+    # gives 1.24)
     P, T = np.meshgrid(np.radians(np.linspace(-20, 20, 100)), np.radians(np.linspace(-20, 20, 100)))
     assert np.isclose(r["cycloversion"]["zero_torsion_rmse_deg"], np.degrees(np.sqrt(np.mean((P * T / 2) ** 2))))
     assert abs(r["cycloversion"]["zero_torsion_rmse_deg"] - 1.19) < 0.01
