@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 import torch
 
-import aec_events
 from aec_events import evaluate, load_policy, pretrained
 from aec_events.checkpoint import CheckpointError, write_checkpoint
 from aec_events.cli import build_parser, config_from_args, main
@@ -196,7 +195,12 @@ def test_every_shipped_policy_is_at_the_defaults_evaluates_as_recorded_and_meets
 
 
 def test_the_package_reaches_its_shipped_policies_and_its_docstring_examples_are_real():
-    assert aec_events.pretrained is pretrained   # after a plain `import aec_events`
+    # after a plain `import aec_events`, in a fresh interpreter (here, this module imported it)
+    fresh = subprocess.run([sys.executable, "-c", "import aec_events; "
+                            "print(aec_events.pretrained.PRETRAINED_DIR, aec_events.pretrained.shipped_names())"],
+                           capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert fresh.returncode == 0, fresh.stderr[-2000:]
+    assert fresh.stdout.split()[0] == str(ROOT / "aec_events" / "pretrained")
     assert pretrained.PRETRAINED_DIR == ROOT / "aec_events" / "pretrained"
     # every shipped-name example in a docstring of the package is a name of today's scheme
     examples = set()
