@@ -11,6 +11,7 @@ fixation from its last event packet to the policy update, embedded and over zeno
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 import time
@@ -107,13 +108,13 @@ def bench_emulator(fixations: int = 24, per_scene: int = 2, seed: int = 0, senso
     is always off here)."""
     from emulator import Gaze, Head, Schedule, load_textures
     from emulator.eye_movements import fixational_offsets_deg, saccade_path
-    from emulator.sensor import EventSensor, SensorConfig
+    from emulator.sensor import EventSensor
 
     head = Head()
-    schedule = Schedule(load_textures(), head, np.random.default_rng(seed), vergence_sampling="uniform")
-    config = SensorConfig(**{**(sensor or {}), "roi": False})
+    schedule = Schedule(load_textures(), head, np.random.default_rng(seed))  # the run's defaults
+    config = dataclasses.replace(TrainConfig(sensor=sensor or {}).sensor_config, roi=False)
     sensor = EventSensor(head, config, seed=seed)
-    dvs = sensor._dvs_pair(None)
+    dvs = sensor.dvs_pair()
     counts = {phase: dict.fromkeys(dvs[0][0].counts, 0) for phase in ("fixation", "saccade")}
     boxes = [box for _, box in dvs]
     circle = np.c_[fixational_offsets_deg(config.fixational_radius_px, config.subframes),
@@ -133,14 +134,14 @@ def bench_emulator(fixations: int = 24, per_scene: int = 2, seed: int = 0, senso
                                               Gaze(*(fixation.post_actual.as_array() + circle[0])),
                                               config.max_step_px, sensor.extent_px())
         if skipped:
-            for (d, _), frame in zip(dvs, sensor._frames(fixation.scene, saccade[:1], boxes)):
+            for (d, _), frame in zip(dvs, sensor.log_frames(fixation.scene, saccade[:1], boxes)):
                 d.reset_log(frame[0], t_us)
             skipped = False
         paths = (("saccade", saccade, saccade_times),
                  ("fixation", fixation.post_actual.as_array() + circle, slice_times))
         for phase, gazes, times in paths:
             t0 = time.perf_counter()
-            stacks = sensor._frames(fixation.scene, gazes[1:], boxes)
+            stacks = sensor.log_frames(fixation.scene, gazes[1:], boxes)
             before = [dict(d.counts) for d, _ in dvs]
             t1 = time.perf_counter()
             events = sum(len(d.emit_log_many(frames, t_us + times[1:])) for (d, _), frames in zip(dvs, stacks))
@@ -205,7 +206,7 @@ def _percentiles(values) -> dict:
 
 def bench_latency(iterations: int = 1000, warmup: int = 200, n_subspaces: int = 900, threads: int = 2,
                   seed: int = 0, endpoint: str | None = None, out_dir=None) -> dict:
-    """Latency per fixation (DESIGN §7): from the sensor's last event packet of a fixation to
+    """Latency per fixation (docs/speed.md): from the sensor's last event packet of a fixation to
     the controller having applied its update, embedded and distributed (lock-step, the three
     node processes of ``up``), with the stage breakdown. Neither composition prefetches the
     next fixation here, so the sensor's emulation never competes with the measured work; the

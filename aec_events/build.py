@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from emulator import Head, Schedule, load_textures
-from emulator.sensor import EventSensor, SensorConfig
+from emulator.sensor import EventSensor
 
 from .address_filter import AddressFilter
 from .config import ConfigError, TrainConfig
@@ -40,14 +40,6 @@ def _int_seed(config: TrainConfig, stage: str) -> int:
     return int(stage_seed(config, stage).generate_state(1)[0])
 
 
-def sensor_config(config: TrainConfig) -> SensorConfig:
-    sensor = SensorConfig(**config.sensor)
-    if sensor.post_slices not in (1, config.iterations_per_fixation):
-        raise ConfigError(f"post_slices must be 1 (paired) or the iterations per fixation "
-                          f"({config.iterations_per_fixation}), got {sensor.post_slices}")
-    return sensor
-
-
 def build_eyes(config: TrainConfig):
     """(head, eyes): the emulated head (``EmulatedHead``: the schedule and, for events, the event
     camera), or for a recording (None, the recording as the eyes)."""
@@ -61,7 +53,7 @@ def build_eyes(config: TrainConfig):
                         texture_orientation=config.texture_orientation)
     sensor = None
     if config.input == "events":
-        sensor = EventSensor(head, sensor_config(config), seed=_int_seed(config, "sensor"))
+        sensor = EventSensor(head, config.sensor_config, seed=_int_seed(config, "sensor"))
     return head, EmulatedHead(schedule, sensor)
 
 
@@ -78,7 +70,7 @@ def build_source(config: TrainConfig, eyes, address_filter: AddressFilter | None
 
 
 def build_address_filter(config: TrainConfig) -> AddressFilter:
-    sensor = sensor_config(config)
+    sensor = config.sensor_config
     return AddressFilter(sensor.window_px, sensor.margin_px, capacity=(1 << 17) * sensor.post_slices)
 
 
@@ -86,13 +78,13 @@ def post_slice_us(config: TrainConfig) -> int | None:
     """The slice each sample is scored on when the samples are unpaired, else None (all on one)."""
     if config.input != "events":
         return None
-    sensor = sensor_config(config)
+    sensor = config.sensor_config
     return sensor.slice_us if sensor.post_slices > 1 else None
 
 
 def post_window_us(config: TrainConfig) -> int:
     """How long after the saccade's offset the encoder looks (all post-saccadic slices)."""
-    sensor = sensor_config(config)
+    sensor = config.sensor_config
     return sensor.slice_us * sensor.post_slices
 
 

@@ -1,12 +1,13 @@
-"""Event encoding (DESIGN §8): software torsion as an address remap, then event-count windows.
+"""Event windows (docs/event-path.md): software torsion as an address remap, then event-count
+windows.
 
 Torsion psi of an eye rotates its image about the principal point; for events this is a remap of
 addresses, ``(u, v) -> (cos psi u + sin psi v, -sin psi u + cos psi v)`` with (u, v) relative to
 the principal point (the renderer's convention: ``emulator.project`` agrees). The remapped events
-of a window are counted per pixel, ON and OFF together (unsigned counts: DESIGN §8 found signed
-ON-OFF counts cancel over a closed fixational path), and the count windows enter the frame
-path's scales and patches unchanged (``encoding.input_vectors``). All torsion samples of a
-fixation are scored on the same events, so they differ only in torsion (DESIGN §8, "paired").
+of a window are counted per pixel, ON and OFF together (signed ON - OFF counts cancel over a
+closed fixational path), and the count windows enter the frame path's scales and patches
+unchanged (``input_vectors``). All torsion samples of a fixation are scored on the same events,
+so they differ only in torsion ("paired").
 """
 
 from __future__ import annotations
@@ -54,17 +55,14 @@ def count_windows(events: np.ndarray, centre_px, torsions_deg, window_px: int = 
     """(n, window, window) float32 event counts of the window centred at ``centre_px`` (before
     torsion), for each of n torsions: events and centre are remapped together, so the window
     follows its target as the eye turns about its line of sight. A remapped address falls
-    between pixels. ``nearest``: each fired pixel's count moves to the pixel closest to its
-    remapped address (a moire of holes and doubles whose period shrinks as torsion grows, which
-    biases the reward towards small torsion: README). ``bilinear``: each window pixel takes the
-    counts at its source address, bilinearly interpolated (one affine warp of the count image
-    per torsion; the same windows, to r = 0.99999 on recorded fixations, as sharing each
-    remapped count among its four pixels, at a twentieth of the cost). Bilinear counts are
-    sharpest where a window's pixels fall on sensor pixels (zero torsion of the foveal
-    window: 4x the pixel variance of a half-pixel phase), so the reward peaks at zero torsion.
-    ``smooth``: the count image smoothed by a Gaussian of ``SMOOTH_SIGMA_PX`` and warped with
-    cubic interpolation, nearly band-limited, so every torsion sees the same sharpness (pixel
-    variance within 2% over sub-pixel phases, against 4x)."""
+    between pixels (docs/departures.md compares the three ways of counting it):
+    ``nearest``: each fired pixel's count moves to the pixel closest to its remapped address (a
+    moire of holes and doubles that biases the reward towards small torsion); ``bilinear``: each
+    window pixel takes the counts at its source address, bilinearly interpolated (one affine
+    warp of the count image per torsion), sharpest where window pixels fall on sensor pixels, so
+    the reward peaks at zero torsion; ``smooth`` (default): the count image smoothed by a
+    Gaussian of ``SMOOTH_SIGMA_PX`` and warped with cubic interpolation, nearly band-limited, so
+    every torsion sees the same sharpness."""
     if interpolation not in INTERPOLATIONS:
         raise ValueError(f"interpolation must be one of {', '.join(INTERPOLATIONS)}, got {interpolation!r}")
     torsions = np.asarray(torsions_deg, dtype=np.float64).reshape(-1)
@@ -148,7 +146,7 @@ def command_torsions(commands) -> tuple[tuple, tuple]:
 
 
 def fixation_windows(fixation: FixationEvents, commands, post_slice_us: int | None = None,
-                     interpolation: str = "nearest") -> np.ndarray:
+                     interpolation: str = "smooth") -> np.ndarray:
     """(4, n, 110, 110) count windows [L pre, L post, R pre, R post] of one fixation's events
     for its n torsion commands (``event_windows``)."""
     pre, post = command_torsions(commands)

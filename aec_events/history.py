@@ -1,6 +1,6 @@
 """What a training run keeps besides its stages, for every runner: iterations done, the gaze
 states visited, the mean reward of each fixation, and the snapshots of the averaged policies
-that evaluation's tail average is taken over (DESIGN §9)."""
+that evaluation's tail average is taken over (docs/evaluation.md)."""
 
 from __future__ import annotations
 

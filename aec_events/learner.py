@@ -1,16 +1,18 @@
-"""Actor-only natural policy gradient (paper §3.4; DESIGN §6, after the lab's CActorG).
+"""Actor-only natural policy gradient (paper §3.4, after the lab's CActorG).
 
 Torsion does not change the state (gaze), so there is no critic. For a Gaussian policy with mean
 mu_theta(s) and fixed sigma, the compatible features are psi = d log pi / d theta =
 (a - mu)/sigma^2 * d mu / d theta, and the natural gradient w is the regression of the advantage
-on psi. By default w is fitted on the samples of one fixation (minimum norm, see
-``natural_gradient_update``); the lab's running LMS estimate is kept as ``estimator="lms"``.
+on psi. The advantage is ``delta = r - J`` with J the mean reward of the other samples of the
+same fixation (the fixation baseline, which removes the scene's effect on the reward). Three
+estimators of w, one function each:
+- ``fixation_estimate``: fitted on the samples of one fixation alone (minimum norm);
+- ``fisher_estimate``: from running averages of the Fisher matrix E[psi psi^T] and of
+  E[psi delta] over recent fixations, solved with a ridge;
+- ``lms_estimates``: the lab's running LMS estimate.
 Then ``theta <- theta + a_p(k) (w - decay theta)``, clipped, with ``a_p(k) = a_p / (1 + k/K)``.
-The advantage is ``delta = r - J`` with J the mean reward of the other samples of the same
-fixation: the decisive baseline of DESIGN §6. ``estimator="fisher"`` keeps running averages of
-the Fisher matrix E[psi psi^T] and of E[psi delta] over recent fixations and solves for w. The
-parameters are also averaged (exponential moving average) and the average is what evaluation
-uses.
+The parameters are also averaged (exponential moving average) and the average is what
+evaluation uses. docs/departures.md says why each estimator exists and which the defaults use.
 """
 
 from __future__ import annotations
@@ -38,9 +40,8 @@ class ActorParams:
     estimator: str = "fixation"   # "fixation": w from this fixation's samples alone; "fisher":
     #                               running Fisher and gradient averages; "lms": running LMS
     fisher_horizon: float = 100.0  # fixations in the time constant of the Fisher averages
-    # ridge on the Fisher, relative to its mean diagonal: at 1e-3 the weakly excited directions
-    # (the rare corners of the gaze space: the V T shape) were amplified into a random walk of
-    # the learned shape; 0.1 halves the synthetic RMSE and steadies f (README)
+    # ridge on the Fisher, relative to its mean diagonal: it keeps the weakly excited
+    # directions (the rare corners of the gaze space) from being amplified into a random walk
     fisher_damping: float = 0.1
     anneal_fixations: float = 3000.0  # a_p / (1 + k / this) after k updates; 0: constant step
 
@@ -130,17 +131,43 @@ class NaturalActor:
             self.fisher = state["fisher"].numpy().copy()
             self.gradient = state["gradient"].numpy().copy()
 
-    def fisher_solve(self, features: np.ndarray, advantages: np.ndarray) -> np.ndarray:
-        """Fold one fixation's compatible features (samples, params) and advantages into the
-        running averages; return w = (F + damping) ^-1 g, the natural gradient over the recent
-        fixations rather than this one alone."""
-        p = self.params
-        rate = 1.0 / min(self.updates + 1, p.fisher_horizon)
-        n = len(advantages)
-        self.fisher += rate * (features.T @ features / n - self.fisher)
-        self.gradient += rate * (features.T @ advantages / n - self.gradient)
-        ridge = p.fisher_damping * max(float(np.trace(self.fisher)) / len(self.gradient), 1e-30)
-        return np.linalg.solve(self.fisher + ridge * np.eye(len(self.gradient)), self.gradient)
+
+
+def fixation_estimate(grads: np.ndarray, u: np.ndarray, sigma: float) -> np.ndarray:
+    """w of one actor from one fixation: its fitted effects ``u`` at each of its states satisfy
+    u_c = g_c . w / sigma with ``grads`` (states, params) the dmu/dtheta there; the w of minimum
+    norm. (A w carried over from earlier fixations would keep pushing along directions of
+    states long gone.)"""
+    coef = np.linalg.lstsq(grads @ grads.T, u * sigma, rcond=None)[0]
+    return coef @ grads
+
+
+def fisher_estimate(actor: "NaturalActor", features: np.ndarray, advantages: np.ndarray) -> np.ndarray:
+    """w of one actor over recent fixations: fold this fixation's compatible features
+    (samples, params) and its own advantages into the actor's running averages of the Fisher
+    matrix and of the gradient, then w = (F + ridge)^-1 g."""
+    p = actor.params
+    rate = 1.0 / min(actor.updates + 1, p.fisher_horizon)
+    n = len(advantages)
+    actor.fisher += rate * (features.T @ features / n - actor.fisher)
+    actor.gradient += rate * (features.T @ advantages / n - actor.gradient)
+    ridge = p.fisher_damping * max(float(np.trace(actor.fisher)) / len(actor.gradient), 1e-30)
+    return np.linalg.solve(actor.fisher + ridge * np.eye(len(actor.gradient)), actor.gradient)
+
+
+def lms_estimates(actors, z: np.ndarray, grads: list, delta: np.ndarray) -> list:
+    """w of each actor by the lab's sequential LMS over this fixation's samples, starting from
+    the actors' running w; the post-saccadic actions only."""
+    sigmas = [a.params.sigma_deg for a in actors]
+    psis = [z[:, [k]] * grads[k][None, :] / s for k, s in enumerate(sigmas)]
+    expected_norm = sum(float(g @ g) / s ** 2 for g, s in zip(grads, sigmas)) + 1e-12
+    ws = [a.w.double().numpy().copy() for a in actors]
+    rate = actors[0].params.lr_natural
+    for i, d in enumerate(delta):  # sequential LMS over the samples
+        error = d - sum(float(psi[i] @ w) for psi, w in zip(psis, ws))
+        for psi, w in zip(psis, ws):
+            w += rate * error * psi[i] / expected_norm
+    return ws
 
 
 def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()) -> None:
@@ -153,15 +180,8 @@ def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()
     every actor's natural gradient with the others' exploration regressed out: the cyclovergence
     samples, whose effect on the reward is large, add no noise to the weak cycloversion estimate.
 
-    ``estimator="fixation"`` (default): w is the minimum-norm least-squares fit of this
-    fixation's advantages on its features. The samples of a fixation share their states, so the
-    features span one direction per actor and state, dmu/dtheta; a w carried over from earlier
-    fixations (``"lms"``, the lab's running estimate) keeps pushing along directions of states
-    long gone, which made even a noise-free synthetic reward diverge (README).
-    ``estimator="fisher"``: the advantage left after removing the other actors' fitted effects is
-    folded into running averages of E[psi psi^T] and E[psi delta] (``fisher_horizon``
-    fixations), and w solves them: the natural gradient of the policy over many states at once,
-    which let the cyclovergence net learn V T / 2 (README). Each actor has its own estimator.
+    Each actor has its own estimator (``fixation_estimate``, ``fisher_estimate``; the running
+    ``lms_estimates`` cannot be mixed with the others).
     """
     observations = [(tuple(range(len(actors))), state_deg, mus, actions), *more]
     delta = np.asarray(advantages, dtype=np.float64)
@@ -176,15 +196,7 @@ def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()
             raise ValueError("the running LMS estimator cannot be mixed with others")
         if more:
             raise ValueError("the running LMS estimator credits the post-saccadic action only")
-        sigmas = [a.params.sigma_deg for a in actors]
-        psis = [z[:, [k]] * grads[k][None, :] / s for k, s in enumerate(sigmas)]
-        expected_norm = sum(float(g @ g) / s ** 2 for g, s in zip(grads, sigmas)) + 1e-12
-        ws = [a.w.double().numpy().copy() for a in actors]
-        rate = actors[0].params.lr_natural
-        for i, d in enumerate(delta):  # sequential LMS
-            error = d - sum(float(psi[i] @ w) for psi, w in zip(psis, ws))
-            for psi, w in zip(psis, ws):
-                w += rate * error * psi[i] / expected_norm
+        ws = lms_estimates(actors, z, grads, delta)
     else:
         # delta_i ~ sum_c z_ic u_c: one joint fit, so each actor's estimate has the others'
         # exploration regressed out
@@ -194,15 +206,12 @@ def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()
             mine = [k for k, c in enumerate(columns) if c[0] == n]
             sigma = actor.params.sigma_deg
             if actor.params.estimator == "fixation":
-                # u_c = g_c . w_n / sigma_n at each of this actor's states; w_n of minimum norm
-                G = np.stack([grads[k] for k in mine])                  # (states, params)
-                coef = np.linalg.lstsq(G @ G.T, u[mine] * sigma, rcond=None)[0]
-                ws.append(coef @ G)
+                ws.append(fixation_estimate(np.stack([grads[k] for k in mine]), u[mine], sigma))
             else:  # "fisher": what is left of the advantage, regressed over many fixations
                 others = [k for k in range(len(columns)) if k not in mine]
                 own_delta = delta - z[:, others] @ u[others]
                 features = sum(z[:, [k]] * grads[k][None, :] for k in mine) / sigma
-                ws.append(actor.fisher_solve(features, own_delta))
+                ws.append(fisher_estimate(actor, features, own_delta))
     for a, w in zip(actors, ws):
         a.w = torch.from_numpy(np.asarray(w)).float()
         a.step()

@@ -1,7 +1,11 @@
-"""Emulator of an iCub-like head looking at textured planes (DESIGN §2, §5).
+"""Emulator of an iCub-like head with two event cameras looking at textured planes.
 
-Scene, head kinematics, renderer, saliency-driven saccade schedule, DVS pixel model. Public API:
-``project`` and ``DVS``.
+Exports: ``DVS`` (the pixel model: any linear-intensity video to address events), ``Gaze``,
+``Head`` and ``eye_poses`` (head kinematics, motor noise, camera offset), ``project``,
+``render``, ``render_window`` and ``render_fixation_windows`` (exact perspective images and a
+frames fixation's windows), ``Scene``, ``make_scene``, ``load_textures`` and ``TextureError``
+(textured fronto-parallel planes), ``Fixation`` and ``Schedule`` (the training schedule's
+saliency-driven saccades). The event-camera head itself is ``emulator.sensor.EventSensor``.
 """
 
 from .dvs import DVS

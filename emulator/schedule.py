@@ -1,4 +1,4 @@
-"""The training schedule of the paper (§3.1, DESIGN §5): scenes, saliency-driven saccades,
+"""The training schedule of the paper (§3.1; docs/conventions.md): scenes, saliency-driven saccades,
 fixations.
 
 A new scene (texture, depth) every ``saccades_per_scene`` saccades; each saccade goes to a
@@ -74,8 +74,8 @@ class Schedule:
     # --- scenes ---------------------------------------------------------------------------
     def _sample_depth(self) -> float:
         if self.vergence_sampling == "uniform":
-            # Deviation offered for vergence coverage (DESIGN §9): vergence straight ahead
-            # uniform over the evaluation grid's 3-15 deg.
+            # vergence straight ahead uniform over the evaluation grid's 3-15 deg, so training
+            # covers what evaluation measures (docs/departures.md)
             return float(depth_for_vergence(self.rng.uniform(3.0, 15.0)))
         return float(self.rng.uniform(*DEPTH_RANGE_M))
 

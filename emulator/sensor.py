@@ -1,6 +1,6 @@
 """The event-camera head: one saccade and fixation of the schedule as a stream of messages.
 
-For each fixation of the schedule the sensor emits, in time order (DESIGN §7):
+For each fixation of the schedule the sensor emits, in time order (docs/conventions.md):
 ``Joints`` (pre-saccadic command), ``SaccadeMarker(plan)`` with the target's pixel in each eye,
 one slice of fixational motion at the pre-saccadic gaze (``EventPacket`` per eye), ``onset``,
 the saccade's events, ``offset``, ``Joints`` (post-saccadic command), and one slice of
@@ -35,9 +35,8 @@ SACCADE_MODES = ("emulate", "skip")  # SensorConfig.saccade
 
 @dataclass
 class SensorConfig:
-    # one closed fixational circle: 2 px (1 deg) of radius at 63 deg/s, a microsaccade's speed.
-    # 10 ms (628 deg/s, faster than a large saccade's peak) made 48 M events/s on the full
-    # sensor, beyond the DAVIS346's 12 M events/s readout (README, "Speed")
+    # one closed fixational circle: 2 px (1 deg) of radius at 63 deg/s, a microsaccade's
+    # speed, and an event rate within the DAVIS346's readout (docs/departures.md)
     slice_us: int = 100_000
     subframes: int = 16             # rendered frames per slice
     fixational_radius_px: float = 2.0
@@ -45,7 +44,7 @@ class SensorConfig:
     roi: bool = True
     # "emulate": the region's pixels see the whole saccade; "skip" (the training default,
     # region of interest only): they start at the saccade's end, settled; the events the
-    # filter would suppress are not made, which saves ~2/3 of the sensor's time (README)
+    # filter would suppress are not made, which saves most of the sensor's time (docs/speed.md)
     saccade: str = "skip"
     # slices of fixational motion after the saccade: 1 (default) and the encoder scores every
     # torsion sample on it; n and sample i is scored on slice i (the unpaired alternative)
@@ -97,7 +96,7 @@ class EventSensor:
         return DVS(width=x1 - x0, height=y1 - y0, origin=(x0, y0),
                    seed=int(self.rng.integers(2 ** 63)), **self.config.dvs)
 
-    def _frames(self, scene, gazes, boxes) -> list[np.ndarray]:
+    def log_frames(self, scene, gazes, boxes) -> list[np.ndarray]:
         """Log-intensity images (n, h, w) per eye of each gaze row, each eye cut to its box:
         the log texture is warped, which spares a logarithm per pixel and frame (bilinear
         interpolation of log instead of linear intensity: a sub-texel difference)."""
@@ -119,7 +118,7 @@ class EventSensor:
             fresh = times_us > dvs_previous
             gazes, times_us = gazes[fresh], times_us[fresh]
             t_start = min(t_start, dvs_previous)
-        stacks = self._frames(scene, gazes, [box for _, box in pair])
+        stacks = self.log_frames(scene, gazes, [box for _, box in pair])
         packets = []
         for name, (dvs, _), frames in zip(("left", "right"), pair, stacks):
             if scene_changed:
@@ -128,8 +127,9 @@ class EventSensor:
             packets.append(EventPacket(name, t_start, int(times_us[-1]), events, fixation))
         return packets
 
-    def _dvs_pair(self, centres):
-        """(dvs, box) per eye: fresh ROI sensors around ``centres``, or the persistent full ones."""
+    def dvs_pair(self, centres=None):
+        """(dvs, box) per eye: fresh region-of-interest pixel arrays around ``centres``, or (with
+        ``roi`` off) the persistent ones of the whole sensor."""
         if not self.config.roi:
             if self._full is None:
                 box = (0, 0, SENSOR_WIDTH, SENSOR_HEIGHT)
@@ -162,7 +162,7 @@ class EventSensor:
         offsets = np.c_[self.circle, np.zeros(len(self.circle))]
         pre_path, post_path = pre.as_array() + offsets, post.as_array() + offsets
         times = self._slice_times()
-        messages += self._run(scene, pre_path, times, self._dvs_pair((target_l, target_r)), k,
+        messages += self._run(scene, pre_path, times, self.dvs_pair((target_l, target_r)), k,
                               scene_changed=fixation.scene_changed)
         self.t_us = int(times[-1])
 
@@ -170,7 +170,7 @@ class EventSensor:
         # from the circle's end at the old gaze to its start at the new one
         gazes, times = saccade_path(Gaze(*pre_path[-1]), Gaze(*post_path[0]), cfg.max_step_px,
                                     self.extent_px())
-        dvs_post = self._dvs_pair((PRINCIPAL_POINT, PRINCIPAL_POINT))
+        dvs_post = self.dvs_pair((PRINCIPAL_POINT, PRINCIPAL_POINT))
         if cfg.saccade == "emulate" or not cfg.roi:
             messages += self._run(scene, gazes, self.t_us + times, dvs_post, k)
         else:  # "skip": the foveal pixels start settled on the saccade's last image
