@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .learner import ActorParams, NaturalActor, fixation_advantages, natural_gradient_update
+from .learner import ActorParams, NaturalActor, PolicySample, fixation_advantages, natural_gradient_update
 from .messages import Joints, Reward, TorsionCommand
 
 POLICIES = ("cycloversion", "cyclovergence")
@@ -37,13 +37,6 @@ def actor_params(overrides: dict, policy: str) -> ActorParams:
     shared = {k: v for k, v in overrides.items() if "." not in k}
     own = {k.split(".", 1)[1]: v for k, v in overrides.items() if k.startswith(policy + ".")}
     return ActorParams(**{**POLICY_DEFAULTS[policy], **shared, **own})
-
-
-@dataclass(frozen=True)
-class PolicySample:
-    """One policy's draws at one gaze: its mean there and the n actions (deg)."""
-    mean: float
-    actions: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -112,7 +105,7 @@ class Controller:
     # --- sampling and learning ------------------------------------------------------------------
     def sample(self, fixation: int, state_pre, state_post) -> FixationSamples:
         n = self.samples_per_fixation
-        post = {name: (PolicySample(*self.actors[name].sample(state_post, n, self.generator))
+        post = {name: (self.actors[name].sample(state_post, n, self.generator)
                        if name in self.learned else PolicySample(0.0, np.zeros(n))) for name in POLICIES}
         pre = {name: self._pre(name, state_pre, n) for name in POLICIES}
         return FixationSamples(fixation, np.asarray(state_pre), np.asarray(state_post), pre, post)
@@ -121,7 +114,7 @@ class Controller:
         if name not in self.learned:
             return PolicySample(0.0, np.zeros(n))
         if name in self.explored_pre:
-            return PolicySample(*self.actors[name].sample(state_pre, n, self.generator))
+            return self.actors[name].sample(state_pre, n, self.generator)
         mu = self.actors[name].mean(state_pre)
         return PolicySample(mu, np.full(n, mu))
 

@@ -50,6 +50,13 @@ class ActorParams:
             raise ValueError(f"unknown estimator {self.estimator!r}; known: {', '.join(ESTIMATORS)}")
 
 
+@dataclass(frozen=True)
+class PolicySample:
+    """One policy's draws at one gaze: its mean there and the n actions (deg)."""
+    mean: float
+    actions: np.ndarray
+
+
 def fixation_advantages(rewards: np.ndarray) -> np.ndarray:
     """r_i minus the mean of the other samples of the same fixation (leave-one-out baseline)."""
     rewards = np.asarray(rewards, dtype=np.float64)
@@ -76,11 +83,11 @@ class NaturalActor:
         with torch.no_grad():
             return float(self.net(torch.as_tensor(state_deg, dtype=torch.float32)))
 
-    def sample(self, state_deg, n: int, generator: torch.Generator) -> tuple[float, np.ndarray]:
-        """Mean and n actions (degrees) at one state."""
+    def sample(self, state_deg, n: int, generator: torch.Generator) -> PolicySample:
+        """The mean and n actions (degrees) at one state."""
         mu = self.mean(state_deg)
         noise = torch.randn(n, generator=generator, dtype=torch.float64).numpy()
-        return mu, mu + self.params.sigma_deg * noise
+        return PolicySample(mu, mu + self.params.sigma_deg * noise)
 
     def mean_gradient(self, state_deg) -> torch.Tensor:
         """d mu / d theta at one state (float64 vector)."""

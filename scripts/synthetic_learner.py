@@ -38,10 +38,10 @@ for f in range(fixations):
     s = np.array([rng.uniform(-25, 25), rng.uniform(-25, 25), rng.uniform(3, 15)])
     target = listing_l2(*s, o)
     samples = {n: actors[n].sample(s, 10, gen) for n in POLICIES}
-    r = -k_curv * sum((samples[n][1] - float(t)) ** 2 for n, t in zip(POLICIES, target))
+    r = -k_curv * sum((samples[n].actions - float(t)) ** 2 for n, t in zip(POLICIES, target))
     r = r + noise * rng.normal(size=10) + 0.1 * rng.normal()
-    natural_gradient_update([actors[n] for n in POLICIES], s, [samples[n][0] for n in POLICIES],
-                            [samples[n][1] for n in POLICIES], fixation_advantages(r))
+    natural_gradient_update([actors[n] for n in POLICIES], s, [samples[n].mean for n in POLICIES],
+                            [samples[n].actions for n in POLICIES], fixation_advantages(r))
     if (f + 1) % (fixations // 20) == 0:
         cs = net_means(actors["cycloversion"].averaged_net(), grid)
         cg = net_means(actors["cyclovergence"].averaged_net(), grid)

@@ -21,7 +21,8 @@ def test_policy_gradient_moves_the_mean_toward_the_better_action(estimator):
     best = 3.0
     start = actor.mean(state)
     for _ in range(300):
-        mu, actions = actor.sample(state, 10, gen)
+        sample = actor.sample(state, 10, gen)
+        mu, actions = sample.mean, sample.actions
         rewards = -0.01 * (actions - best) ** 2 + 0.5 * np.random.default_rng(0).normal()  # a fixation-wide nuisance
         actor.update(state, mu, actions, fixation_advantages(rewards))
     end = actor.mean(state)
@@ -38,7 +39,8 @@ def test_no_signal_no_drift():
     state = np.array([0.0, 0.0, 9.0])
     start = actor.mean(state)
     for _ in range(200):
-        mu, actions = actor.sample(state, 10, gen)
+        sample = actor.sample(state, 10, gen)
+        mu, actions = sample.mean, sample.actions
         actor.update(state, mu, actions, fixation_advantages(np.zeros(10)))
     assert abs(actor.mean(state) - start) < 0.02  # only the (tiny) weight decay acts
 
@@ -57,7 +59,8 @@ def test_learns_a_function_of_the_state_without_interference(estimator, toleranc
     start = rmse(net_means(actor.net, grid), target(grid))
     for _ in range(1500):
         state = np.array([rng.uniform(-25, 25), rng.uniform(-25, 25), rng.uniform(3, 15)])
-        mu, actions = actor.sample(state, 10, gen)
+        sample = actor.sample(state, 10, gen)
+        mu, actions = sample.mean, sample.actions
         rewards = -2e-3 * (actions - target(state)) ** 2 + 3e-3 * rng.normal(size=10) + rng.normal()
         actor.update(state, mu, actions, fixation_advantages(rewards))
     assert start > 1.0
@@ -73,8 +76,10 @@ def test_the_pre_saccadic_action_is_credited_at_its_own_state(estimator):
     rng = np.random.default_rng(2)
     pre_state, post_state = np.array([-15.0, 10.0, 5.0]), np.array([15.0, -10.0, 9.0])
     for _ in range(400):
-        mu_pre, a_pre = actor.sample(pre_state, 10, gen)
-        mu_post, a_post = actor.sample(post_state, 10, gen)
+        sample = actor.sample(pre_state, 10, gen)
+        mu_pre, a_pre = sample.mean, sample.actions
+        sample = actor.sample(post_state, 10, gen)
+        mu_post, a_post = sample.mean, sample.actions
         rewards = -2e-3 * ((a_pre - 2.0) ** 2 + (a_post + 1.0) ** 2) + rng.normal()
         natural_gradient_update([actor], post_state, [mu_post], [a_post], fixation_advantages(rewards),
                                 more=(((0,), pre_state, [mu_pre], [a_pre]),))
