@@ -27,9 +27,6 @@ from aec_events.pretrained import (EXECUTION_FIELDS, PRETRAINED_DIR, RESULTS_FIL
                                    defaults_of, departures_from_defaults, kind_of, name_for)
 
 ROOT = Path(__file__).resolve().parents[1]
-# run fields whose `aec-events train` option is named otherwise (by its destination)
-OPTION_DESTS = {"offset_deg": "offset", "motor_noise_deg": "motor_noise", "n_subspaces": "subspaces",
-                "recording": "from_recording"}
 ALWAYS = ("input", "iterations", "offset_deg", "seed")
 
 
@@ -49,7 +46,7 @@ def train_command(config: dict, out: str) -> str:
     for key, value in config.items():
         if key in EXECUTION_FIELDS or (key not in ALWAYS and value == defaults.get(key)):
             continue
-        option = options.get(key) or options.get(OPTION_DESTS.get(key, ""))
+        option = options.get(key)  # the options are named by their config field
         if option is None or isinstance(value, (dict, list)):
             raise ValueError(f"{key} = {value!r} has no `aec-events train` option")
         args += [option, f"{value:g}" if isinstance(value, float) else str(value)]
