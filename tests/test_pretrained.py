@@ -137,10 +137,13 @@ def test_bars_are_those_of_the_kind():
         (bad[policy]["fit"] if field == "f" else bad[policy])[field] = value
         assert not bars_met("frames-o+0-seed0", bad), (policy, field, value)
     held = {"cycloversion": {"rmse_deg": 1.19, "fit": {"f": 0.0}},
-            "cyclovergence": {"rmse_deg": 0.9, "fit": {"f": 0.3}}}
+            "cyclovergence": {"rmse_deg": 0.9, "fit": {"f": 0.3}},
+            "alignment": {"before_median_deg": -9.8, "after_median_deg": -0.5}}
     assert bars_met("recorded-o+10-seed0", held)
-    held["cyclovergence"]["rmse_deg"] = 1.01
-    assert not bars_met("recorded-o+10-seed0", held)
+    for key, value in (("cyclovergence", {"rmse_deg": 1.01, "fit": {"f": 0.3}}),
+                       ("alignment", {"before_median_deg": -9.8, "after_median_deg": -1.1}),
+                       ("alignment", None)):
+        assert not bars_met("recorded-o+10-seed0", {**held, key: value}), (key, value)
 
 
 def test_ship_results_names_refuses_and_records_the_full_config_and_command(tmp_path, monkeypatch):
@@ -190,7 +193,8 @@ def test_every_shipped_policy_is_at_the_defaults_evaluates_as_recorded_and_meets
         assert re.fullmatch(r"[0-9a-f]{7,40}", entry["commit"]), name
         fresh = evaluate(policy)
         assert_same_evaluation(entry, fresh)
-        assert bars_met(name, fresh), (name, fresh["cycloversion"]["rmse_deg"], fresh["cyclovergence"]["rmse_deg"])
+        assert bars_met(name, {**fresh, "alignment": entry.get("alignment")}), (
+            name, fresh["cycloversion"]["rmse_deg"], fresh["cyclovergence"]["rmse_deg"], entry.get("alignment"))
         assert (ROOT / "docs" / f"{name}.png").is_file(), name
 
 

@@ -99,11 +99,15 @@ def bars_met(name: str, result: dict) -> bool:
     A policy learned at the emulator's defaults, from events or frames, meets the paper's
     result: RMSE to Listing's law <= 0.5 deg for both policies and the quadratic fit's f in
     [-0.6, -0.4] for cycloversion and in [0.4, 0.6] for cyclovergence. A ``recorded-*`` policy
-    learns cyclovergence alone (cycloversion held at zero) from a short recording: its bar is a
-    cyclovergence RMSE <= 1.0 deg.
+    learns cyclovergence alone (cycloversion held at zero) from a short recording, as the
+    paper's real-robot experiment: its bars are the cancelled camera offset, a residual
+    orientation offset between the eyes' events within 1 deg (median over the fixations of
+    ``result["alignment"]``, from ``aec_events.alignment``), and a cyclovergence RMSE to L2
+    <= 1.0 deg (it sees far fewer gaze states than a simulated run).
     """
     cs, cg = result["cycloversion"], result["cyclovergence"]
     if name.startswith("recorded-"):
-        return cg["rmse_deg"] <= 1.0
+        alignment = result.get("alignment")
+        return cg["rmse_deg"] <= 1.0 and alignment is not None and abs(alignment["after_median_deg"]) <= 1.0
     return (cs["rmse_deg"] <= 0.5 and cg["rmse_deg"] <= 0.5
             and -0.6 <= cs["fit"]["f"] <= -0.4 and 0.4 <= cg["fit"]["f"] <= 0.6)
