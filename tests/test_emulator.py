@@ -3,23 +3,7 @@ import pytest
 
 import emulator
 from aec_events.geometry import PRINCIPAL_POINT, fixation_angles
-from emulator.scene import Scene
-
-
-def dot_scene(depth=0.8, size=401, dot=(230.0, 160.0)):
-    """A dark texture with one bright Gaussian dot; returns the scene and the dot's 3-D point."""
-    v, u = np.mgrid[:size, :size]
-    tex = np.exp(-((u - dot[0]) ** 2 + (v - dot[1]) ** 2) / (2 * 1.5 ** 2)).astype(np.float32)
-    texel = depth / 114.5 * 0.5
-    scene = Scene(tex, depth, texel, origin_u=size / 2, origin_v=size / 2)
-    point = np.array([texel * (dot[0] - size / 2), texel * (dot[1] - size / 2), depth])
-    return scene, point
-
-
-def centroid(image):
-    image = np.where(image > 0.2 * image.max(), image, 0)
-    v, u = np.mgrid[:image.shape[0], :image.shape[1]]
-    return np.array([(u * image).sum(), (v * image).sum()]) / image.sum()
+from helpers import centroid, dot_scene
 
 
 @pytest.mark.parametrize("angles", [(0, 0, 4, 0, 0, 0), (12, -8, 6, 2, -3, 0), (-15, 10, 9, -1, 4, 10)])

@@ -4,7 +4,7 @@ import emulator
 from aec_events.input_vectors import input_vectors, patches, sub_windows
 from aec_events.geometry import PRINCIPAL_POINT
 from emulator.renderer import project_to_eye
-from test_emulator import centroid, dot_scene
+from helpers import centroid, dot_scene
 
 
 def test_shapes_and_unit_norm(rng):

@@ -23,7 +23,7 @@ def test_grid_is_the_papers():
     assert np.allclose(grid.min(0), (-20, -20, 3)) and np.allclose(grid.max(0), (20, 20, 15))
 
 
-def test_zero_torsion_baseline_matches_design():
+def test_zero_torsion_baseline_is_eq1_on_the_grid():
     r = evaluate(zero_policy())
     assert np.isclose(r["cycloversion"]["rmse_deg"], r["cycloversion"]["zero_torsion_rmse_deg"])
     # Eq. 1 on the grid: sqrt(mean((P T / 2)^2)) = 1.187 deg (exact Listing's law, not Eq. 1,
