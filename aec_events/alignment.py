@@ -3,8 +3,8 @@ post-saccadic event-count windows without and with the learned torsion, and the 
 offset left between them, measured from the events themselves.
 
 The residual offset of one fixation is the extra rotation of the right eye's window that best
-correlates it with the left one's (searched over ``angles_deg``): about the camera offset o
-with no torsion control, about 0 once cyclovergence cancels it.
+correlates it with the left one's (searched over ``angles_deg``): about -o, the rotation that
+undoes the camera offset o, with no torsion control; about 0 once cyclovergence cancels it.
 """
 
 from __future__ import annotations

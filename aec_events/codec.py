@@ -1,4 +1,4 @@
-"""One codec for every transport (docs/processes.md): stage messages <-> ROS 2 messages in CDR bytes.
+"""One codec for every transport (docs/conventions.md): stage messages <-> ROS 2 messages in CDR bytes.
 
 rosbags' typestore registers the message definitions shipped in ``aec_events/msg`` and does
 the CDR. Events travel as EVT 3.0 words in ``event_camera_msgs/msg/EventPacket`` (encoding

@@ -1,7 +1,8 @@
 """The embedded runner: every stage in one process, called directly; it only wires them.
 
 One fixation is one step of the loop, read top to bottom: the fixation source delivers the next
-saccade (for events the sensor and the address filter run ahead of the learner, in a process);
+saccade (for events the sensor and the address filter run ahead of the learner, by default in
+a process of their own);
 the controller turns its efference copy into ``iterations_per_fixation`` torsion commands; the
 windows of each command are made (``input="frames"``, the paper's setting: rendered by the
 emulator with the command's torsion; ``input="events"``: the fixation's events remapped by it

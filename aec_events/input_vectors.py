@@ -65,8 +65,8 @@ def input_vectors(left_pre, left_post, right_pre, right_post) -> dict[str, np.nd
     """Eq. 2 for windows that broadcast against each other, e.g. pre (110, 110) and post
     (n, 110, 110): returns {scale: (..., 100, 400) float32 unit-norm vectors}.
 
-    Each distinct window is cut and standardized once; the fixation's shared pre-saccade
-    parts are broadcast, not recomputed per sample.
+    Each distinct window is cut and standardized once: a window shared by all samples (e.g.
+    pre-saccadic windows seen at the policy mean) is broadcast, not recomputed per sample.
     """
     parts = [scale_parts(w) for w in (left_pre, left_post, right_pre, right_post)]
     out = {}

@@ -1,4 +1,4 @@
-"""Messages between the stages (docs/processes.md), as plain frozen dataclasses.
+"""Messages between the stages (docs/conventions.md), as plain frozen dataclasses.
 
 The embedded runner passes these objects directly; the zenoh runners and recordings carry the
 same content serialized by one codec. Times are integer microseconds of the sensor clock, angles

@@ -314,7 +314,8 @@ class EncoderNode(Node):
 
 
 class ControllerNode(Node):
-    """The two torsion policies and their natural-gradient learner: the right column."""
+    """The two torsion policies and their natural-gradient learner: torsion commands on the
+    post-saccadic joints, an update on their rewards."""
     name = "controller"
     subscribes = (KEYS["joints"], KEYS["reward"])
     accepts = (Joints, Reward)

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch import nn
 
-# Input scaling: P and T span +-20-25 deg, V 0-15 deg (centre 9, half-range 6).
+# Input scaling: P and T span +-20-25 deg, V 3-15 deg (centre 9, half-range 6).
 STATE_CENTRE_DEG = (0.0, 0.0, 9.0)
 STATE_SCALE_DEG = (20.0, 20.0, 6.0)
 HIDDEN = 10

@@ -1,4 +1,4 @@
-"""Record and replay over zenoh, and record the emulator alone (docs/processes.md).
+"""Record and replay over zenoh, and record the emulator alone (docs/recordings.md).
 
 - ``ZenohRecorder``: every sample on ``aec/**`` into a recording, the CDR bytes as they came
   (a payload that does not decode is counted, not written: a recording always replays).

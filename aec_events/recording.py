@@ -1,4 +1,4 @@
-"""Recordings (docs/processes.md): the message stream persisted in MCAP, and read back.
+"""Recordings (docs/recordings.md): the message stream persisted in MCAP, and read back.
 
 After the mcap package, a writer and a reader kept apart. A recording is MCAP with the ``ros2``
 profile: one channel per message key of ``transport.KEYS`` (topic ``/`` + key, as

@@ -43,8 +43,8 @@ import numpy as np
 from aec_events.events import EVENT_DTYPE, empty_events
 from aec_events.geometry import SENSOR_HEIGHT, SENSOR_WIDTH
 
-MIN_THRESHOLD = 0.01
-DEFAULT_LOG_EPS = 0.02  # a mismatched threshold is clipped here: a zero threshold would fire forever
+MIN_THRESHOLD = 0.01  # a mismatched threshold is clipped here: a zero threshold would fire forever
+DEFAULT_LOG_EPS = 0.02
 
 
 @dataclass

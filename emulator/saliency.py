@@ -4,7 +4,7 @@ The saliency of a location is the self-information ``-sum_k log p(a_k)`` of the 
 a patch code there, with p estimated from the histogram of each response over the image. The
 paper codes 10 x 10 patches of the 2x-downsampled binocular images with the learned GASSOM; we
 code the same 10 x 10 patches, on the 2x-downsampled view of the plane from the head centre, with
-the image's own leading principal components (a documented deviation, docs/defaults.md: it is
+the image's own leading principal components (a documented deviation, docs/departures.md: it is
 computed once per scene instead of running the learned code for every saccade, and it keeps the
 emulator free of the agent).
 """

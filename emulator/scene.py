@@ -1,4 +1,4 @@
-"""Scenes of the paper's protocol (§3.1; docs/defaults.md): a fronto-parallel textured plane at a depth.
+"""Scenes of the paper's protocol (§3.1; docs/conventions.md): a fronto-parallel textured plane at a depth.
 
 Textures are natural photographs, by default those scikit-image bundles, or any folder of images.
 The plane is unbounded (the texture repeats mirrored), so it covers both eyes' fields at every
@@ -63,7 +63,8 @@ class Scene:
     """A plane z = depth_m in the head frame carrying ``texture``.
 
     Texture pixel (u, v) lies at head-frame (texel_m * (u - origin_u), texel_m * (v - origin_v),
-    depth_m); ``origin`` picks which part of the texture is straight ahead.
+    depth_m), turned by ``texture_angle_deg`` about the z axis; ``origin`` picks which part of the
+    texture is straight ahead.
     """
     texture: np.ndarray
     depth_m: float
