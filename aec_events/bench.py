@@ -47,7 +47,7 @@ def matmul_floor(n_subspaces: int, samples: int, repeats: int = 20) -> dict:
 
 
 def bench_train(iterations: int = 2000, n_subspaces: int = 900, threads: int = 2, seed: int = 0,
-                warmup: int = 200, start_iteration: int = 0, input: str = "frames",
+                warmup: int = 200, start_iteration: int = 0, input: str = "events",
                 sensor: dict | None = None, sensor_worker: str = TrainConfig.sensor_worker) -> dict:
     config = TrainConfig(input=input, iterations=warmup + iterations, n_subspaces=n_subspaces,
                          threads=threads, seed=seed, snapshots=0, sensor=sensor or {},

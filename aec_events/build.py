@@ -96,6 +96,10 @@ def build_encoder(config: TrainConfig) -> Encoder:
         if "gassoms" not in state:
             raise ConfigError(f"{config.gassom_from}: holds no GASSOMs (a training checkpoint "
                               "or an encoder.pt does)")
+        sizes = {int(g["params"]["n_subspaces"]) for g in state["gassoms"].values()}
+        if sizes != {config.n_subspaces}:
+            raise ConfigError(f"{config.gassom_from}: its GASSOMs have {', '.join(map(str, sorted(sizes)))} "
+                              f"subspaces, the run {config.n_subspaces} (--subspaces)")
         encoder.load_state_dict(state)
     return encoder
 

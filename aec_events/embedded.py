@@ -12,6 +12,7 @@ scale); the controller learns from the rewards (natural gradient with the fixati
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -195,8 +196,8 @@ class EmbeddedTrainer:
             raise CheckpointError(f"{path}: not a resumable training checkpoint "
                                   f"(format {state.get('format')!r})")
         config = TrainConfig.from_dict(state["config"])
-        if iterations is not None:
-            config.iterations = iterations
+        if iterations is not None:  # replace() validates the new value
+            config = dataclasses.replace(config, iterations=iterations)
         trainer = cls(config)
         trainer.load_state_dict(state)
         return trainer

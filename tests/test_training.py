@@ -139,3 +139,18 @@ def test_learning_cyclovergence_alone_holds_cycloversion_at_zero(tmp_path):
     save_policy(trainer, tmp_path / "p.pt")
     policy = load_policy(tmp_path / "p.pt")
     assert np.all(policy.cycloversion(np.array([10.0]), np.array([10.0]), np.array([5.0])) == 0)
+
+
+def test_gassoms_of_another_size_and_a_bad_resume_are_clear_errors(tmp_path):
+    from aec_events.build import build_encoder
+    from aec_events.checkpoint import write_checkpoint
+    from aec_events.config import ConfigError
+    from aec_events.encoder import Encoder
+    write_checkpoint(tmp_path / "encoder.pt", {"format": "aec-events-encoder/1", **Encoder(16, {}, 0).state_dict()})
+    assert build_encoder(small_config(gassom_from=str(tmp_path / "encoder.pt"))).gassoms["fine"].params.n_subspaces == 16
+    with pytest.raises(ConfigError, match="16 subspaces, the run 25"):
+        build_encoder(small_config(n_subspaces=25, gassom_from=str(tmp_path / "encoder.pt")))
+    first = EmbeddedTrainer(small_config(input="frames", iterations=20))
+    first.train(out_dir=tmp_path, progress=False)
+    with pytest.raises(ConfigError, match="iterations"):
+        EmbeddedTrainer.resume(tmp_path / "checkpoint.pt", iterations=-5)
