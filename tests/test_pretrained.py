@@ -59,7 +59,10 @@ def assert_same_evaluation(entry: dict, fresh: dict) -> None:
     recorded, now = flat({k: v for k, v in entry.items() if k in fresh and k != "config"}), flat(fresh)
     assert set(recorded) == set(now) - {k for k in now if k.startswith("config.")}
     for key, value in recorded.items():
-        assert value == pytest.approx(now[key], rel=1e-6, abs=1e-9), key
+        if value is None or now[key] is None:  # e.g. no snapshot from which RMSE stays <= 0.5
+            assert value is now[key], key
+        else:
+            assert value == pytest.approx(now[key], rel=1e-6, abs=1e-9), key
 
 
 def flat(tree: dict, prefix: str = "") -> dict:
