@@ -11,7 +11,7 @@ aec_events/pretrained/NAME.pt, its picture drawn to docs/NAME.png (and a recorde
 anaglyphs copied to docs/NAME-anaglyphs.png), and results.json gets its evaluation on the
 paper's grid (no figure is typed by hand) with the full configuration, the command that trains
 it again and the commit of the code that trained it (--commit; default: this checkout's HEAD).
-Prints the table of all shipped policies.
+Prints the README's table of all shipped policies (``--table``: only that).
 """
 import argparse
 import json
@@ -53,6 +53,22 @@ def train_command(config: dict, out: str) -> str:
     return shlex.join(args + ["--out", out])
 
 
+def results_table(results: dict) -> str:
+    """The README's table of the shipped policies."""
+    rows = ["| policy | input | offset | Cs RMSE (zero torsion) | Cs f | Cg RMSE (zero torsion) | Cg f "
+            "| iterations | to 0.5 deg |", "|---|---|---|---|---|---|---|---|---|"]
+    for name, r in sorted(results.items(), key=lambda item: (item[0].split("-")[0], item[1]["offset_deg"])):
+        cs, cg, config = r["cycloversion"], r["cyclovergence"], r["config"]
+        held = config.get("learn", "both") == "cyclovergence"
+        kind = "recorded events, Cg learned alone" if config.get("recording") else config["input"]
+        rows.append(f"| `{name}` | {kind} | {r['offset_deg']:+g} "
+                    + (f"| held at 0 ({cs['zero_torsion_rmse_deg']:.2f}) | - " if held else
+                       f"| {cs['rmse_deg']:.2f} ({cs['zero_torsion_rmse_deg']:.2f}) | {cs['fit']['f']:+.2f} ")
+                    + f"| {cg['rmse_deg']:.2f} ({cg['zero_torsion_rmse_deg']:.2f}) | {cg['fit']['f']:+.2f} "
+                    f"| {config['iterations']} | {r.get('iterations_to_rmse_0.5') or '-'} |")
+    return "\n".join(rows)
+
+
 def head_commit() -> str:
     return subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
                           check=True).stdout.strip()
@@ -60,9 +76,14 @@ def head_commit() -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR")
+    parser.add_argument("runs", nargs="*", type=Path, metavar="RUN_DIR")
+    parser.add_argument("--table", action="store_true", help="print the table of what is shipped, ship nothing")
     parser.add_argument("--commit", help="commit of the code that trained the runs (default: HEAD)")
     args = parser.parse_args(argv)
+    if args.table or not args.runs:
+        results_path = PRETRAINED_DIR / RESULTS_FILE
+        print(results_table(json.loads(results_path.read_text()) if results_path.is_file() else {}))
+        return 0
 
     runs, refused = {}, []
     for run in args.runs:
@@ -105,18 +126,7 @@ def main(argv=None) -> int:
               file=sys.stderr)
     results_path.write_text(json.dumps(dict(sorted(results.items())), indent=2) + "\n")
 
-    print("| policy | Cs RMSE (zero torsion, visited) | Cs f | Cg RMSE (zero torsion, visited) | Cg f "
-          "| iterations | to 0.5 deg | wall s | it/s |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    nan = float("nan")
-    for name, r in sorted(results.items()):
-        cs, cg, t = r["cycloversion"], r["cyclovergence"], r.get("train", {})
-        print(f"| `{name}` | {cs['rmse_deg']:.2f} ({cs['zero_torsion_rmse_deg']:.2f}, "
-              f"{cs.get('visited_rmse_deg', nan):.2f}) | {cs['fit']['f']:+.2f} "
-              f"| {cg['rmse_deg']:.2f} ({cg['zero_torsion_rmse_deg']:.2f}, "
-              f"{cg.get('visited_rmse_deg', nan):.2f}) | {cg['fit']['f']:+.2f} "
-              f"| {t.get('iterations', '?')} | {r.get('iterations_to_rmse_0.5') or '-'} "
-              f"| {t.get('wall_seconds', nan):.0f} | {t.get('iterations_per_second', nan):.0f} |")
+    print(results_table(results))
     return 0
 
 
