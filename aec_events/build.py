@@ -20,6 +20,7 @@ from .address_filter import AddressFilter
 from .config import ConfigError, TrainConfig
 from .controller import Controller
 from .encoder import Encoder
+from .event_encoder import EventEncoder, EventEncoderParams
 from .fixation_source import EmulatedHead, FixationSource
 
 SEED_CHILDREN = ("head", "schedule", "encoder", "controller", "sensor")
@@ -88,8 +89,13 @@ def post_window_us(config: TrainConfig) -> int:
     return sensor.slice_us * sensor.post_slices
 
 
-def build_encoder(config: TrainConfig) -> Encoder:
-    encoder = Encoder(config.n_subspaces, config.gassom, _int_seed(config, "encoder"))
+def build_encoder(config: TrainConfig) -> Encoder | EventEncoder:
+    """The run's encoder (``config.encoder``): the dense count-window one or the event-driven one."""
+    if config.encoder == "event":
+        encoder = EventEncoder(config.n_subspaces, config.gassom, _int_seed(config, "encoder"),
+                               EventEncoderParams(**config.event_encoder))
+    else:
+        encoder = Encoder(config.n_subspaces, config.gassom, _int_seed(config, "encoder"))
     if config.gassom_from:  # e.g. the feature extractors of a simulated run (paper §4.2.3)
         from .checkpoint import read_checkpoint
         state = read_checkpoint(Path(config.gassom_from))

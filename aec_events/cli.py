@@ -79,7 +79,7 @@ def add_run_options(parser: argparse.ArgumentParser, exclude=()) -> None:
 def config_from_args(args) -> TrainConfig:
     """The run configuration of a run's options, every override checked (by the config)."""
     values = {f.name: getattr(args, f.name) for f in run_options() if hasattr(args, f.name)}
-    for name in ("gassom", "actor"):
+    for name in ("gassom", "actor", "event_encoder"):
         values[name] = parse_overrides(values[name], name)
     values["sensor"] = sensor_overrides(values["sensor"], args.dvs)
     recording = values.get("recording")

@@ -25,6 +25,7 @@ from emulator.schedule import TEXTURE_ORIENTATIONS, VERGENCE_SAMPLINGS
 from emulator.sensor import SensorConfig
 
 from .controller import EXPLORED, LEARNED, POLICIES
+from .event_encoder import ENCODERS, EventEncoderParams
 from .event_windows import INTERPOLATIONS
 from .fixation_source import SENSOR_WORKERS
 from .gassom import GassomParams
@@ -117,6 +118,11 @@ class TrainConfig:
                                       "at the nearest pixel, shared among the four around it, or "
                                       "smoothed (Gaussian 1 px) and warped cubically",
                                       choices=INTERPOLATIONS)
+    encoder: str = option("dense", "how the events are encoded: dense, their count windows coded "
+                          "by the frame path's GASSOM; event, event-driven GASSOM blocks that "
+                          "integrate the events and fire (docs/event-encoder.md)", choices=ENCODERS)
+    event_encoder: dict = option(dict, f"event encoder overrides (event_encoder.EventEncoderParams: "
+                                 f"{', '.join(_keys(EventEncoderParams))})")
     learn: str = option("both", "the policies that learn; another is held at zero torsion",
                         choices=tuple(LEARNED))
     gassom_from: str | None = option(None, "start from the GASSOMs of this checkpoint (e.g. "
@@ -147,6 +153,11 @@ class TrainConfig:
             if choices and value not in choices:
                 raise ConfigError(f"{f.name}: unknown {f.name.replace('_', ' ')} {value!r}: "
                                   f"choose one of {', '.join(choices)}")
+        if self.encoder == "event" and self.input != "events":
+            raise ConfigError("encoder: the event encoder takes events: it cannot encode input 'frames'")
+        if self.encoder == "event" and self.sensor_config.post_slices != 1:
+            raise ConfigError("encoder: the event encoder scores every sample on all post-saccadic "
+                              "events (paired): sensor post_slices must be 1")
         if self.recording and self.input != "events":
             raise ConfigError("recording: a recording holds events: it cannot feed input 'frames'")
         for name in ("offset_deg", "motor_noise_deg"):
@@ -170,6 +181,7 @@ class TrainConfig:
                               f"got {self.recording_window_s!r}")
         check_gassom_overrides(self.gassom, self.n_subspaces)
         check_actor_overrides(self.actor)
+        check_overrides("event_encoder", self.event_encoder, EventEncoderParams)
         self.sensor_config  # resolves and checks the sensor overrides
 
     @property

@@ -6,8 +6,10 @@ a process of their own);
 the controller turns its efference copy into ``iterations_per_fixation`` torsion commands; the
 windows of each command are made (``input="frames"``, the paper's setting: rendered by the
 emulator with the command's torsion; ``input="events"``: the fixation's events remapped by it
-and counted); the encoder scores the windows against the commands and learns (a GASSOM per
-scale); the controller learns from the rewards (natural gradient with the fixation baseline).
+and counted), or with ``encoder="event"`` none: that encoder streams the fixation's events
+itself; the encoder scores the windows (or the events) against the commands and learns (a
+GASSOM per scale); the controller learns from the rewards (natural gradient with the fixation
+baseline).
 """
 
 from __future__ import annotations
@@ -69,16 +71,19 @@ class EmbeddedTrainer:
         commands = self.controller.commands(delivery.joints_pre, delivery.joints_post)
         timer = self._lap("sample", timer)
         if self.config.input == "frames":
-            windows = render_fixation_windows(self.head, delivery.fixation, commands)
+            encoded = render_fixation_windows(self.head, delivery.fixation, commands)
             t_us = delivery.joints_post.t_us
             timer = self._lap("render", timer)
+        elif self.config.encoder == "event":  # the encoder streams the events themselves
+            encoded = delivery.events
+            t_us = delivery.events.post_start_us + self.post_window_us
         else:
-            windows = fixation_windows(delivery.events, commands, post_slice_us=self.post_slice_us,
+            encoded = fixation_windows(delivery.events, commands, post_slice_us=self.post_slice_us,
                                        interpolation=self.config.event_interpolation)
             t_us = delivery.events.post_start_us + self.post_window_us
             timer = self._lap("windows", timer)
         before = dict(self.encoder.seconds)
-        rewards = self.encoder.score(windows, commands, t_us)
+        rewards = self.encoder.score(encoded, commands, t_us)
         for stage, seconds in self.encoder.seconds.items():
             self.stage_seconds[stage] += seconds - before[stage]
         timer = time.perf_counter()

@@ -95,21 +95,28 @@ class Gassom:
         decay = float(np.exp(-self.t / p.tau))
         return (p.lr_start - p.lr_end) * decay + p.lr_end, (p.nb_start - p.nb_end) * decay + p.nb_end
 
-    def _transition(self, posterior: torch.Tensor) -> torch.Tensor:
-        """T^T p for posteriors (B, N) that sum to one: a/N + (1-a) G (p / rowsum)."""
+    def _transition(self, posterior: torch.Tensor, stay: torch.Tensor | None = None) -> torch.Tensor:
+        """T^T p for posteriors (B, N) that sum to one: a/N + (1-a) G (p / rowsum). ``stay``
+        (B, 1): each row's weight of the neighbourhood term instead of 1 - a (the event
+        encoder's time-aware transition), the rest uniform."""
         a = self.params.transition_a
         q = (posterior * self._inv_rowsum).reshape(-1, self.side, self.side)
         q = self._kernel_1d @ q @ self._kernel_1d  # the kernel is symmetric
+        if stay is not None:
+            return (1 - stay) / self.params.n_subspaces + stay * q.reshape(posterior.shape)
         return a / self.params.n_subspaces + (1 - a) * q.reshape(posterior.shape)
 
-    def forward_filter_winners(self, energies: torch.Tensor) -> torch.Tensor:
-        """Most probable subspace at each step of sequences (T, B, N) -> (T, B) indices."""
+    def emissions(self, energies: torch.Tensor) -> torch.Tensor:
+        """The emission of each subspace for energies (..., N), up to a factor per input."""
         p = self.params
         # log e = -P/(2 sw^2) - (1-P)/(2 sn^2) = const + P (1/(2 sn^2) - 1/(2 sw^2))
         gain = 1 / (2 * p.sigma_n ** 2) - 1 / (2 * p.sigma_w ** 2)
-        # the emissions of all steps at once; each step then only filters
         log_e = energies * gain
-        emissions = torch.exp(log_e - log_e.max(-1, keepdim=True).values)
+        return torch.exp(log_e - log_e.max(-1, keepdim=True).values)
+
+    def forward_filter_winners(self, energies: torch.Tensor) -> torch.Tensor:
+        """Most probable subspace at each step of sequences (T, B, N) -> (T, B) indices."""
+        emissions = self.emissions(energies)  # of all steps at once; each step then only filters
         winners = []
         post = None
         for e in emissions:  # the sequence is one fixation: 10 steps

@@ -225,7 +225,8 @@ class SensorNode(Node):
 
 
 class EncoderNode(Node):
-    """Address filter, event windows and the encoder (GASSOM): scores the torsion commands."""
+    """Address filter, event windows and the encoder (GASSOM), or the event encoder on the
+    buffers themselves: scores the torsion commands."""
     name = "encoder"
     # one subscriber for all the sensor's keys: zenoh may run the callbacks of different
     # subscribers on different threads, and the address filter needs the sensor's order
@@ -298,11 +299,14 @@ class EncoderNode(Node):
     def _score(self, k: int, buffers, commands: dict) -> None:
         t0 = time.perf_counter()
         ordered = [commands[k * self.n + i] for i in range(self.n)]
-        windows = fixation_windows(buffers, ordered, post_slice_us=self.post_slice_us,
-                                   interpolation=self.config.event_interpolation)
+        if self.config.encoder == "event":  # the event encoder streams the buffers themselves
+            encoded = buffers
+        else:
+            encoded = fixation_windows(buffers, ordered, post_slice_us=self.post_slice_us,
+                                       interpolation=self.config.event_interpolation)
         windows_s = time.perf_counter() - t0
         before = dict(self.encoder.seconds)
-        for reward in self.encoder.score(windows, ordered, buffers.post_start_us + self.post_window_us):
+        for reward in self.encoder.score(encoded, ordered, buffers.post_start_us + self.post_window_us):
             self.publish(reward)
         self.stamp(k, "rewards_published_ns")
         self.stamp(k, "encode_s", windows_s + self.encoder.seconds["encode"] - before["encode"])

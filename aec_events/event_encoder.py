@@ -1,0 +1,431 @@
+"""The event-driven encoder (``--encoder event``; docs/event-encoder.md): GASSOM blocks that
+integrate the post-saccadic events one by one and fire, instead of count windows.
+
+Each patch of each scale (the patch grid of the dense path: 10 x 10 px at stride 5 in the coarse
+and the fine 55 x 55 sub-window, the coarse one on halved addresses) is a block with a leaky
+integrator per input of its 400-dimensional vector [L_pre; L_post; R_pre; R_post]:
+
+- the pre halves integrate the pre buffers (each event remapped by the sample's pre-saccadic
+  torsion, about the plan's target) and are frozen at the saccade's onset;
+- the post-saccadic events of both eyes stream in, in time order, each remapped by the sample's
+  post-saccadic torsion (``event_windows.remap_torsion``) to the nearest pixel, and add to the
+  integrator of that pixel in every block that contains it (a coarse pixel is the mean of
+  2 x 2 window pixels, so a coarse block's event adds 1/4, as in the dense path's downsampling);
+- every integrator decays as exp(-dt / decay_us);
+- a block fires when the sum of its post integrators reaches ``threshold``: its vector is
+  standardized as the dense path's (each part zero mean and unit variance, a flat part zero, the
+  whole unit norm) and encoded by the scale's GASSOM: energies, the block's own forward filter
+  with a transition that forgets with the time since the block's last firing, reconstruction
+  error; then its post integrators are multiplied by ``reset_factor``.
+
+A sample's reward is minus the mean reconstruction error over its firings (both scales). All
+torsion samples see the same events (paired); they differ only in how the events are remapped.
+Firings are queued per scale and every ``batch_firings`` of them the dense path's batch update
+(``Gassom.learn``) runs on them.
+
+Vectorized over samples and blocks: in an exponentially decaying integrator, a contribution
+``w`` at time ``t_e`` is ``w exp((t_e - t0) / decay_us)`` at time t0 scaled by
+``exp(-(t - t0) / decay_us)``, so a block's sum is a cumulative sum of those undecayed weights
+minus an offset that each reset moves, and its firing is the first event where that difference
+reaches ``threshold exp((t - t0) / decay_us)``. Each round finds the next firing of every block
+at once; blocks that do not fire again leave. The work is proportional to the events times the
+samples; a fixation without events costs almost nothing.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+
+from .address_filter import FixationEvents
+from .event_windows import command_torsions, remap_torsion
+from .gassom import Gassom, GassomParams
+from .geometry import PRINCIPAL_POINT, SENSOR_HEIGHT, SENSOR_WIDTH
+from .input_vectors import (INPUT_DIM, PATCH_PX, PATCH_STRIDE_PX, PATCHES_PER_SCALE, SCALES,
+                            SUB_WINDOW_PX, WINDOW_PX, standardize, unit_norm)
+from .messages import Reward
+
+# the encoders a run may choose: the count windows of the dense path (encoder.Encoder), or this one
+ENCODERS = ("dense", "event")
+
+GRID = (SUB_WINDOW_PX - PATCH_PX) // PATCH_STRIDE_PX + 1       # blocks per side of a scale (10)
+BLOCKS = 2 * PATCHES_PER_SCALE                                # blocks of one sample (both scales)
+PART = PATCH_PX * PATCH_PX                                    # inputs of one eye's half (100)
+FINE_START_PX = (WINDOW_PX - SUB_WINDOW_PX) // 2              # the fine sub-window in the window
+HALF_WINDOW_PX = (WINDOW_PX - 1) / 2.0
+# weight of one event in a block of each scale: a coarse pixel is the mean of 2 x 2 pixels
+SCALE_WEIGHTS = np.array([0.25, 1.0])                        # in the order of SCALES
+MAX_DECAYS_PER_WINDOW = 600.0  # exp(t / decay_us) stays in float64 range over one fixation
+
+
+@dataclass(frozen=True)
+class EventEncoderParams:
+    """What a block does with events; each value and why in docs/event-encoder.md."""
+    # Sum of a block's post integrators (both eyes, in events of a fine pixel) at which it
+    # fires. A fine block of the emulated head receives about 7 events per ms from both eyes;
+    # 200 makes a busy block fire every few tens of ms, so the ~2000 firings of a fixation
+    # cost the GASSOM about what the dense path's 2000 patches do.
+    threshold: float = 200.0
+    # Time constant of every integrator's leak (us): about half the fixational circle (100 ms),
+    # so that a firing's vector holds the events of the last few tens of ms.
+    decay_us: float = 50_000.0
+    # What a firing leaves of the block's post integrators: 0, a full reset (each firing sees
+    # new events only, as each dense patch sees its own window).
+    reset_factor: float = 0.0
+    # Time constant (us) with which a block's forward filter forgets its posterior between two
+    # firings: the stay weight is (1 - transition_a) exp(-dt / stay_decay_us), the rest uniform;
+    # the same order as the integrators' leak, since what a block sees changes at that pace.
+    stay_decay_us: float = 50_000.0
+    # Firings per GASSOM update and scale: the 1000 vectors of one dense update (10 samples x
+    # 100 patches), so that the learning rate and neighbourhood schedule mean the same thing.
+    batch_firings: int = 1000
+
+    def __post_init__(self):
+        for name in ("threshold", "decay_us", "stay_decay_us"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0 <= self.reset_factor < 1:  # 1 would fire at every event after the first firing
+            raise ValueError(f"reset_factor must be in [0, 1), got {self.reset_factor}")
+        if not (isinstance(self.batch_firings, int) and self.batch_firings >= 1):
+            raise ValueError(f"batch_firings must be an int >= 1, got {self.batch_firings}")
+
+
+@dataclass
+class EventEncoderState:
+    """What the encoder carries from fixation to fixation (the integrators and the blocks'
+    posteriors start afresh with each fixation: its post buffers start at the saccade's end):
+    the firings queued for each scale's next update and the counters."""
+    pending_x: dict = field(default_factory=lambda: {s: torch.zeros(0, INPUT_DIM) for s in SCALES})
+    pending_winners: dict = field(default_factory=lambda: {s: torch.zeros(0, dtype=torch.long) for s in SCALES})
+    fixations: int = 0
+    events: int = 0           # post-saccadic events streamed (one per event, not per sample)
+    firings: dict = field(default_factory=lambda: dict.fromkeys(SCALES, 0))
+    updates: int = 0
+    dropped: dict = field(default_factory=lambda: {"outside_sensor": 0, "time_backwards": 0})
+
+    def state_dict(self) -> dict:
+        return {"pending_x": {s: x.clone() for s, x in self.pending_x.items()},
+                "pending_winners": {s: w.clone() for s, w in self.pending_winners.items()},
+                "fixations": self.fixations, "events": self.events, "firings": dict(self.firings),
+                "updates": self.updates, "dropped": dict(self.dropped)}
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> "EventEncoderState":
+        return cls({s: x.clone() for s, x in state["pending_x"].items()},
+                   {s: w.clone() for s, w in state["pending_winners"].items()},
+                   int(state["fixations"]), int(state["events"]), dict(state["firings"]),
+                   int(state["updates"]), dict(state["dropped"]))
+
+
+@dataclass(frozen=True)
+class Firings:
+    """The firings of one fixation, ordered by unit (sample, scale, block) then time: ``unit``
+    = (sample * 2 + scale) * 100 + block, ``t_us``, and ``post`` (F, 200): the block's post
+    integrators [L_post; R_post] as it fired."""
+    unit: np.ndarray
+    t_us: np.ndarray
+    post: np.ndarray
+
+
+# --- pure functions of one fixation ----------------------------------------------------------
+def valid_events(events: np.ndarray, dropped: dict) -> np.ndarray:
+    """The events of one eye on the sensor and in time order; the others are counted in
+    ``dropped`` (an event older than one before it is dropped, as the address filter does)."""
+    inside = (events["x"] < SENSOR_WIDTH) & (events["y"] < SENSOR_HEIGHT)
+    t = np.where(inside, events["t"], np.iinfo(np.int64).min)
+    ordered = t >= np.maximum.accumulate(t) if len(t) else inside
+    dropped["outside_sensor"] += int(len(events) - inside.sum())
+    dropped["time_backwards"] += int(inside.sum() - (inside & ordered).sum())
+    return events[inside & ordered]
+
+
+def block_table(x, y, torsions_deg, centre_px, principal_point=PRINCIPAL_POINT):
+    """For pixels (P,) seen under n torsions: where each lands, (unit, input) of shape
+    (n, P, 8) int32 (-1: none), the 4 blocks of each of the 2 scales that contain it. ``unit`` is
+    the sample's block index scale * 100 + row * 10 + col; ``input`` its pixel in the block
+    (0..99). The window is centred at the remapped ``centre_px``; addresses at the nearest pixel."""
+    torsions = np.asarray(torsions_deg, np.float64).reshape(-1, 1)
+    xr, yr = remap_torsion(x, y, torsions, principal_point)
+    cx, cy = remap_torsion(centre_px[0], centre_px[1], torsions, principal_point)
+    col = np.rint(xr - (cx - HALF_WINDOW_PX)).astype(np.int64)
+    row = np.rint(yr - (cy - HALF_WINDOW_PX)).astype(np.int64)
+    in_window = (col >= 0) & (col < WINDOW_PX) & (row >= 0) & (row < WINDOW_PX)
+    units, inputs = [], []
+    for scale, (u, v) in enumerate(((col // 2, row // 2),
+                                    (col - FINE_START_PX, row - FINE_START_PX))):
+        inside = in_window & (u >= 0) & (u < SUB_WINDOW_PX) & (v >= 0) & (v < SUB_WINDOW_PX)
+        for di in (0, 1):
+            for dj in (0, 1):
+                bi, bj = v // PATCH_STRIDE_PX - di, u // PATCH_STRIDE_PX - dj
+                ok = inside & (bi >= 0) & (bi < GRID) & (bj >= 0) & (bj < GRID)
+                units.append(np.where(ok, scale * PATCHES_PER_SCALE + bi * GRID + bj, -1))
+                inputs.append(np.where(ok, (v - PATCH_STRIDE_PX * bi) * PATCH_PX + u - PATCH_STRIDE_PX * bj, -1))
+    return np.stack(units, -1).astype(np.int32), np.stack(inputs, -1).astype(np.int32)
+
+
+def _pixels(events: np.ndarray):
+    """(x, y) of the distinct pixels of events and each event's index among them."""
+    flat = events["y"].astype(np.int64) * SENSOR_WIDTH + events["x"]
+    seen = np.zeros(SENSOR_WIDTH * SENSOR_HEIGHT, bool)
+    seen[flat] = True
+    pixels = np.flatnonzero(seen)
+    index = np.cumsum(seen) - 1
+    return pixels % SENSOR_WIDTH, pixels // SENSOR_WIDTH, index[flat]
+
+
+def pre_integrators(params: EventEncoderParams, pre_left: np.ndarray, pre_right: np.ndarray,
+                    targets, pre_torsions, n: int) -> np.ndarray:
+    """(n * 200, 200) pre halves [L_pre; R_pre] of every sample's blocks, frozen at the end of
+    the pre buffers (the saccade's onset): each event decayed from its time to then."""
+    out = np.zeros(n * BLOCKS * 2 * PART)
+    ends = [int(e["t"].max()) for e in (pre_left, pre_right) if len(e)]
+    for eye, (events, target, torsions) in enumerate(zip((pre_left, pre_right), targets, pre_torsions)):
+        if not len(events):
+            continue
+        x, y, index = _pixels(events)
+        # per pixel the decayed sum of its events: the remap moves pixels, not events
+        value = np.bincount(index, weights=np.exp((events["t"] - max(ends)) / params.decay_us), minlength=len(x))
+        units, inputs = block_table(x, y, torsions, target)
+        sample = np.arange(n)[:, None, None]
+        ok = units >= 0
+        slot = ((sample * BLOCKS + units) * 2 + eye) * PART + inputs
+        weight = (value[None, :, None] * SCALE_WEIGHTS[np.arange(8) // 4][None, None, :])
+        out += np.bincount(slot[ok], weights=np.broadcast_to(weight, ok.shape)[ok], minlength=len(out))
+    return out.reshape(n * BLOCKS, 2 * PART)
+
+
+def post_firings(params: EventEncoderParams, post_left: np.ndarray, post_right: np.ndarray,
+                 post_torsions) -> Firings:
+    """Stream the post-saccadic events of both eyes, in time order, through every sample's
+    blocks; the firings."""
+    n = len(np.ravel(post_torsions[0]))
+    events = np.concatenate([post_left, post_right])
+    eye = np.repeat(np.arange(2), [len(post_left), len(post_right)])
+    empty = Firings(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2 * PART)))
+    if not len(events):
+        return empty
+    order = np.argsort(events["t"], kind="stable")  # both eyes in time order (left first on ties)
+    events, eye = events[order], eye[order]
+    t0 = int(events["t"][0])
+    span = (int(events["t"][-1]) - t0) / params.decay_us
+    if span > MAX_DECAYS_PER_WINDOW:
+        raise ValueError(f"the post-saccadic events span {span:.0f} decay times (decay_us "
+                         f"{params.decay_us:g}); at most {MAX_DECAYS_PER_WINDOW:.0f}")
+    growth = np.exp((events["t"] - t0) / params.decay_us)   # undecayed weight of an event
+    # one table for both eyes' pixels: the right eye's inputs sit after the left's; each slot
+    # one code, block * 256 + input, so that one gather fetches both
+    tables, index = [], np.empty(len(events), np.int64)
+    offset = 0
+    for e, torsions in enumerate(post_torsions):
+        mine = eye == e
+        if not mine.any():
+            continue
+        x, y, pixel = _pixels(events[mine])
+        units, inputs = block_table(x, y, torsions, PRINCIPAL_POINT)
+        tables.append(np.where(units >= 0, units * 256 + inputs + e * PART, -1))
+        index[mine] = pixel + offset
+        offset += len(x)
+    codes = np.concatenate(tables, 1)                        # (n, pixels, 8)
+    # events whose pixel no sample's block contains (the region's margin) do nothing
+    useful = (codes >= 0).any(axis=(0, 2))[index]
+    kept = np.flatnonzero(useful)
+    index = index[kept]
+    firings = []
+    for s in range(n):
+        flat = codes[s][index].ravel()                        # (E * 8,)
+        where = np.flatnonzero(flat >= 0)
+        code = flat[where]
+        order = np.argsort((code >> 8).astype(np.int16), kind="stable")  # by block, each in time order
+        code = code[order]
+        event_of = kept[where[order] >> 3]
+        unit, inp = (code >> 8).astype(np.int64), code & 255
+        w = SCALE_WEIGHTS[(unit >= PATCHES_PER_SCALE).astype(np.int64)]
+        fired = _fire(params, unit, growth[event_of], w)
+        if len(fired):
+            post = _post_vectors(params, unit, event_of, inp, w, growth, fired)
+            firings.append((s * BLOCKS + unit[fired], events["t"][event_of[fired]], post))
+    if not firings:
+        return empty
+    return Firings(*(np.concatenate(a) for a in zip(*firings)))
+
+
+def _fire(params: EventEncoderParams, unit, growth, w) -> np.ndarray:
+    """Positions (into the block-sorted entries) of every firing, in that order. ``growth``:
+    each entry's exp((t - t0) / decay_us); ``w``: its weight in the block."""
+    omega = w * growth                                       # undecayed contributions
+    total = np.cumsum(omega)
+    start = np.flatnonzero(np.r_[True, unit[1:] != unit[:-1]])
+    offset = np.zeros(BLOCKS)                                 # per block: the sum is total - offset
+    offset[unit[start]] = total[start] - omega[start]
+    level = params.threshold * growth                        # the threshold, undecayed
+    alive = np.arange(len(unit))
+    fired = []
+    while alive.size:
+        u = unit[alive]
+        hit = alive[total[alive] - offset[u] >= level[alive]]
+        if not hit.size:
+            break
+        hu = unit[hit]
+        first = np.r_[True, hu[1:] != hu[:-1]]                # each block's first crossing
+        fire, fu = hit[first], hu[first]
+        fired.append(fire)
+        offset[fu] += (1 - params.reset_factor) * (total[fire] - offset[fu])
+        last = np.full(BLOCKS, -1)
+        last[fu] = fire
+        after = last[u]
+        alive = alive[(after >= 0) & (alive > after)]          # only blocks that fired go on
+    return np.sort(np.concatenate(fired)) if fired else np.zeros(0, np.int64)
+
+
+def _post_vectors(params, unit, event_of, inp, w, growth, fired) -> np.ndarray:
+    """(F, 200) post integrators of each firing: the decayed events since the block's previous
+    firing, plus what the reset left of the state then, decayed."""
+    seg = np.searchsorted(fired, np.arange(len(unit)), side="left")
+    ok = seg < len(fired)
+    ok[ok] &= unit[fired[seg[ok]]] == unit[ok]
+    fire_growth = growth[event_of[fired]]
+    weight = w[ok] * growth[event_of[ok]] / fire_growth[seg[ok]]
+    post = np.bincount(seg[ok] * 2 * PART + inp[ok], weights=weight,
+                       minlength=len(fired) * 2 * PART).reshape(len(fired), 2 * PART)
+    if params.reset_factor > 0:
+        fu = unit[fired]
+        rank = _rank(fu)
+        for k in range(1, int(rank.max()) + 1 if len(rank) else 0):
+            i = np.flatnonzero(rank == k)
+            post[i] += params.reset_factor * (fire_growth[i - 1] / fire_growth[i])[:, None] * post[i - 1]
+    return post
+
+
+def _rank(unit: np.ndarray) -> np.ndarray:
+    """Position of each entry within its run of equal ``unit`` values (sorted by unit)."""
+    start = np.r_[True, unit[1:] != unit[:-1]]
+    first = np.maximum.accumulate(np.where(start, np.arange(len(unit)), 0))
+    return np.arange(len(unit)) - first
+
+
+def firing_vectors(pre: np.ndarray, firings: Firings) -> np.ndarray:
+    """(F, 400) input vectors [L_pre; L_post; R_pre; R_post] of the firings, standardized as the
+    dense path's: each part zero mean and unit variance (a flat part 0), the whole unit norm."""
+    p = pre[firings.unit]
+    q = firings.post
+    parts = np.stack([p[:, :PART], q[:, :PART], p[:, PART:], q[:, PART:]], 1).astype(np.float32)
+    return unit_norm(standardize(parts).reshape(len(q), INPUT_DIM))
+
+
+def forward_filter(gassom: Gassom, params: EventEncoderParams, energies: torch.Tensor,
+                   unit: np.ndarray, t_us: np.ndarray) -> torch.Tensor:
+    """Winners of the firings (ordered by unit, then time) under each block's own forward
+    filter: at a block's first firing its emission alone; at the next ones the transition with
+    stay weight (1 - a) exp(-dt / stay_decay_us), then the emission."""
+    emissions = gassom.emissions(energies)
+    posterior = emissions / emissions.sum(-1, keepdim=True)
+    rank = _rank(unit)
+    stay_full = 1 - gassom.params.transition_a
+    for k in range(1, int(rank.max()) + 1 if len(rank) else 0):
+        i = torch.from_numpy(np.flatnonzero(rank == k))
+        dt = torch.from_numpy((t_us[i.numpy()] - t_us[i.numpy() - 1]).astype(np.float32))
+        stay = (stay_full * torch.exp(-dt / params.stay_decay_us))[:, None]
+        post = gassom._transition(posterior[i - 1], stay).mul_(emissions[i])
+        posterior[i] = post / post.sum(-1, keepdim=True)
+    return posterior.argmax(-1)
+
+
+def sample_rewards(errors: np.ndarray, sample: np.ndarray, scale: np.ndarray, n: int):
+    """(rewards (n,), scale errors (n, 2)): minus the mean error over each sample's firings. A
+    sample without firings gets the mean reward of the samples with firings (no advantage
+    either way: it carries no information), 0 if none fired; a scale likewise."""
+    def means(mask_scale):
+        count = np.bincount(sample[mask_scale], minlength=n)
+        total = np.bincount(sample[mask_scale], weights=errors[mask_scale], minlength=n)
+        value = np.divide(total, count, out=np.zeros(n), where=count > 0)
+        return np.where(count > 0, value, value[count > 0].mean() if (count > 0).any() else 0.0)
+    every = np.ones(len(errors), bool)
+    return -means(every), np.stack([means(scale == i) for i in range(len(SCALES))], 1)
+
+
+# --- the stage -------------------------------------------------------------------------------
+class EventEncoder:
+    """The event-driven encoder: scores a fixation's torsion commands from its events, learns
+    every ``batch_firings`` firings. ``seconds``: streaming the events through the blocks
+    ("encode") and the GASSOMs ("gassom"), as the dense encoder reports them."""
+
+    def __init__(self, n_subspaces: int, overrides: dict, seed: int, params: EventEncoderParams | None = None):
+        gassom_params = GassomParams(n_subspaces=n_subspaces, dim=INPUT_DIM, **overrides)
+        self.gassoms = {s: Gassom(gassom_params, seed=int(seed) + i) for i, s in enumerate(SCALES)}
+        self.params = params or EventEncoderParams()
+        self.state = EventEncoderState()
+        self.seconds = {"encode": 0.0, "gassom": 0.0}
+        self.last_firings: Firings | None = None   # the last fixation's (statistics, tests)
+
+    def score(self, fixation: FixationEvents, commands: list, t_us: int) -> list[Reward]:
+        """The Rewards, stamped ``t_us``, of n commands from the fixation's events."""
+        t0 = time.perf_counter()
+        n = len(commands)
+        (pre_l, pre_r), post = command_torsions(commands)
+        dropped = self.state.dropped
+        streams = [valid_events(e, dropped) for e in
+                   (fixation.pre_left, fixation.pre_right, fixation.post_left, fixation.post_right)]
+        firings = post_firings(self.params, streams[2], streams[3], post)
+        pre = pre_integrators(self.params, streams[0], streams[1],
+                              (fixation.target_left_px, fixation.target_right_px), (pre_l, pre_r), n)
+        x = firing_vectors(pre, firings)
+        t1 = time.perf_counter()
+        sample, scale = firings.unit // BLOCKS, (firings.unit % BLOCKS) // PATCHES_PER_SCALE
+        errors = np.zeros(len(x))
+        for i, name in enumerate(SCALES):
+            mine = np.flatnonzero(scale == i)
+            if not len(mine):
+                continue
+            g = self.gassoms[name]
+            xs = torch.from_numpy(x[mine])
+            energies = g.energies(xs)
+            errors[mine] = ((xs * xs).sum(-1) - energies.max(-1).values).double().numpy()
+            winners = forward_filter(g, self.params, energies, firings.unit[mine], firings.t_us[mine])
+            self._queue(name, xs, winners, firings.t_us[mine], firings.unit[mine])
+            self.state.firings[name] += len(mine)
+        rewards, scale_errors = sample_rewards(errors, sample, scale, n)
+        self.state.fixations += 1
+        self.state.events += len(streams[2]) + len(streams[3])
+        self.last_firings = firings
+        self.seconds["encode"] += t1 - t0
+        self.seconds["gassom"] += time.perf_counter() - t1
+        return [Reward(t_us, c.iteration, float(r), tuple(map(float, e)))
+                for c, r, e in zip(commands, rewards, scale_errors)]
+
+    def _queue(self, scale: str, x: torch.Tensor, winners: torch.Tensor, t_us, unit) -> None:
+        """Queue firings in time order; every ``batch_firings`` of them, one batch update."""
+        order = torch.from_numpy(np.lexsort((unit, t_us)))
+        st = self.state
+        st.pending_x[scale] = torch.cat([st.pending_x[scale], x[order]])
+        st.pending_winners[scale] = torch.cat([st.pending_winners[scale], winners[order]])
+        b = self.params.batch_firings
+        g = self.gassoms[scale]
+        while len(st.pending_x[scale]) >= b:
+            xb, wb = st.pending_x[scale][:b], st.pending_winners[scale][:b]
+            st.pending_x[scale], st.pending_winners[scale] = st.pending_x[scale][b:], st.pending_winners[scale][b:]
+            g.learn(xb, g.projections(xb), wb)   # projections under the code as it is now
+            # the schedule advances as the dense path's: one step per 100 vectors learned
+            g.t += max(1, b // PATCHES_PER_SCALE)
+            st.updates += 1
+
+    def state_dict(self) -> dict:
+        return {"gassoms": {s: g.state_dict() for s, g in self.gassoms.items()},
+                "event_encoder": {"params": asdict(self.params), **self.state.state_dict()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        """From a checkpoint of this encoder, or the GASSOMs alone of any (``--gassom-from``)."""
+        self.gassoms = {s: Gassom.from_state_dict(g) for s, g in state["gassoms"].items()}
+        if "event_encoder" in state:
+            self.state = EventEncoderState.from_state_dict(state["event_encoder"])
+
+    def statistics(self) -> dict:
+        """Counters: fixations, events, firings per scale, events per firing, updates, drops."""
+        st = self.state
+        fired = sum(st.firings.values())
+        return {"fixations": st.fixations, "events": st.events, "firings": dict(st.firings),
+                "firings_per_fixation": fired / max(st.fixations, 1),
+                "events_per_firing": st.events / fired if fired else float("nan"),
+                "updates": st.updates, "dropped": dict(st.dropped)}
