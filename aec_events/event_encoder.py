@@ -101,7 +101,8 @@ class EventEncoderState:
     pending_x: dict = field(default_factory=lambda: {s: torch.zeros(0, INPUT_DIM) for s in SCALES})
     pending_winners: dict = field(default_factory=lambda: {s: torch.zeros(0, dtype=torch.long) for s in SCALES})
     fixations: int = 0
-    events: int = 0           # post-saccadic events streamed (one per event, not per sample)
+    samples: int = 0          # torsion samples scored
+    events: int = 0           # post-saccadic events streamed (each once, whatever the samples)
     firings: dict = field(default_factory=lambda: dict.fromkeys(SCALES, 0))
     updates: int = 0
     dropped: dict = field(default_factory=lambda: {"outside_sensor": 0, "time_backwards": 0})
@@ -109,14 +110,14 @@ class EventEncoderState:
     def state_dict(self) -> dict:
         return {"pending_x": {s: x.clone() for s, x in self.pending_x.items()},
                 "pending_winners": {s: w.clone() for s, w in self.pending_winners.items()},
-                "fixations": self.fixations, "events": self.events, "firings": dict(self.firings),
+                "fixations": self.fixations, "samples": self.samples, "events": self.events, "firings": dict(self.firings),
                 "updates": self.updates, "dropped": dict(self.dropped)}
 
     @classmethod
     def from_state_dict(cls, state: dict) -> "EventEncoderState":
         return cls({s: x.clone() for s, x in state["pending_x"].items()},
                    {s: w.clone() for s, w in state["pending_winners"].items()},
-                   int(state["fixations"]), int(state["events"]), dict(state["firings"]),
+                   int(state["fixations"]), int(state["samples"]), int(state["events"]), dict(state["firings"]),
                    int(state["updates"]), dict(state["dropped"]))
 
 
@@ -388,6 +389,7 @@ class EventEncoder:
             self.state.firings[name] += len(mine)
         rewards, scale_errors = sample_rewards(errors, sample, scale, n)
         self.state.fixations += 1
+        self.state.samples += n
         self.state.events += len(streams[2]) + len(streams[3])
         self.last_firings = firings
         self.seconds["encode"] += t1 - t0
@@ -422,10 +424,11 @@ class EventEncoder:
             self.state = EventEncoderState.from_state_dict(state["event_encoder"])
 
     def statistics(self) -> dict:
-        """Counters: fixations, events, firings per scale, events per firing, updates, drops."""
+        """Counters: fixations, events, firings per scale and per sample's fixation, events per
+        firing (of one sample: each sample streams every event), updates, drops."""
         st = self.state
         fired = sum(st.firings.values())
         return {"fixations": st.fixations, "events": st.events, "firings": dict(st.firings),
-                "firings_per_fixation": fired / max(st.fixations, 1),
-                "events_per_firing": st.events / fired if fired else float("nan"),
+                "firings_per_sample": fired / max(st.samples, 1),
+                "events_per_firing": st.events * st.samples / st.fixations / fired if fired else float("nan"),
                 "updates": st.updates, "dropped": dict(st.dropped)}

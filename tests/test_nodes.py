@@ -1,5 +1,6 @@
 """The distributed runner: real node processes, real zenoh sessions on loopback."""
 
+import dataclasses
 import json
 from pathlib import Path
 import os
@@ -37,9 +38,11 @@ def log_of(tmp_path, name) -> str:
     return (tmp_path / f"{name}.err").read_text()
 
 
-def test_lockstep_nodes_learn_what_embedded_learns_and_drop_bad_payloads(tmp_path):
+@pytest.mark.parametrize("encoder", ["dense", "event"])
+def test_lockstep_nodes_learn_what_embedded_learns_and_drop_bad_payloads(tmp_path, encoder):
+    config = dataclasses.replace(CONFIG, encoder=encoder)
     config_path = tmp_path / "config.json"
-    config_path.write_text(json.dumps(CONFIG.to_dict()))
+    config_path.write_text(json.dumps(config.to_dict()))
     endpoint = free_endpoint()
     router = open_session(listen=[endpoint], mode="router")
     processes = {}
@@ -70,9 +73,9 @@ def test_lockstep_nodes_learn_what_embedded_learns_and_drop_bad_payloads(tmp_pat
     assert stats["encoder"]["dropped"] == {"malformed": 5, "wrong_type": 1}
     assert stats["controller"]["dropped"] == {"malformed": 2, "wrong_type": 1, "non_finite": 1}
     assert "aec/sensor/joints" in log_of(tmp_path, "controller")
-    assert len(stats["controller"]["timeline"]) == CONFIG.iterations // CONFIG.iterations_per_fixation
+    assert len(stats["controller"]["timeline"]) == config.iterations // config.iterations_per_fixation
 
-    embedded = EmbeddedTrainer(CONFIG)
+    embedded = EmbeddedTrainer(config)
     embedded.train(progress=False)
     expected = policy_state(embedded)
     distributed = read_checkpoint(tmp_path / "policy.pt")

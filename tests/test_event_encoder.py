@@ -1,0 +1,139 @@
+"""The event-driven encoder on real emulator fixations: paired rewards, firings that follow the
+events, quiet fixations, determinism, resume, bad input."""
+
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from aec_events.build import build_address_filter, build_encoder, build_eyes, build_source
+from aec_events.config import ConfigError, TrainConfig
+from aec_events.event_encoder import EventEncoder, EventEncoderParams
+from aec_events.events import EVENT_DTYPE
+from aec_events.messages import TorsionCommand
+
+CONFIG = TrainConfig(iterations=100, n_subspaces=16, threads=1, seed=3, prefetch_fixations=0,
+                     encoder="event", event_encoder={"batch_firings": 300})
+
+
+@pytest.fixture(scope="module")
+def fixations():
+    _, eyes = build_eyes(CONFIG)
+    source = build_source(CONFIG, eyes, build_address_filter(CONFIG), worker="thread")
+    return [source.next().events for _ in range(3)]
+
+
+def commands(torsions, fixation=0):
+    """Torsion commands (cycloversion, cyclovergence) for the pre and post halves alike."""
+    return [TorsionCommand(0, fixation * len(torsions) + i, cs, cg, cs, cg, fixation)
+            for i, (cs, cg) in enumerate(torsions)]
+
+
+SAMPLES = [(0.0, 0.0), (2.0, -1.0), (0.0, 0.0), (-3.0, 2.0)]
+
+
+def test_rewards_are_finite_and_paired(fixations):
+    encoder = build_encoder(CONFIG)
+    assert isinstance(encoder, EventEncoder)
+    rewards = [r.reward for r in encoder.score(fixations[0], commands(SAMPLES), 7)]
+    assert np.all(np.isfinite(rewards)) and all(r < 0 for r in rewards)
+    assert rewards[0] == rewards[2]          # the same torsion on the same events
+    assert rewards[1] != rewards[0] and rewards[3] != rewards[0]
+    fired = encoder.last_firings
+    sample = fired.unit // 200
+    assert set(sample) == set(range(len(SAMPLES)))
+    assert np.sum(sample == 0) == np.sum(sample == 2)
+    same_block = np.diff(fired.unit) == 0
+    assert same_block.any() and np.all(np.diff(fired.t_us)[same_block] >= 0)  # each block's in time
+
+
+def test_firings_grow_with_the_events(fixations):
+    f = fixations[0]
+    counts = []
+    for fraction in (0.25, 0.5, 1.0):
+        part = dataclasses.replace(f, post_left=f.post_left[:int(len(f.post_left) * fraction)],
+                                   post_right=f.post_right[:int(len(f.post_right) * fraction)])
+        encoder = build_encoder(CONFIG)
+        encoder.score(part, commands(SAMPLES[:2]), 0)
+        counts.append(len(encoder.last_firings.unit))
+    assert 0 < counts[0] < counts[1] < counts[2]
+    # a lower threshold fires more often on the same events
+    low = EventEncoder(16, {}, 0, EventEncoderParams(threshold=100.0))
+    low.score(f, commands(SAMPLES[:2]), 0)
+    assert len(low.last_firings.unit) > counts[2]
+
+
+def test_a_quiet_fixation_costs_almost_nothing_and_gives_zero_reward(fixations):
+    none = np.zeros(0, EVENT_DTYPE)
+    quiet = dataclasses.replace(fixations[0], pre_left=none, pre_right=none, post_left=none, post_right=none)
+    encoder = build_encoder(CONFIG)
+    t0 = time.perf_counter()
+    rewards = encoder.score(quiet, commands(SAMPLES), 0)
+    quiet_s = time.perf_counter() - t0
+    assert [r.reward for r in rewards] == [0.0] * len(SAMPLES)
+    assert len(encoder.last_firings.unit) == 0
+    t0 = time.perf_counter()
+    encoder.score(fixations[0], commands(SAMPLES), 0)
+    assert quiet_s < 0.1 * (time.perf_counter() - t0)
+
+
+def test_same_seed_same_result_and_resume_equals_straight(fixations):
+    def run(encoder, parts):
+        return [[r.reward for r in encoder.score(f, commands(SAMPLES, k), 0)] for k, f in parts]
+    straight = build_encoder(CONFIG)
+    expected = run(straight, enumerate(fixations))
+    assert straight.state.updates > 0 and len(straight.state.pending_x["fine"]) > 0
+    again = build_encoder(CONFIG)
+    assert run(again, enumerate(fixations)) == expected
+    first = build_encoder(CONFIG)
+    run(first, enumerate(fixations[:1]))
+    resumed = build_encoder(CONFIG)
+    resumed.load_state_dict(first.state_dict())
+    assert run(resumed, list(enumerate(fixations))[1:]) == expected[1:]
+    for scale in straight.gassoms:
+        assert torch.equal(straight.gassoms[scale].bases, resumed.gassoms[scale].bases)
+        assert torch.equal(straight.state.pending_x[scale], resumed.state.pending_x[scale])
+    assert straight.statistics() == resumed.statistics()
+    other = build_encoder(dataclasses.replace(CONFIG, seed=4))
+    assert run(other, enumerate(fixations[:1])) != expected[:1]
+
+
+def test_events_off_the_sensor_and_back_in_time_are_counted_and_dropped(fixations):
+    f = fixations[0]
+    clean = build_encoder(CONFIG)
+    expected = [r.reward for r in clean.score(f, commands(SAMPLES), 0)]
+    bad = f.post_left.copy()
+    off, back = bad[100].copy(), bad[200].copy()
+    off["x"] = 400
+    back["t"] = bad["t"][0] - 1
+    bad = np.insert(bad, [100, 200], [off, back])
+    encoder = build_encoder(CONFIG)
+    rewards = [r.reward for r in encoder.score(dataclasses.replace(f, post_left=bad), commands(SAMPLES), 0)]
+    assert encoder.state.dropped == {"outside_sensor": 1, "time_backwards": 1}
+    assert rewards == expected
+
+
+def test_the_config_says_what_the_event_encoder_cannot_do():
+    with pytest.raises(ConfigError, match="event encoder takes events"):
+        TrainConfig(input="frames", encoder="event")
+    with pytest.raises(ConfigError, match="post_slices must be 1"):
+        TrainConfig(encoder="event", sensor={"post_slices": 10})
+    with pytest.raises(ConfigError, match="reset_factor"):
+        TrainConfig(encoder="event", event_encoder={"reset_factor": 1.0})
+    with pytest.raises(ConfigError, match="unknown parameter"):
+        TrainConfig(encoder="event", event_encoder={"threshhold": 10.0})
+    with pytest.raises(ConfigError, match="unknown encoder"):
+        TrainConfig(encoder="spiking")
+
+
+def test_a_short_training_improves_the_reward():
+    from aec_events.embedded import EmbeddedTrainer
+    trainer = EmbeddedTrainer(TrainConfig(iterations=300, n_subspaces=16, threads=1, seed=3, snapshots=10,
+                                          offset_deg=5.0, encoder="event", sensor_worker="thread"))
+    trainer.train(progress=False)
+    r = np.array(trainer.fixation_rewards)
+    assert len(r) == 30 and np.all(np.isfinite(r))
+    assert r[-10:].mean() > r[:5].mean() + 0.05  # the code learns: reconstruction error falls
+    assert trainer.encoder.state.updates > 0
