@@ -131,6 +131,35 @@ class Firings:
     post: np.ndarray
 
 
+# --- the per-event model: what a block does with one event (the reference of the fast path) ---
+@dataclass(frozen=True)
+class BlockState:
+    """The post integrators of one sample's blocks, (200 blocks, 200 inputs [L_post; R_post]),
+    as of ``t_us``."""
+    post: np.ndarray
+    t_us: int
+
+    @classmethod
+    def empty(cls, t_us: int = 0) -> "BlockState":
+        return cls(np.zeros((BLOCKS, 2 * PART)), int(t_us))
+
+
+def block_step(params: EventEncoderParams, state: BlockState, t_us: int, units, inputs, weights):
+    """One event into one sample's blocks: every integrator decays to ``t_us``, the event adds
+    ``weights`` at (``units``, ``inputs``), the blocks it reached whose post sum reaches the
+    threshold fire and are reset. Returns (new state, fired units, their vectors as they fired).
+    ``post_firings`` computes the same for a whole stream at once."""
+    if t_us < state.t_us:
+        raise ValueError(f"event at {t_us} us before the blocks' time {state.t_us} us")
+    post = state.post * np.exp(-(t_us - state.t_us) / params.decay_us)
+    np.add.at(post, (units, inputs), weights)
+    reached = np.unique(units)
+    fired = reached[post[reached].sum(1) >= params.threshold]
+    vectors = post[fired].copy()
+    post[fired] *= params.reset_factor
+    return BlockState(post, int(t_us)), fired, vectors
+
+
 # --- pure functions of one fixation ----------------------------------------------------------
 def valid_events(events: np.ndarray, dropped: dict) -> np.ndarray:
     """The events of one eye on the sensor and in time order; the others are counted in

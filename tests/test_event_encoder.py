@@ -137,3 +137,37 @@ def test_a_short_training_improves_the_reward():
     assert len(r) == 30 and np.all(np.isfinite(r))
     assert r[-10:].mean() > r[:5].mean() + 0.05  # the code learns: reconstruction error falls
     assert trainer.encoder.state.updates > 0
+
+
+@pytest.mark.parametrize("reset_factor", [0.0, 0.5])
+def test_the_stream_fires_as_the_per_event_model(fixations, reset_factor):
+    """post_firings (all events at once) against block_step (one event at a time)."""
+    from aec_events.event_encoder import BlockState, block_step, block_table, post_firings
+    from aec_events.geometry import PRINCIPAL_POINT
+    params = EventEncoderParams(threshold=15.0, decay_us=5_000.0, reset_factor=reset_factor)
+    f = fixations[1]
+    left, right = f.post_left[:1500], f.post_right[:1500]
+    torsions = (np.array([0.0, 4.0]), np.array([1.0, -2.0]))     # (C_L, C_R) of 2 samples
+    fast = post_firings(params, left, right, torsions)
+    events = np.concatenate([left, right])
+    eye = np.repeat([0, 1], [len(left), len(right)])
+    order = np.argsort(events["t"], kind="stable")
+    events, eye = events[order], eye[order]
+    tables = [block_table(events["x"][eye == e], events["y"][eye == e], torsions[e], PRINCIPAL_POINT)
+              for e in (0, 1)]
+    units = np.zeros((2, len(events), 8), np.int64)
+    inputs = np.zeros_like(units)
+    for e in (0, 1):
+        units[:, eye == e], inputs[:, eye == e] = tables[e][0], tables[e][1] + np.where(tables[e][1] >= 0, 100 * e, 0)
+    fired = []
+    for s in range(2):
+        state = BlockState.empty(int(events["t"][0]))
+        for i, t in enumerate(events["t"]):
+            ok = units[s, i] >= 0
+            state, blocks, vectors = block_step(params, state, int(t), units[s, i][ok], inputs[s, i][ok],
+                                                np.where(units[s, i][ok] >= 100, 1.0, 0.25))
+            fired += [(s * 200 + b, int(t), v) for b, v in zip(blocks, vectors)]
+    fired.sort(key=lambda f: (f[0], f[1]))
+    assert len(fired) > 50
+    assert [(u, t) for u, t, _ in fired] == list(zip(fast.unit.tolist(), fast.t_us.tolist()))
+    assert np.allclose(np.array([v for _, _, v in fired]), fast.post)
