@@ -172,28 +172,34 @@ def valid_events(events: np.ndarray, dropped: dict) -> np.ndarray:
     return events[inside & ordered]
 
 
-def block_table(x, y, torsions_deg, centre_px, principal_point=PRINCIPAL_POINT):
-    """For pixels (P,) seen under n torsions: where each lands, (unit, input) of shape
-    (n, P, 8) int32 (-1: none), the 4 blocks of each of the 2 scales that contain it. ``unit`` is
-    the sample's block index scale * 100 + row * 10 + col; ``input`` its pixel in the block
-    (0..99). The window is centred at the remapped ``centre_px``; addresses at the nearest pixel."""
+def block_codes(x, y, torsions_deg, centre_px, principal_point=PRINCIPAL_POINT) -> np.ndarray:
+    """For pixels (P,) seen under n torsions: where each lands, (n, P, 8) int32 codes
+    ``block * 256 + input`` (-1: none) in the 4 blocks of each of the 2 scales that contain it.
+    ``block`` is the sample's block index scale * 100 + row * 10 + col, ``input`` the pixel's
+    place in the block (0..99). The window is centred at the remapped ``centre_px``; a remapped
+    address counts at the nearest pixel."""
     torsions = np.asarray(torsions_deg, np.float64).reshape(-1, 1)
     xr, yr = remap_torsion(x, y, torsions, principal_point)
     cx, cy = remap_torsion(centre_px[0], centre_px[1], torsions, principal_point)
-    col = np.rint(xr - (cx - HALF_WINDOW_PX)).astype(np.int64)
-    row = np.rint(yr - (cy - HALF_WINDOW_PX)).astype(np.int64)
+    col = np.rint(xr - (cx - HALF_WINDOW_PX)).astype(np.int32)
+    row = np.rint(yr - (cy - HALF_WINDOW_PX)).astype(np.int32)
     in_window = (col >= 0) & (col < WINDOW_PX) & (row >= 0) & (row < WINDOW_PX)
-    units, inputs = [], []
+    shift = np.array([0, PATCH_STRIDE_PX], np.int32)    # the block holding a pixel, the one before
+    codes = []
     for scale, (u, v) in enumerate(((col // 2, row // 2),
                                     (col - FINE_START_PX, row - FINE_START_PX))):
         inside = in_window & (u >= 0) & (u < SUB_WINDOW_PX) & (v >= 0) & (v < SUB_WINDOW_PX)
-        for di in (0, 1):
-            for dj in (0, 1):
-                bi, bj = v // PATCH_STRIDE_PX - di, u // PATCH_STRIDE_PX - dj
-                ok = inside & (bi >= 0) & (bi < GRID) & (bj >= 0) & (bj < GRID)
-                units.append(np.where(ok, scale * PATCHES_PER_SCALE + bi * GRID + bj, -1))
-                inputs.append(np.where(ok, (v - PATCH_STRIDE_PX * bi) * PATCH_PX + u - PATCH_STRIDE_PX * bj, -1))
-    return np.stack(units, -1).astype(np.int32), np.stack(inputs, -1).astype(np.int32)
+        # a code is a row part plus a column part: block row * 10 * 256 + row in block * 10,
+        # block column * 256 + column in block; each axis has two candidate blocks
+        bi = (v // PATCH_STRIDE_PX)[..., None] - (shift // PATCH_STRIDE_PX)
+        bj = (u // PATCH_STRIDE_PX)[..., None] - (shift // PATCH_STRIDE_PX)
+        row_part = bi * (GRID * 256) + ((v % PATCH_STRIDE_PX)[..., None] + shift) * PATCH_PX
+        col_part = bj * 256 + (u % PATCH_STRIDE_PX)[..., None] + shift
+        ok = ((inside[..., None] & (bi >= 0) & (bi < GRID))[..., :, None]
+              & ((bj >= 0) & (bj < GRID))[..., None, :])
+        code = scale * PATCHES_PER_SCALE * 256 + row_part[..., :, None] + col_part[..., None, :]
+        codes.append(np.where(ok, code, -1).reshape(*u.shape, 4))
+    return np.concatenate(codes, -1).astype(np.int32)
 
 
 def _pixels(events: np.ndarray):
@@ -218,10 +224,10 @@ def pre_integrators(params: EventEncoderParams, pre_left: np.ndarray, pre_right:
         x, y, index = _pixels(events)
         # per pixel the decayed sum of its events: the remap moves pixels, not events
         value = np.bincount(index, weights=np.exp((events["t"] - max(ends)) / params.decay_us), minlength=len(x))
-        units, inputs = block_table(x, y, torsions, target)
+        codes = block_codes(x, y, torsions, target)
         sample = np.arange(n)[:, None, None]
-        ok = units >= 0
-        slot = ((sample * BLOCKS + units) * 2 + eye) * PART + inputs
+        ok = codes >= 0
+        slot = ((sample * BLOCKS + (codes >> 8)) * 2 + eye) * PART + (codes & 255)
         weight = (value[None, :, None] * SCALE_WEIGHTS[np.arange(8) // 4][None, None, :])
         out += np.bincount(slot[ok], weights=np.broadcast_to(weight, ok.shape)[ok], minlength=len(out))
     return out.reshape(n * BLOCKS, 2 * PART)
@@ -254,8 +260,8 @@ def post_firings(params: EventEncoderParams, post_left: np.ndarray, post_right: 
         if not mine.any():
             continue
         x, y, pixel = _pixels(events[mine])
-        units, inputs = block_table(x, y, torsions, PRINCIPAL_POINT)
-        tables.append(np.where(units >= 0, units * 256 + inputs + e * PART, -1))
+        codes = block_codes(x, y, torsions, PRINCIPAL_POINT)
+        tables.append(np.where(codes >= 0, codes + e * PART, -1))
         index[mine] = pixel + offset
         offset += len(x)
     codes = np.concatenate(tables, 1)                        # (n, pixels, 8)

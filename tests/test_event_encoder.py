@@ -142,7 +142,7 @@ def test_a_short_training_improves_the_reward():
 @pytest.mark.parametrize("reset_factor", [0.0, 0.5])
 def test_the_stream_fires_as_the_per_event_model(fixations, reset_factor):
     """post_firings (all events at once) against block_step (one event at a time)."""
-    from aec_events.event_encoder import BlockState, block_step, block_table, post_firings
+    from aec_events.event_encoder import BlockState, block_codes, block_step, post_firings
     from aec_events.geometry import PRINCIPAL_POINT
     params = EventEncoderParams(threshold=15.0, decay_us=5_000.0, reset_factor=reset_factor)
     f = fixations[1]
@@ -153,12 +153,12 @@ def test_the_stream_fires_as_the_per_event_model(fixations, reset_factor):
     eye = np.repeat([0, 1], [len(left), len(right)])
     order = np.argsort(events["t"], kind="stable")
     events, eye = events[order], eye[order]
-    tables = [block_table(events["x"][eye == e], events["y"][eye == e], torsions[e], PRINCIPAL_POINT)
-              for e in (0, 1)]
     units = np.zeros((2, len(events), 8), np.int64)
     inputs = np.zeros_like(units)
     for e in (0, 1):
-        units[:, eye == e], inputs[:, eye == e] = tables[e][0], tables[e][1] + np.where(tables[e][1] >= 0, 100 * e, 0)
+        codes = block_codes(events["x"][eye == e], events["y"][eye == e], torsions[e], PRINCIPAL_POINT)
+        units[:, eye == e] = np.where(codes >= 0, codes >> 8, -1)
+        inputs[:, eye == e] = (codes & 255) + 100 * e
     fired = []
     for s in range(2):
         state = BlockState.empty(int(events["t"][0]))
@@ -171,3 +171,26 @@ def test_the_stream_fires_as_the_per_event_model(fixations, reset_factor):
     assert len(fired) > 50
     assert [(u, t) for u, t, _ in fired] == list(zip(fast.unit.tolist(), fast.t_us.tolist()))
     assert np.allclose(np.array([v for _, _, v in fired]), fast.post)
+
+
+def test_blocks_are_the_dense_paths_patches():
+    """Each window pixel lands, at zero torsion, in the patches that hold it in input_vectors."""
+    from aec_events.event_encoder import block_codes
+    from aec_events.geometry import PRINCIPAL_POINT
+    from aec_events.input_vectors import patches
+    row, col = np.mgrid[:110, :110]
+    x, y = col.ravel() + PRINCIPAL_POINT[0] - 54.5, row.ravel() + PRINCIPAL_POINT[1] - 54.5
+    codes = block_codes(x, y, [0.0], PRINCIPAL_POINT)[0]               # (pixels, 8)
+    fine = (row - 27) * 55 + (col - 27)
+    fine = np.where((row >= 27) & (row < 82) & (col >= 27) & (col < 82), fine, -1).ravel()
+    for scale, sub_pixel, slots in ((0, ((row // 2) * 55 + col // 2).ravel(), slice(0, 4)),
+                                    (1, fine, slice(4, 8))):
+        holder = patches(np.arange(55 * 55).reshape(55, 55))             # (block, input) -> pixel
+        mine = codes[:, slots]
+        ok = mine >= 0
+        pixel = np.broadcast_to(np.arange(len(x))[:, None], ok.shape)[ok]
+        block, place = (mine[ok] >> 8) - 100 * scale, mine[ok] & 255
+        assert np.all(holder[block, place] == sub_pixel[pixel])
+        # every (block, input) is some pixel's: coarse 4 window pixels each, fine one
+        counts = np.bincount(block * 100 + place, minlength=100 * 100)
+        assert np.all(counts == (4 if scale == 0 else 1))
