@@ -184,22 +184,26 @@ def block_codes(x, y, torsions_deg, centre_px, principal_point=PRINCIPAL_POINT) 
     col = np.rint(xr - (cx - HALF_WINDOW_PX)).astype(np.int32)
     row = np.rint(yr - (cy - HALF_WINDOW_PX)).astype(np.int32)
     in_window = (col >= 0) & (col < WINDOW_PX) & (row >= 0) & (row < WINDOW_PX)
-    shift = np.array([0, PATCH_STRIDE_PX], np.int32)    # the block holding a pixel, the one before
-    codes = []
+    out = np.empty((*col.shape, 8), np.int32)
+    slot = 0
     for scale, (u, v) in enumerate(((col // 2, row // 2),
                                     (col - FINE_START_PX, row - FINE_START_PX))):
         inside = in_window & (u >= 0) & (u < SUB_WINDOW_PX) & (v >= 0) & (v < SUB_WINDOW_PX)
         # a code is a row part plus a column part: block row * 10 * 256 + row in block * 10,
-        # block column * 256 + column in block; each axis has two candidate blocks
-        bi = (v // PATCH_STRIDE_PX)[..., None] - (shift // PATCH_STRIDE_PX)
-        bj = (u // PATCH_STRIDE_PX)[..., None] - (shift // PATCH_STRIDE_PX)
-        row_part = bi * (GRID * 256) + ((v % PATCH_STRIDE_PX)[..., None] + shift) * PATCH_PX
-        col_part = bj * 256 + (u % PATCH_STRIDE_PX)[..., None] + shift
-        ok = ((inside[..., None] & (bi >= 0) & (bi < GRID))[..., :, None]
-              & ((bj >= 0) & (bj < GRID))[..., None, :])
-        code = scale * PATCHES_PER_SCALE * 256 + row_part[..., :, None] + col_part[..., None, :]
-        codes.append(np.where(ok, code, -1).reshape(*u.shape, 4))
-    return np.concatenate(codes, -1).astype(np.int32)
+        # block column * 256 + column in block; a pixel is in the block whose stride cell
+        # holds it and in the one before (where those exist)
+        qv, qu = v // PATCH_STRIDE_PX, u // PATCH_STRIDE_PX
+        row_here = qv * (GRID * 256) + (v - PATCH_STRIDE_PX * qv) * PATCH_PX
+        col_here = qu * 256 + (u - PATCH_STRIDE_PX * qu)
+        rows = ((row_here, inside & (qv < GRID)),
+                (row_here - GRID * 256 + PATCH_STRIDE_PX * PATCH_PX, inside & (qv >= 1)))
+        cols = ((col_here, qu < GRID), (col_here - 256 + PATCH_STRIDE_PX, qu >= 1))
+        base = scale * PATCHES_PER_SCALE * 256
+        for row_part, row_ok in rows:
+            for col_part, col_ok in cols:
+                out[..., slot] = np.where(row_ok & col_ok, base + row_part + col_part, -1)
+                slot += 1
+    return out
 
 
 def _pixels(events: np.ndarray):
@@ -296,14 +300,12 @@ def _fire(params: EventEncoderParams, unit, growth, w) -> np.ndarray:
     start = np.flatnonzero(np.r_[True, unit[1:] != unit[:-1]])
     offset = np.zeros(BLOCKS)                                 # per block: the sum is total - offset
     offset[unit[start]] = total[start] - omega[start]
-    level = params.threshold * growth                        # the threshold, undecayed
+    # fires where total - offset >= the threshold, undecayed
+    excess = total - params.threshold * growth
     alive = np.arange(len(unit))
+    hit = np.flatnonzero(excess >= offset[unit])
     fired = []
-    while alive.size:
-        u = unit[alive]
-        hit = alive[total[alive] - offset[u] >= level[alive]]
-        if not hit.size:
-            break
+    while hit.size:
         hu = unit[hit]
         first = np.r_[True, hu[1:] != hu[:-1]]                # each block's first crossing
         fire, fu = hit[first], hu[first]
@@ -311,15 +313,18 @@ def _fire(params: EventEncoderParams, unit, growth, w) -> np.ndarray:
         offset[fu] += (1 - params.reset_factor) * (total[fire] - offset[fu])
         last = np.full(BLOCKS, -1)
         last[fu] = fire
-        after = last[u]
+        after = last[unit[alive]]
         alive = alive[(after >= 0) & (alive > after)]          # only blocks that fired go on
+        hit = alive[excess[alive] >= offset[unit[alive]]]       # in block order, as alive is
     return np.sort(np.concatenate(fired)) if fired else np.zeros(0, np.int64)
 
 
 def _post_vectors(params, unit, event_of, inp, w, growth, fired) -> np.ndarray:
     """(F, 200) post integrators of each firing: the decayed events since the block's previous
     firing, plus what the reset left of the state then, decayed."""
-    seg = np.searchsorted(fired, np.arange(len(unit)), side="left")
+    marks = np.zeros(len(unit), np.int64)
+    marks[fired] = 1
+    seg = np.cumsum(marks) - marks          # the firings before each entry: its segment's firing
     ok = seg < len(fired)
     ok[ok] &= unit[fired[seg[ok]]] == unit[ok]
     fire_growth = growth[event_of[fired]]
