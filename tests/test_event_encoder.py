@@ -194,3 +194,19 @@ def test_blocks_are_the_dense_paths_patches():
         # every (block, input) is some pixel's: coarse 4 window pixels each, fine one
         counts = np.bincount(block * 100 + place, minlength=100 * 100)
         assert np.all(counts == (4 if scale == 0 else 1))
+
+
+def test_a_resumed_training_continues_the_same_run(tmp_path):
+    from aec_events.embedded import EmbeddedTrainer
+    config = dataclasses.replace(CONFIG, iterations=40, sensor_worker="thread", checkpoint_every=20)
+    straight = EmbeddedTrainer(config)
+    straight.train(progress=False)
+    first = EmbeddedTrainer(dataclasses.replace(config, iterations=20))
+    first.train(out_dir=tmp_path, progress=False)
+    resumed = EmbeddedTrainer.resume(tmp_path / "checkpoint.pt", iterations=40)
+    assert resumed.encoder.state.fixations == 2
+    resumed.train(progress=False)
+    assert resumed.fixation_rewards == straight.fixation_rewards
+    for scale in straight.gassoms:
+        assert torch.equal(straight.gassoms[scale].bases, resumed.gassoms[scale].bases)
+    assert resumed.encoder.statistics() == straight.encoder.statistics()
