@@ -41,7 +41,7 @@ import numpy as np
 import torch
 
 from .address_filter import FixationEvents
-from .event_windows import command_torsions, remap_torsion
+from .event_windows import SMOOTH_SIGMA_PX, command_torsions, remap_torsion
 from .gassom import Gassom, GassomParams
 from .geometry import PRINCIPAL_POINT, SENSOR_HEIGHT, SENSOR_WIDTH
 from .input_vectors import (INPUT_DIM, PATCH_PX, PATCH_STRIDE_PX, PATCHES_PER_SCALE, SCALES,
@@ -59,6 +59,15 @@ HALF_WINDOW_PX = (WINDOW_PX - 1) / 2.0
 # weight of one event in a block of each scale: a coarse pixel is the mean of 2 x 2 pixels
 SCALE_WEIGHTS = np.array([0.25, 1.0])                        # in the order of SCALES
 MAX_DECAYS_PER_WINDOW = 600.0  # exp(t / decay_us) stays in float64 range over one fixation
+# Where in its pixel a remapped event is kept: PHASES positions per window pixel and axis (odd,
+# so that an address on a pixel, as at zero torsion, falls on one); the deposit spreads them.
+PHASES = 3
+SUB_POSITIONS = (2 * PHASES, PHASES)        # per block pixel and axis, coarse (2 window px) and fine
+BINS = tuple(2 * PART * s * s for s in SUB_POSITIONS)   # integrators of a block's post halves
+CODE_SHIFT = 16                              # a code is block << 16 | bin
+# the right eye's bins sit after the left's, per slot (4 coarse, 4 fine) of block_codes
+EYE_OFFSET = np.repeat([PART * s * s for s in SUB_POSITIONS], 4).astype(np.int32)
+DEPOSITS = ("smooth", "nearest")
 
 
 @dataclass(frozen=True)
@@ -82,8 +91,15 @@ class EventEncoderParams:
     # Firings per GASSOM update and scale: the 1000 vectors of one dense update (10 samples x
     # 100 patches), so that the learning rate and neighbourhood schedule mean the same thing.
     batch_firings: int = 1000
+    # How a remapped event's sub-pixel address becomes pixel values at a firing. smooth: a
+    # Gaussian of 1 px (the dense path's smooth counting) at its address, to a third of a pixel,
+    # within the block, so that every torsion sees the same sharpness; nearest: all at the
+    # nearest pixel, whose moire of holes and doubles makes the reward prefer small torsions.
+    deposit: str = "smooth"
 
     def __post_init__(self):
+        if self.deposit not in DEPOSITS:
+            raise ValueError(f"deposit must be one of {', '.join(DEPOSITS)}, got {self.deposit!r}")
         for name in ("threshold", "decay_us", "stay_decay_us"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -134,30 +150,33 @@ class Firings:
 # --- the per-event model: what a block does with one event (the reference of the fast path) ---
 @dataclass(frozen=True)
 class BlockState:
-    """The post integrators of one sample's blocks, (200 blocks, 200 inputs [L_post; R_post]),
-    as of ``t_us``."""
+    """The post integrators of one sample's blocks, (200 blocks, bins) [L_post; R_post] (each
+    pixel's sub-pixel positions; ``block_vectors`` makes them pixels), each block's as of its
+    ``t_us`` (200,): a block decays when an event reaches it, as a chip would do it."""
     post: np.ndarray
-    t_us: int
+    t_us: np.ndarray
 
     @classmethod
     def empty(cls, t_us: int = 0) -> "BlockState":
-        return cls(np.zeros((BLOCKS, 2 * PART)), int(t_us))
+        return cls(np.zeros((BLOCKS, max(BINS))), np.full(BLOCKS, int(t_us), np.int64))
 
 
 def block_step(params: EventEncoderParams, state: BlockState, t_us: int, units, inputs, weights):
-    """One event into one sample's blocks: every integrator decays to ``t_us``, the event adds
-    ``weights`` at (``units``, ``inputs``), the blocks it reached whose post sum reaches the
-    threshold fire and are reset. Returns (new state, fired units, their vectors as they fired).
+    """One event into one sample's blocks: the blocks it reaches (``units``) decay to ``t_us``,
+    the event adds ``weights`` at their ``inputs`` (bins), those whose post sum reaches the
+    threshold fire and are reset. Returns (new state, fired units, their bins as they fired).
     ``post_firings`` computes the same for a whole stream at once."""
-    if t_us < state.t_us:
-        raise ValueError(f"event at {t_us} us before the blocks' time {state.t_us} us")
-    post = state.post * np.exp(-(t_us - state.t_us) / params.decay_us)
-    np.add.at(post, (units, inputs), weights)
     reached = np.unique(units)
+    if np.any(t_us < state.t_us[reached]):
+        raise ValueError(f"event at {t_us} us before its blocks' time {state.t_us[reached].max()} us")
+    post, times = state.post.copy(), state.t_us.copy()
+    post[reached] *= np.exp(-(t_us - times[reached]) / params.decay_us)[:, None]
+    times[reached] = t_us
+    np.add.at(post, (units, inputs), weights)
     fired = reached[post[reached].sum(1) >= params.threshold]
     vectors = post[fired].copy()
     post[fired] *= params.reset_factor
-    return BlockState(post, int(t_us)), fired, vectors
+    return BlockState(post, times), fired, vectors
 
 
 # --- pure functions of one fixation ----------------------------------------------------------
@@ -174,36 +193,80 @@ def valid_events(events: np.ndarray, dropped: dict) -> np.ndarray:
 
 def block_codes(x, y, torsions_deg, centre_px, principal_point=PRINCIPAL_POINT) -> np.ndarray:
     """For pixels (P,) seen under n torsions: where each lands, (n, P, 8) int32 codes
-    ``block * 256 + input`` (-1: none) in the 4 blocks of each of the 2 scales that contain it.
-    ``block`` is the sample's block index scale * 100 + row * 10 + col, ``input`` the pixel's
-    place in the block (0..99). The window is centred at the remapped ``centre_px``; a remapped
-    address counts at the nearest pixel."""
+    ``block << 16 | bin`` (-1: none) in the 4 blocks of each of the 2 scales that contain it
+    (slots 0-3 coarse, 4-7 fine). ``block`` is the sample's block index scale * 100 + row * 10 +
+    col; ``bin`` = (row * S + sub-row) * 10 S + col * S + sub-col, S = SUB_POSITIONS of the scale:
+    the event's place on the block's grid of 10 S x 10 S sub-positions, a third of a window pixel
+    apart. The window is centred at
+    the remapped ``centre_px``; a remapped address belongs to its nearest pixel."""
     torsions = np.asarray(torsions_deg, np.float64).reshape(-1, 1)
     xr, yr = remap_torsion(x, y, torsions, principal_point)
     cx, cy = remap_torsion(centre_px[0], centre_px[1], torsions, principal_point)
-    col = np.rint(xr - (cx - HALF_WINDOW_PX)).astype(np.int32)
-    row = np.rint(yr - (cy - HALF_WINDOW_PX)).astype(np.int32)
+    out = np.empty((*xr.shape, 8), np.int32)
+    axes = []
+    for address, centre in ((xr, cx), (yr, cy)):
+        exact = address - (centre - HALF_WINDOW_PX)
+        pixel = np.rint(exact)
+        phase = np.clip(np.floor((exact - pixel + 0.5) * PHASES), 0, PHASES - 1).astype(np.int32)
+        axes.append((pixel.astype(np.int32), phase))
+    (col, col_phase), (row, row_phase) = axes
     in_window = (col >= 0) & (col < WINDOW_PX) & (row >= 0) & (row < WINDOW_PX)
-    out = np.empty((*col.shape, 8), np.int32)
     slot = 0
-    for scale, (u, v) in enumerate(((col // 2, row // 2),
-                                    (col - FINE_START_PX, row - FINE_START_PX))):
+    for scale, sub in enumerate(SUB_POSITIONS):
+        if scale == 0:  # coarse: halved addresses, the window pixel within the coarse one
+            u, v = col // 2, row // 2
+            su, sv = (col % 2) * PHASES + col_phase, (row % 2) * PHASES + row_phase
+        else:
+            u, v, su, sv = col - FINE_START_PX, row - FINE_START_PX, col_phase, row_phase
         inside = in_window & (u >= 0) & (u < SUB_WINDOW_PX) & (v >= 0) & (v < SUB_WINDOW_PX)
-        # a code is a row part plus a column part: block row * 10 * 256 + row in block * 10,
-        # block column * 256 + column in block; a pixel is in the block whose stride cell
+        # a code is a row part plus a column part; a pixel is in the block whose stride cell
         # holds it and in the one before (where those exist)
         qv, qu = v // PATCH_STRIDE_PX, u // PATCH_STRIDE_PX
-        row_here = qv * (GRID * 256) + (v - PATCH_STRIDE_PX * qv) * PATCH_PX
-        col_here = qu * 256 + (u - PATCH_STRIDE_PX * qu)
+        side = PATCH_PX * sub                            # sub-positions per block side
+        row_here = ((qv * GRID) << CODE_SHIFT) + ((v - PATCH_STRIDE_PX * qv) * sub + sv) * side
+        col_here = (qu << CODE_SHIFT) + (u - PATCH_STRIDE_PX * qu) * sub + su
         rows = ((row_here, inside & (qv < GRID)),
-                (row_here - GRID * 256 + PATCH_STRIDE_PX * PATCH_PX, inside & (qv >= 1)))
-        cols = ((col_here, qu < GRID), (col_here - 256 + PATCH_STRIDE_PX, qu >= 1))
-        base = scale * PATCHES_PER_SCALE * 256
+                (row_here - (GRID << CODE_SHIFT) + PATCH_STRIDE_PX * sub * side, inside & (qv >= 1)))
+        cols = ((col_here, qu < GRID), (col_here - (1 << CODE_SHIFT) + PATCH_STRIDE_PX * sub, qu >= 1))
+        base = (scale * PATCHES_PER_SCALE) << CODE_SHIFT
         for row_part, row_ok in rows:
             for col_part, col_ok in cols:
                 out[..., slot] = np.where(row_ok & col_ok, base + row_part + col_part, -1)
                 slot += 1
     return out
+
+
+def deposit_matrix(scale: int, deposit: str) -> np.ndarray:
+    """(10, 10 S) for one axis of a block: the value at pixel p of an event kept at sub-position
+    s of block pixel o (column o * S + s). A coarse pixel holds 2 window pixels per axis."""
+    sub = SUB_POSITIONS[scale]
+    o, s_ = np.divmod(np.arange(PATCH_PX * sub), sub)
+    p = np.arange(PATCH_PX)[:, None]
+    if deposit == "nearest":
+        return (p == o[None, :]).astype(np.float64)
+    # the event's window-pixel position, relative to the block's first window pixel
+    offset = (s_ % PHASES - (PHASES - 1) / 2) / PHASES
+    if scale == 0:
+        position = 2 * o + s_ // PHASES + offset
+        targets = (2 * p, 2 * p + 1)          # the window pixels of coarse pixel p
+    else:
+        position, targets = o + offset, (p,)
+    sigma = SMOOTH_SIGMA_PX
+    return sum(np.exp(-(t - position[None, :]) ** 2 / (2 * sigma ** 2)) for t in targets) / (np.sqrt(2 * np.pi) * sigma)
+
+
+_DEPOSIT_MATRICES: dict = {}
+
+
+def block_vectors(bins: np.ndarray, scale: int, deposit: str) -> np.ndarray:
+    """(F, 200) pixel values [left 100; right 100] of blocks' integrator bins (F, BINS[scale])."""
+    key = (scale, deposit)
+    if key not in _DEPOSIT_MATRICES:
+        _DEPOSIT_MATRICES[key] = deposit_matrix(scale, deposit)
+    a = _DEPOSIT_MATRICES[key]
+    side = PATCH_PX * SUB_POSITIONS[scale]
+    grid = bins[:, :BINS[scale]].reshape(-1, side, side)   # per block and eye: its sub-position grid
+    return (a @ grid @ a.T).reshape(len(bins), 2 * PART)
 
 
 def _pixels(events: np.ndarray):
@@ -220,20 +283,29 @@ def pre_integrators(params: EventEncoderParams, pre_left: np.ndarray, pre_right:
                     targets, pre_torsions, n: int) -> np.ndarray:
     """(n * 200, 200) pre halves [L_pre; R_pre] of every sample's blocks, frozen at the end of
     the pre buffers (the saccade's onset): each event decayed from its time to then."""
-    out = np.zeros(n * BLOCKS * 2 * PART)
     ends = [int(e["t"].max()) for e in (pre_left, pre_right) if len(e)]
+    slots = []  # per eye: (codes (n, P, 8) with the eye's bins, the decayed sum of each pixel)
     for eye, (events, target, torsions) in enumerate(zip((pre_left, pre_right), targets, pre_torsions)):
-        if not len(events):
-            continue
-        x, y, index = _pixels(events)
-        # per pixel the decayed sum of its events: the remap moves pixels, not events
-        value = np.bincount(index, weights=np.exp((events["t"] - max(ends)) / params.decay_us), minlength=len(x))
-        codes = block_codes(x, y, torsions, target)
-        sample = np.arange(n)[:, None, None]
-        ok = codes >= 0
-        slot = ((sample * BLOCKS + (codes >> 8)) * 2 + eye) * PART + (codes & 255)
-        weight = (value[None, :, None] * SCALE_WEIGHTS[np.arange(8) // 4][None, None, :])
-        out += np.bincount(slot[ok], weights=np.broadcast_to(weight, ok.shape)[ok], minlength=len(out))
+        if len(events):
+            x, y, index = _pixels(events)
+            # per pixel the decayed sum of its events: the remap moves pixels, not events
+            value = np.bincount(index, weights=np.exp((events["t"] - max(ends)) / params.decay_us),
+                                minlength=len(x))
+            codes = block_codes(x, y, torsions, target)
+            slots.append((np.where(codes >= 0, codes + eye * EYE_OFFSET, -1), value))
+    out = np.zeros((n, BLOCKS, 2 * PART))
+    for s in range(n):
+        for scale in range(len(SCALES)):
+            mine = slice(4 * scale, 4 * scale + 4)
+            bins = np.zeros(PATCHES_PER_SCALE * BINS[scale])
+            for codes, value in slots:
+                c = codes[s][:, mine]
+                ok = c >= 0
+                block = (c[ok] >> CODE_SHIFT) - scale * PATCHES_PER_SCALE
+                weight = np.broadcast_to(value[:, None], ok.shape)[ok] * SCALE_WEIGHTS[scale]
+                bins += np.bincount(block * BINS[scale] + (c[ok] & 0xFFFF), weights=weight, minlength=len(bins))
+            out[s, scale * PATCHES_PER_SCALE:(scale + 1) * PATCHES_PER_SCALE] = block_vectors(
+                bins.reshape(PATCHES_PER_SCALE, BINS[scale]), scale, params.deposit)
     return out.reshape(n * BLOCKS, 2 * PART)
 
 
@@ -255,8 +327,8 @@ def post_firings(params: EventEncoderParams, post_left: np.ndarray, post_right: 
         raise ValueError(f"the post-saccadic events span {span:.0f} decay times (decay_us "
                          f"{params.decay_us:g}); at most {MAX_DECAYS_PER_WINDOW:.0f}")
     growth = np.exp((events["t"] - t0) / params.decay_us)   # undecayed weight of an event
-    # one table for both eyes' pixels: the right eye's inputs sit after the left's; each slot
-    # one code, block * 256 + input, so that one gather fetches both
+    # one table for both eyes' pixels (the right eye's bins after the left's): each slot one
+    # code, block << 16 | bin, so that one gather fetches both
     tables, index = [], np.empty(len(events), np.int64)
     offset = 0
     for e, torsions in enumerate(post_torsions):
@@ -265,7 +337,7 @@ def post_firings(params: EventEncoderParams, post_left: np.ndarray, post_right: 
             continue
         x, y, pixel = _pixels(events[mine])
         codes = block_codes(x, y, torsions, PRINCIPAL_POINT)
-        tables.append(np.where(codes >= 0, codes + e * PART, -1))
+        tables.append(np.where(codes >= 0, codes + e * EYE_OFFSET, -1))
         index[mine] = pixel + offset
         offset += len(x)
     codes = np.concatenate(tables, 1)                        # (n, pixels, 8)
@@ -278,10 +350,10 @@ def post_firings(params: EventEncoderParams, post_left: np.ndarray, post_right: 
         flat = codes[s][index].ravel()                        # (E * 8,)
         where = np.flatnonzero(flat >= 0)
         code = flat[where]
-        order = np.argsort((code >> 8).astype(np.int16), kind="stable")  # by block, each in time order
+        order = np.argsort((code >> CODE_SHIFT).astype(np.int16), kind="stable")  # by block, each in time order
         code = code[order]
         event_of = kept[where[order] >> 3]
-        unit, inp = (code >> 8).astype(np.int64), code & 255
+        unit, inp = (code >> CODE_SHIFT).astype(np.int64), code & 0xFFFF
         w = SCALE_WEIGHTS[(unit >= PATCHES_PER_SCALE).astype(np.int64)]
         fired = _fire(params, unit, growth[event_of], w)
         if len(fired):
@@ -320,20 +392,29 @@ def _fire(params: EventEncoderParams, unit, growth, w) -> np.ndarray:
 
 
 def _post_vectors(params, unit, event_of, inp, w, growth, fired) -> np.ndarray:
-    """(F, 200) post integrators of each firing: the decayed events since the block's previous
-    firing, plus what the reset left of the state then, decayed."""
+    """(F, 200) post integrators of each firing, as pixels: the decayed events since the block's
+    previous firing, plus what the reset left of the state then, decayed."""
     marks = np.zeros(len(unit), np.int64)
     marks[fired] = 1
     seg = np.cumsum(marks) - marks          # the firings before each entry: its segment's firing
     ok = seg < len(fired)
     ok[ok] &= unit[fired[seg[ok]]] == unit[ok]
     fire_growth = growth[event_of[fired]]
-    weight = w[ok] * growth[event_of[ok]] / fire_growth[seg[ok]]
-    post = np.bincount(seg[ok] * 2 * PART + inp[ok], weights=weight,
-                       minlength=len(fired) * 2 * PART).reshape(len(fired), 2 * PART)
-    if params.reset_factor > 0:
-        fu = unit[fired]
-        rank = _rank(fu)
+    fire_scale = (unit[fired] >= PATCHES_PER_SCALE).astype(np.int64)
+    post = np.zeros((len(fired), 2 * PART))
+    for scale in range(len(SCALES)):
+        mine = fire_scale == scale
+        if not mine.any():
+            continue
+        local = np.cumsum(mine) - 1                         # a firing's place among its scale's
+        entries = ok.copy()
+        entries[ok] &= mine[seg[ok]]
+        weight = w[entries] * growth[event_of[entries]] / fire_growth[seg[entries]]
+        bins = np.bincount(local[seg[entries]] * BINS[scale] + inp[entries], weights=weight,
+                           minlength=int(mine.sum()) * BINS[scale])
+        post[mine] = block_vectors(bins.reshape(-1, BINS[scale]), scale, params.deposit)
+    if params.reset_factor > 0:  # the deposit is linear: the reset's remainder carries as pixels
+        rank = _rank(unit[fired])
         for k in range(1, int(rank.max()) + 1 if len(rank) else 0):
             i = np.flatnonzero(rank == k)
             post[i] += params.reset_factor * (fire_growth[i - 1] / fire_growth[i])[:, None] * post[i - 1]

@@ -130,11 +130,11 @@ def test_the_config_says_what_the_event_encoder_cannot_do():
 
 def test_a_short_training_improves_the_reward():
     from aec_events.embedded import EmbeddedTrainer
-    trainer = EmbeddedTrainer(TrainConfig(iterations=300, n_subspaces=16, threads=1, seed=3, snapshots=10,
-                                          offset_deg=5.0, encoder="event", sensor_worker="thread"))
+    trainer = EmbeddedTrainer(TrainConfig(iterations=200, n_subspaces=16, threads=1, seed=3, snapshots=10,
+                                          offset_deg=5.0, encoder="event"))
     trainer.train(progress=False)
     r = np.array(trainer.fixation_rewards)
-    assert len(r) == 30 and np.all(np.isfinite(r))
+    assert len(r) == 20 and np.all(np.isfinite(r))
     assert r[-10:].mean() > r[:5].mean() + 0.05  # the code learns: reconstruction error falls
     assert trainer.encoder.state.updates > 0
 
@@ -142,11 +142,12 @@ def test_a_short_training_improves_the_reward():
 @pytest.mark.parametrize("reset_factor", [0.0, 0.5])
 def test_the_stream_fires_as_the_per_event_model(fixations, reset_factor):
     """post_firings (all events at once) against block_step (one event at a time)."""
-    from aec_events.event_encoder import BlockState, block_codes, block_step, post_firings
+    from aec_events.event_encoder import (EYE_OFFSET, BlockState, block_codes, block_step, block_vectors,
+                                          post_firings)
     from aec_events.geometry import PRINCIPAL_POINT
-    params = EventEncoderParams(threshold=15.0, decay_us=5_000.0, reset_factor=reset_factor)
+    params = EventEncoderParams(threshold=8.0, decay_us=5_000.0, reset_factor=reset_factor)
     f = fixations[1]
-    left, right = f.post_left[:1500], f.post_right[:1500]
+    left, right = f.post_left[:600], f.post_right[:600]
     torsions = (np.array([0.0, 4.0]), np.array([1.0, -2.0]))     # (C_L, C_R) of 2 samples
     fast = post_firings(params, left, right, torsions)
     events = np.concatenate([left, right])
@@ -157,8 +158,8 @@ def test_the_stream_fires_as_the_per_event_model(fixations, reset_factor):
     inputs = np.zeros_like(units)
     for e in (0, 1):
         codes = block_codes(events["x"][eye == e], events["y"][eye == e], torsions[e], PRINCIPAL_POINT)
-        units[:, eye == e] = np.where(codes >= 0, codes >> 8, -1)
-        inputs[:, eye == e] = (codes & 255) + 100 * e
+        units[:, eye == e] = np.where(codes >= 0, codes >> 16, -1)
+        inputs[:, eye == e] = (codes & 0xFFFF) + EYE_OFFSET * e
     fired = []
     for s in range(2):
         state = BlockState.empty(int(events["t"][0]))
@@ -168,9 +169,10 @@ def test_the_stream_fires_as_the_per_event_model(fixations, reset_factor):
                                                 np.where(units[s, i][ok] >= 100, 1.0, 0.25))
             fired += [(s * 200 + b, int(t), v) for b, v in zip(blocks, vectors)]
     fired.sort(key=lambda f: (f[0], f[1]))
-    assert len(fired) > 50
+    assert len(fired) > 50 and len({u for u, _, _ in fired}) < len(fired)  # blocks fire again
     assert [(u, t) for u, t, _ in fired] == list(zip(fast.unit.tolist(), fast.t_us.tolist()))
-    assert np.allclose(np.array([v for _, _, v in fired]), fast.post)
+    pixels = np.concatenate([block_vectors(v[None], int(u % 200 >= 100), params.deposit) for u, _, v in fired])
+    assert np.allclose(pixels, fast.post)
 
 
 def test_blocks_are_the_dense_paths_patches():
@@ -181,6 +183,7 @@ def test_blocks_are_the_dense_paths_patches():
     row, col = np.mgrid[:110, :110]
     x, y = col.ravel() + PRINCIPAL_POINT[0] - 54.5, row.ravel() + PRINCIPAL_POINT[1] - 54.5
     codes = block_codes(x, y, [0.0], PRINCIPAL_POINT)[0]               # (pixels, 8)
+    sub = {0: 6, 1: 3}                                                   # sub-positions per axis
     fine = (row - 27) * 55 + (col - 27)
     fine = np.where((row >= 27) & (row < 82) & (col >= 27) & (col < 82), fine, -1).ravel()
     for scale, sub_pixel, slots in ((0, ((row // 2) * 55 + col // 2).ravel(), slice(0, 4)),
@@ -189,7 +192,14 @@ def test_blocks_are_the_dense_paths_patches():
         mine = codes[:, slots]
         ok = mine >= 0
         pixel = np.broadcast_to(np.arange(len(x))[:, None], ok.shape)[ok]
-        block, place = (mine[ok] >> 8) - 100 * scale, mine[ok] & 255
+        block = (mine[ok] >> 16) - 100 * scale
+        (row_in, sub_row), (col_in, sub_col) = (np.divmod(a, sub[scale]) for a in
+                                                np.divmod(mine[ok] & 0xFFFF, 10 * sub[scale]))
+        place = row_in * 10 + col_in
+        # at zero torsion an address is on its pixel: the middle phase of its window pixel
+        assert np.all(sub_row % 3 == 1) and np.all(sub_col % 3 == 1)
+        if scale == 0:   # which window pixel of the coarse one
+            assert np.array_equal(sub_col // 3, (col.ravel()[pixel]) % 2)
         assert np.all(holder[block, place] == sub_pixel[pixel])
         # every (block, input) is some pixel's: coarse 4 window pixels each, fine one
         counts = np.bincount(block * 100 + place, minlength=100 * 100)
@@ -198,13 +208,13 @@ def test_blocks_are_the_dense_paths_patches():
 
 def test_a_resumed_training_continues_the_same_run(tmp_path):
     from aec_events.embedded import EmbeddedTrainer
-    config = dataclasses.replace(CONFIG, iterations=40, sensor_worker="thread", checkpoint_every=20)
+    config = dataclasses.replace(CONFIG, iterations=30, sensor_worker="thread", checkpoint_every=10)
     straight = EmbeddedTrainer(config)
     straight.train(progress=False)
-    first = EmbeddedTrainer(dataclasses.replace(config, iterations=20))
+    first = EmbeddedTrainer(dataclasses.replace(config, iterations=10))
     first.train(out_dir=tmp_path, progress=False)
-    resumed = EmbeddedTrainer.resume(tmp_path / "checkpoint.pt", iterations=40)
-    assert resumed.encoder.state.fixations == 2
+    resumed = EmbeddedTrainer.resume(tmp_path / "checkpoint.pt", iterations=30)
+    assert resumed.encoder.state.fixations == 1
     resumed.train(progress=False)
     assert resumed.fixation_rewards == straight.fixation_rewards
     for scale in straight.gassoms:
