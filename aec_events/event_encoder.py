@@ -8,9 +8,12 @@ integrator per input of its 400-dimensional vector [L_pre; L_post; R_pre; R_post
 - the pre halves integrate the pre buffers (each event remapped by the sample's pre-saccadic
   torsion, about the plan's target) and are frozen at the saccade's onset;
 - the post-saccadic events of both eyes stream in, in time order, each remapped by the sample's
-  post-saccadic torsion (``event_windows.remap_torsion``) to the nearest pixel, and add to the
-  integrator of that pixel in every block that contains it (a coarse pixel is the mean of
-  2 x 2 window pixels, so a coarse block's event adds 1/4, as in the dense path's downsampling);
+  post-saccadic torsion (``event_windows.remap_torsion``), and add to every block that contains
+  their nearest pixel (a coarse pixel is the mean of 2 x 2 window pixels, so a coarse block's
+  event adds 1/4, as in the dense path's downsampling). A block integrates each event where it
+  fell, to a third of a window pixel (``PHASES``); at a firing its integrators become pixel
+  values by the ``deposit``: a Gaussian of 1 px at each kept position (smooth, as the dense
+  path's default counting) or all at the nearest pixel;
 - every integrator decays as exp(-dt / decay_us);
 - a block fires when the sum of its post integrators reaches ``threshold``: its vector is
   standardized as the dense path's (each part zero mean and unit variance, a flat part zero, the
@@ -29,7 +32,8 @@ Vectorized over samples and blocks: in an exponentially decaying integrator, a c
 minus an offset that each reset moves, and its firing is the first event where that difference
 reaches ``threshold exp((t - t0) / decay_us)``. Each round finds the next firing of every block
 at once; blocks that do not fire again leave. The work is proportional to the events times the
-samples; a fixation without events costs almost nothing.
+samples; a fixation without events costs almost nothing. ``block_step`` is the same model one
+event at a time (the reference the tests hold the stream to).
 """
 
 from __future__ import annotations

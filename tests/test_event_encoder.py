@@ -220,3 +220,19 @@ def test_a_resumed_training_continues_the_same_run(tmp_path):
     for scale in straight.gassoms:
         assert torch.equal(straight.gassoms[scale].bases, resumed.gassoms[scale].bases)
     assert resumed.encoder.statistics() == straight.encoder.statistics()
+
+
+def test_the_smooth_deposit_is_as_sharp_at_every_sub_pixel_position():
+    """One event's footprint (its pixel variance, sum of squares over mass squared) does not
+    depend on where in its pixel it fell: no torsion is preferred for how it is sampled."""
+    from aec_events.event_encoder import PHASES, deposit_matrix
+    fine = deposit_matrix(1, "smooth")[:, 5 * PHASES:6 * PHASES]     # block pixel 5, each phase
+    sharpness = (fine ** 2).sum(0) / fine.sum(0) ** 2
+    assert sharpness.max() / sharpness.min() < 1.01
+    # coarse: a 2 x 2 mean varies with the window pixel's place in the coarse one, as the dense
+    # path's downsampling does; on average over places it is the on-pixel value
+    coarse = deposit_matrix(0, "smooth")[:, 5 * 2 * PHASES:6 * 2 * PHASES]
+    sharpness = (coarse ** 2).sum(0) / coarse.sum(0) ** 2
+    assert sharpness.mean() == pytest.approx(sharpness[PHASES // 2], rel=0.01)
+    nearest = deposit_matrix(1, "nearest")
+    assert np.array_equal(nearest.sum(0), np.ones(nearest.shape[1]))
