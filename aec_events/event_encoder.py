@@ -78,9 +78,8 @@ DEPOSITS = ("smooth", "nearest")
 class EventEncoderParams:
     """What a block does with events; each value and why in docs/event-encoder.md."""
     # Sum of a block's post integrators (both eyes, in events of a fine pixel) at which it
-    # fires. A fine block of the emulated head receives about 7 events per ms from both eyes;
-    # 200 makes a busy block fire every few tens of ms, so the ~2000 firings of a fixation
-    # cost the GASSOM about what the dense path's 2000 patches do.
+    # fires: a busy block of the emulated head then fires every few tens of ms, so a
+    # fixation's firings cost the GASSOM about what the dense path's input vectors do.
     threshold: float = 200.0
     # Time constant of every integrator's leak (us): about half the fixational circle (100 ms),
     # so that a firing's vector holds the events of the last few tens of ms.

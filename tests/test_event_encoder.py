@@ -236,3 +236,16 @@ def test_the_smooth_deposit_is_as_sharp_at_every_sub_pixel_position():
     assert sharpness.mean() == pytest.approx(sharpness[PHASES // 2], rel=0.01)
     nearest = deposit_matrix(1, "nearest")
     assert np.array_equal(nearest.sum(0), np.ones(nearest.shape[1]))
+
+
+def test_a_sample_without_firings_gets_no_advantage_and_a_too_long_window_is_an_error(fixations):
+    from aec_events.event_encoder import post_firings, sample_rewards
+    errors = np.array([0.2, 0.4, 0.6, 0.1])
+    sample, scale = np.array([0, 0, 2, 2]), np.array([0, 1, 0, 1])
+    rewards, scale_errors = sample_rewards(errors, sample, scale, 3)
+    assert rewards[0] == pytest.approx(-0.3) and rewards[2] == pytest.approx(-0.35)
+    assert rewards[1] == pytest.approx(rewards[[0, 2]].mean())   # no firing: the others' mean
+    assert scale_errors[1].tolist() == pytest.approx([0.4, 0.25])
+    with pytest.raises(ValueError, match="decay times"):
+        post_firings(EventEncoderParams(decay_us=1.0), fixations[0].post_left, fixations[0].post_right,
+                     (np.zeros(1), np.zeros(1)))
