@@ -249,3 +249,20 @@ def test_a_sample_without_firings_gets_no_advantage_and_a_too_long_window_is_an_
     with pytest.raises(ValueError, match="decay times"):
         post_firings(EventEncoderParams(decay_us=1.0), fixations[0].post_left, fixations[0].post_right,
                      (np.zeros(1), np.zeros(1)))
+
+
+def test_the_time_aware_filter_is_the_dense_filter_at_no_delay_and_forgets_with_time():
+    from aec_events.event_encoder import forward_filter
+    from aec_events.gassom import Gassom, GassomParams
+    g = Gassom(GassomParams(n_subspaces=16, dim=400), seed=1)
+    x = torch.nn.functional.normalize(torch.randn(12, 400, generator=torch.Generator().manual_seed(2)), dim=1)
+    energies = g.energies(x)
+    unit = np.repeat([7, 9], 6)                      # two blocks, six firings each
+    at_once = np.zeros(12, np.int64)                 # every firing of a block at the same time
+    params = EventEncoderParams()
+    winners = forward_filter(g, params, energies, unit, at_once)
+    dense = g.forward_filter_winners(energies.reshape(2, 6, 16).transpose(0, 1)).T.reshape(-1)
+    assert torch.equal(winners, dense) and not torch.equal(dense, energies.argmax(-1))
+    # long between firings the posterior forgets: each winner is its own emission's
+    apart = np.tile(np.arange(6) * 10 ** 9, 2)
+    assert torch.equal(forward_filter(g, params, energies, unit, apart), energies.argmax(-1))
