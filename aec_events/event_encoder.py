@@ -403,19 +403,21 @@ def _post_vectors(params, unit, event_of, inp, w, growth, fired) -> np.ndarray:
     ok = seg < len(fired)
     ok[ok] &= unit[fired[seg[ok]]] == unit[ok]
     fire_growth = growth[event_of[fired]]
-    fire_scale = (unit[fired] >= PATCHES_PER_SCALE).astype(np.int64)
     post = np.zeros((len(fired), 2 * PART))
-    for scale in range(len(SCALES)):
-        mine = fire_scale == scale
-        if not mine.any():
+    # entries and firings are in block order: the coarse scale's come first
+    entry_split = int(np.searchsorted(unit, PATCHES_PER_SCALE))
+    fired_split = int(np.searchsorted(unit[fired], PATCHES_PER_SCALE))
+    for scale, entries, firings in ((0, slice(0, entry_split), slice(0, fired_split)),
+                                    (1, slice(entry_split, None), slice(fired_split, None))):
+        count = len(fired[firings])
+        if not count:
             continue
-        local = np.cumsum(mine) - 1                         # a firing's place among its scale's
-        entries = ok.copy()
-        entries[ok] &= mine[seg[ok]]
-        weight = w[entries] * growth[event_of[entries]] / fire_growth[seg[entries]]
-        bins = np.bincount(local[seg[entries]] * BINS[scale] + inp[entries], weights=weight,
-                           minlength=int(mine.sum()) * BINS[scale])
-        post[mine] = block_vectors(bins.reshape(-1, BINS[scale]), scale, params.deposit)
+        keep = ok[entries]
+        local = seg[entries][keep] - firings.start          # the firing among its scale's
+        weight = w[entries][keep] * growth[event_of[entries][keep]] / fire_growth[firings][local]
+        bins = np.bincount(local * BINS[scale] + inp[entries][keep], weights=weight,
+                           minlength=count * BINS[scale])
+        post[firings] = block_vectors(bins.reshape(count, BINS[scale]), scale, params.deposit)
     if params.reset_factor > 0:  # the deposit is linear: the reset's remainder carries as pixels
         rank = _rank(unit[fired])
         for k in range(1, int(rank.max()) + 1 if len(rank) else 0):
