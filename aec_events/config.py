@@ -210,6 +210,7 @@ class TrainConfig:
         if WRITTEN_KEYS <= set(d):  # written by to_dict, before these options: what it ran
             d.setdefault("event_interpolation", "nearest")  # counted at the nearest pixel
             d.setdefault("texture_orientation", "aligned")  # textures upright
+            d.setdefault("encoder", "dense")                 # count windows, dense GASSOM
         if isinstance(d.get("explore_pre"), bool):  # files of 0.1.0 development runs
             d["explore_pre"] = "both" if d["explore_pre"] else "none"
         return cls(**d)

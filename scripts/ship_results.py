@@ -24,7 +24,8 @@ from pathlib import Path
 from aec_events import evaluate, load_policy
 from aec_events.plots import plot_policies
 from aec_events.pretrained import (EXECUTION_FIELDS, PRETRAINED_DIR, RESULTS_FILE, bars_met,
-                                   defaults_of, departures_from_defaults, kind_of, name_for)
+                                   defaults_of, departures_from_defaults, kind_of, name_for,
+                                   resolved_config)
 
 ROOT = Path(__file__).resolve().parents[1]
 ALWAYS = ("input", "iterations", "offset_deg", "seed")
@@ -113,7 +114,7 @@ def main(argv=None) -> int:
         shipped = load_policy(PRETRAINED_DIR / f"{name}.pt")
         plot_policies(shipped, ROOT / "docs" / f"{name}.png", title=name)
         entry = evaluate(shipped)
-        entry["config"] = dict(shipped.config)
+        entry["config"] = resolved_config(shipped.config)  # every field, as the run ran it
         entry["command"] = command
         entry["commit"] = commit
         if (run / "alignment.json").is_file():   # a recorded run: the eyes' residual offset

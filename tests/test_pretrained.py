@@ -22,7 +22,7 @@ from aec_events.config import TrainConfig
 from aec_events.policy import TorsionNet, parameters_vector
 from aec_events.policy_file import POLICY_FORMAT
 from aec_events.pretrained import (EXECUTION_FIELDS, bars_met, departures_from_defaults,
-                                   name_for, shipped_names)
+                                   name_for, resolved_config, shipped_names)
 
 ROOT = Path(__file__).resolve().parents[1]
 MAX_SHIPPED = 24
@@ -123,10 +123,14 @@ def test_names_say_what_a_policy_is_and_only_results_changing_departures_refuse_
     assert departures_from_defaults({**frames, "n_subspaces": 100}) == ["n_subspaces: 100, default 900"]
     assert departures_from_defaults({**frames, "learn": "cyclovergence"}) == \
         ["learn: 'cyclovergence', default 'both'"]   # only a recorded run may learn one policy
-    assert departures_from_defaults({**events, "gassom": {"lr": 1.0}}) == ["gassom: {'lr': 1.0}, default {}"]
+    assert departures_from_defaults({**events, "gassom": {"sigma_n": 0.3}}) == \
+        ["gassom: {'sigma_n': 0.3}, default {}"]
+    # a field a run predates counts as that run ran it: an old file counted at the nearest pixel
     old = {k: v for k, v in frames.items() if k != "event_interpolation"}
-    assert [d.split(":")[0] for d in departures_from_defaults({**old, "anneal": True})] == \
-        ["anneal", "event_interpolation"]
+    assert departures_from_defaults(old) == \
+        ["event_interpolation: 'nearest' (absent: as runs before the field), default 'smooth'"]
+    assert departures_from_defaults({k: v for k, v in frames.items() if k != "encoder"}) == []
+    assert "anneal" in departures_from_defaults({**frames, "anneal": True})[0]   # not a field
 
 
 def test_bars_are_those_of_the_kind():
@@ -190,7 +194,7 @@ def test_every_shipped_policy_is_at_the_defaults_evaluates_as_recorded_and_meets
         entry = listed[name]
         assert name_for(policy.config) == name
         assert departures_from_defaults(policy.config) == [], name
-        assert entry["config"] == json.loads(json.dumps(policy.config)), name
+        assert entry["config"] == json.loads(json.dumps(resolved_config(policy.config))), name
         assert set(entry["config"]) == set(TrainConfig().to_dict()), name
         assert without_execution(command_config(entry["command"])) == without_execution(entry["config"]), name
         assert re.fullmatch(r"[0-9a-f]{7,40}", entry["commit"]), name

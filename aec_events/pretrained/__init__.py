@@ -77,15 +77,22 @@ def departures_from_defaults(config: dict) -> list[str]:
     kind = kind_of(config)
     defaults = defaults_of(kind)
     free = set(EXECUTION_FIELDS) | set(SETTING_FIELDS) | (set(RECORDED_FIELDS) if kind == "recorded" else set())
+    try:  # what the run did: a field it predates as files of its time ran (TrainConfig.from_dict)
+        resolved = resolved_config(config)
+    except ValueError as exc:
+        return [str(exc)]
     out = []
-    for key in sorted(set(defaults) | set(config)):
-        if key not in config:
-            out.append(f"{key}: absent (trained before the field existed; default {defaults[key]!r})")
-        elif key not in defaults:
-            out.append(f"{key}: not a field of today's run configuration ({config[key]!r})")
-        elif key not in free and _normal(config[key]) != _normal(defaults[key]):
-            out.append(f"{key}: {config[key]!r}, default {defaults[key]!r}")
+    for key in sorted(set(defaults) | set(resolved)):
+        if key not in free and _normal(resolved[key]) != _normal(defaults[key]):
+            absent = "" if key in config else " (absent: as runs before the field)"
+            out.append(f"{key}: {resolved[key]!r}{absent}, default {defaults[key]!r}")
     return out
+
+
+def resolved_config(config: dict) -> dict:
+    """Every field of a run's configuration, those it predates as it ran them."""
+    from ..config import TrainConfig
+    return TrainConfig.from_dict(config).to_dict()
 
 
 def _normal(value):
