@@ -48,6 +48,7 @@ from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, Pacer,
                         key_for, open_session, sample_message)
 
 LOGGED_PER_REASON = 5  # log lines per drop reason; the counts go on
+GONE_GRACE_S = 2.0     # silence after a peer's token is gone before it counts as gone
 
 
 def connect_session(name: str, listen=(), connect=(), wait_s: float = 60.0):
@@ -128,15 +129,20 @@ class Node:
             time.sleep(0.02)
 
     def next_message(self, timeout_s: float | None = None):
-        """(receive time ns, message); a peer that went away is a NodeError naming it."""
+        """(receive time ns, message); a peer that went away is a NodeError naming it, once
+        nothing more has come for ``GONE_GRACE_S`` (a peer's last messages may arrive after
+        its liveliness token is withdrawn: they travel by another route)."""
         end = time.monotonic() + (self.wait_s if timeout_s is None else timeout_s)
+        gone_since = None
         while True:
             try:
                 return self.inbox.get(timeout=0.1)
             except queue.Empty:
                 gone = sorted((set(self.peers) & self._seen_peers) - self.alive)
                 if gone:
-                    raise NodeError(f"{self.name}: {', '.join(gone)} went away") from None
+                    gone_since = gone_since or time.monotonic()
+                    if time.monotonic() - gone_since > GONE_GRACE_S:
+                        raise NodeError(f"{self.name}: {', '.join(gone)} went away") from None
                 if time.monotonic() > end:
                     raise NodeError(f"{self.name}: nothing from {', '.join(self.peers)} for "
                                     f"{self.wait_s:.0f} s") from None
