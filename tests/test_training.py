@@ -154,3 +154,22 @@ def test_gassoms_of_another_size_and_a_bad_resume_are_clear_errors(tmp_path):
     first.train(out_dir=tmp_path, progress=False)
     with pytest.raises(ConfigError, match="iterations"):
         EmbeddedTrainer.resume(tmp_path / "checkpoint.pt", iterations=-5)
+
+
+def test_check_reproduces_says_whether_a_policy_file_is_this_checkouts_run(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+    trainer = EmbeddedTrainer(small_config(input="frames", iterations=60, snapshots=6))
+    trainer.train(progress=False)
+    save_policy(trainer, tmp_path / "policy.pt")
+    script = Path(__file__).resolve().parents[1] / "scripts" / "check_reproduces.py"
+    run = subprocess.run([sys.executable, str(script), str(tmp_path / "policy.pt"), "30"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and "3 snapshot(s) up to iteration 30: identical" in run.stdout, run.stdout + run.stderr
+    state = torch.load(tmp_path / "policy.pt", weights_only=False)
+    state["snapshots"]["cyclovergence"][1] += 1e-6   # another run's second snapshot
+    torch.save(state, tmp_path / "other.pt")
+    run = subprocess.run([sys.executable, str(script), str(tmp_path / "other.pt"), "30"],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1 and "DIFFERENT" in run.stdout
