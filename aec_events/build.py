@@ -20,6 +20,7 @@ from .address_filter import AddressFilter
 from .config import ConfigError, TrainConfig
 from .controller import Controller
 from .encoder import Encoder
+from .event_windows import EventScoring
 from .event_encoder import EventEncoder, EventEncoderParams
 from .fixation_source import EmulatedHead, FixationSource
 
@@ -108,6 +109,12 @@ def build_encoder(config: TrainConfig) -> Encoder | EventEncoder:
                               f"subspaces, the run {config.n_subspaces} (--subspaces)")
         encoder.load_state_dict(state)
     return encoder
+
+
+def build_event_scoring(config: TrainConfig, encoder) -> EventScoring:
+    """How the run's events are scored by ``encoder`` (the run's, ``build_encoder``)."""
+    return EventScoring(encoder, post_window_us(config), streams=config.encoder == "event",
+                        post_slice_us=post_slice_us(config), interpolation=config.event_interpolation)
 
 
 def build_controller(config: TrainConfig) -> Controller:

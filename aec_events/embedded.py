@@ -22,12 +22,11 @@ import numpy as np
 
 from emulator import render_fixation_windows
 
-from .build import (build_address_filter, build_controller, build_encoder, build_eyes, build_source,
-                    post_slice_us, post_window_us, use_threads)
+from .build import (build_address_filter, build_controller, build_encoder, build_event_scoring,
+                    build_eyes, build_source, use_threads)
 from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from .config import ConfigError, TrainConfig
 from .controller import POLICIES
-from .event_windows import fixation_windows
 from .history import TrainingHistory
 
 # "sensor" and "filter" run in the fixation source's worker for events; "wait" is the learner
@@ -46,8 +45,7 @@ class EmbeddedTrainer:
         self.encoder = build_encoder(config)
         self.controller = build_controller(config)
         address_filter = build_address_filter(config) if config.input == "events" else None
-        self.post_slice_us = post_slice_us(config)
-        self.post_window_us = post_window_us(config) if config.input == "events" else 0
+        self.event_scoring = build_event_scoring(config, self.encoder) if config.input == "events" else None
         self.stage_seconds = dict.fromkeys(STAGES, 0.0)
         self.recorder = None
         if record is not None:
@@ -70,21 +68,14 @@ class EmbeddedTrainer:
         timer = self._lap("wait", timer)
         commands = self.controller.commands(delivery.joints_pre, delivery.joints_post)
         timer = self._lap("sample", timer)
-        if self.config.input == "frames":
-            encoded = render_fixation_windows(self.head, delivery.fixation, commands)
-            t_us = delivery.joints_post.t_us
-            timer = self._lap("render", timer)
-        elif self.config.encoder == "event":  # the encoder streams the events themselves
-            encoded = delivery.events
-            t_us = delivery.events.post_start_us + self.post_window_us
+        before = self._scoring_seconds()
+        if self.event_scoring is None:  # frames
+            windows = render_fixation_windows(self.head, delivery.fixation, commands)
+            self._lap("render", timer)
+            rewards = self.encoder.score(windows, commands, delivery.joints_post.t_us)
         else:
-            encoded = fixation_windows(delivery.events, commands, post_slice_us=self.post_slice_us,
-                                       interpolation=self.config.event_interpolation)
-            t_us = delivery.events.post_start_us + self.post_window_us
-            timer = self._lap("windows", timer)
-        before = dict(self.encoder.seconds)
-        rewards = self.encoder.score(encoded, commands, t_us)
-        for stage, seconds in self.encoder.seconds.items():
+            rewards = self.event_scoring.score(delivery.events, commands)
+        for stage, seconds in self._scoring_seconds().items():
             self.stage_seconds[stage] += seconds - before[stage]
         timer = time.perf_counter()
         samples = self.controller.learn(rewards)
@@ -94,6 +85,10 @@ class EmbeddedTrainer:
         self.snapshots_taken = self.history.record_fixation(samples.state_post, [r.reward for r in rewards],
                                                             self.actors)
         return rewards
+
+    def _scoring_seconds(self) -> dict:
+        """The encoder's stage times and, for events, the time making count windows."""
+        return {**self.encoder.seconds, **(self.event_scoring.seconds if self.event_scoring else {})}
 
     def _record(self, messages, commands, rewards) -> None:
         """The fixation's messages in the order the nodes exchange them: the sensor's up to the

@@ -455,7 +455,7 @@ def forward_filter(gassom: Gassom, params: EventEncoderParams, energies: torch.T
         i = torch.from_numpy(np.flatnonzero(rank == k))
         dt = torch.from_numpy((t_us[i.numpy()] - t_us[i.numpy() - 1]).astype(np.float32))
         stay = (stay_full * torch.exp(-dt / params.stay_decay_us))[:, None]
-        post = gassom._transition(posterior[i - 1], stay).mul_(emissions[i])
+        post = gassom.transition(posterior[i - 1], stay).mul_(emissions[i])
         posterior[i] = post / post.sum(-1, keepdim=True)
     return posterior.argmax(-1)
 

@@ -12,6 +12,7 @@ so they differ only in torsion ("paired").
 
 from __future__ import annotations
 
+import time
 from functools import partial
 
 import numpy as np
@@ -151,3 +152,25 @@ def fixation_windows(fixation: FixationEvents, commands, post_slice_us: int | No
     for its n torsion commands (``event_windows``)."""
     pre, post = command_torsions(commands)
     return event_windows(fixation, pre, post, post_slice_us=post_slice_us, interpolation=interpolation)
+
+
+class EventScoring:
+    """How the events path scores one fixation's buffers against its torsion commands, for every
+    runner: an event-driven ``encoder`` (``streams``) takes the buffers themselves; a dense one
+    codes their count windows (``fixation_windows``). The Rewards are stamped at the end of the
+    post-saccadic window. ``seconds["windows"]``: time spent making count windows."""
+
+    def __init__(self, encoder, post_window_us: int, streams: bool = False,
+                 post_slice_us: int | None = None, interpolation: str = "smooth"):
+        self.encoder, self.post_window_us, self.streams = encoder, post_window_us, streams
+        self.post_slice_us, self.interpolation = post_slice_us, interpolation
+        self.seconds = {"windows": 0.0}
+
+    def score(self, fixation: FixationEvents, commands) -> list:
+        encoded = fixation
+        if not self.streams:
+            t0 = time.perf_counter()
+            encoded = fixation_windows(fixation, commands, self.post_slice_us, self.interpolation)
+            self.seconds["windows"] += time.perf_counter() - t0
+        return self.encoder.score(encoded, commands, fixation.post_start_us + self.post_window_us)
+

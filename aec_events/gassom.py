@@ -95,7 +95,7 @@ class Gassom:
         decay = float(np.exp(-self.t / p.tau))
         return (p.lr_start - p.lr_end) * decay + p.lr_end, (p.nb_start - p.nb_end) * decay + p.nb_end
 
-    def _transition(self, posterior: torch.Tensor, stay: torch.Tensor | None = None) -> torch.Tensor:
+    def transition(self, posterior: torch.Tensor, stay: torch.Tensor | None = None) -> torch.Tensor:
         """T^T p for posteriors (B, N) that sum to one: a/N + (1-a) G (p / rowsum). ``stay``
         (B, 1): each row's weight of the neighbourhood term instead of 1 - a (the event
         encoder's time-aware transition), the rest uniform."""
@@ -120,7 +120,7 @@ class Gassom:
         winners = []
         post = None
         for e in emissions:  # the sequence is one fixation: 10 steps
-            post = e if post is None else self._transition(post).mul_(e)
+            post = e if post is None else self.transition(post).mul_(e)
             post = post / post.sum(-1, keepdim=True)
             winners.append(post.argmax(-1))
         return torch.stack(winners)

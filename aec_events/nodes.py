@@ -38,9 +38,8 @@ import numpy as np
 import torch
 
 from .config import ConfigError, TrainConfig
-from .build import (build_address_filter, build_controller, build_encoder, build_eyes, build_source,
-                    post_slice_us, post_window_us, use_threads)
-from .event_windows import fixation_windows
+from .build import (build_address_filter, build_controller, build_encoder, build_event_scoring,
+                    build_eyes, build_source, post_window_us, use_threads)
 from .history import TrainingHistory
 from .messages import EYES, EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
 from .recording import message_time_ns
@@ -245,8 +244,8 @@ class EncoderNode(Node):
         use_threads(self.config.threads)
         self.address_filter = build_address_filter(self.config)
         self.encoder = build_encoder(self.config)
+        self.scoring = build_event_scoring(self.config, self.encoder)
         self.post_window_us = post_window_us(self.config)
-        self.post_slice_us = post_slice_us(self.config)
         self.commands: dict[int, dict[int, TorsionCommand]] = {}
         self.ready: dict[int, object] = {}   # fixation -> FixationEvents with its post slices whole
         self._post = None                    # (fixation, end of its post-saccadic window, {eye: reach})
@@ -303,20 +302,14 @@ class EncoderNode(Node):
             self._score(k, self.ready.pop(k), self.commands.pop(k))
 
     def _score(self, k: int, buffers, commands: dict) -> None:
-        t0 = time.perf_counter()
         ordered = [commands[k * self.n + i] for i in range(self.n)]
-        if self.config.encoder == "event":  # the event encoder streams the buffers themselves
-            encoded = buffers
-        else:
-            encoded = fixation_windows(buffers, ordered, post_slice_us=self.post_slice_us,
-                                       interpolation=self.config.event_interpolation)
-        windows_s = time.perf_counter() - t0
-        before = dict(self.encoder.seconds)
-        for reward in self.encoder.score(encoded, ordered, buffers.post_start_us + self.post_window_us):
+        before = {**self.encoder.seconds, **self.scoring.seconds}
+        for reward in self.scoring.score(buffers, ordered):
             self.publish(reward)
         self.stamp(k, "rewards_published_ns")
-        self.stamp(k, "encode_s", windows_s + self.encoder.seconds["encode"] - before["encode"])
-        self.stamp(k, "gassom_s", self.encoder.seconds["gassom"] - before["gassom"])
+        spent = {s: v - before[s] for s, v in {**self.encoder.seconds, **self.scoring.seconds}.items()}
+        self.stamp(k, "encode_s", spent["windows"] + spent["encode"])
+        self.stamp(k, "gassom_s", spent["gassom"])
         self.scored = k
 
     def stats(self) -> dict:
