@@ -1,0 +1,75 @@
+"""Every number format of the firmware model, in one place (docs/firmware.md).
+
+A format is an integer dtype and a scale: "Q n" means the integer is the value times 2^n.
+Nothing on the event path of the model is a float; floats appear only where the host prepares
+a table or a weight once (at configuration or re-quantization) and where a result leaves the
+chip (a Reward message).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# --- time ------------------------------------------------------------------------------------
+# The integrators' clock: an event's timestamp (us) >> TICK_SHIFT. 128 us is 0.26% of the
+# default decay time, the largest error an event's decay weight can carry.
+TICK_SHIFT = 7
+TICK_US = 1 << TICK_SHIFT
+# A block's firing sum is kept undecayed within an epoch of EPOCH_TICKS ticks (weights grow by
+# the growth table instead) and decayed once at each epoch's end: one multiply per block per
+# epoch instead of one per event.
+EPOCH_TICKS = 256
+# The decay weight of an event of age k ticks, AGE_DECAY[k] = exp(-k TICK_US / decay_us) in
+# Q15, for ages up to AGE_DECAYS decay times; an older event weighs 0 (counted: "aged_out").
+AGE_DECAYS = 8
+DECAY_FRAC_BITS = 15            # AGE_DECAY, GROWTH: Q15 (int32)
+EPOCH_DECAY_FRAC_BITS = 16      # the decay over one epoch: Q16
+
+# --- addresses -------------------------------------------------------------------------------
+# Remapped addresses and window centres: int32 in 1/256 px (Q8), so that a third of a pixel
+# (the sub-positions of a block) is resolved to 1/256 px.
+ADDRESS_FRAC_BITS = 8
+# Torsion angles arrive as int32 in 1/2^16 rad (Q16); cos and sin are computed once per sample
+# by polynomials (error < 2^-17 for |angle| <= 45 deg) in Q14.
+ANGLE_FRAC_BITS = 16
+TRIG_FRAC_BITS = 14
+MAX_TORSION_DEG = 45.0
+
+# --- block integrators -----------------------------------------------------------------------
+# An event's weight in a block: a fine pixel 4, a coarse one 1 (a coarse pixel is the mean of
+# 2 x 2 window pixels), so weights are integers.
+EVENT_WEIGHT = (1, 4)           # per scale, in the order of aec_events.input_vectors.SCALES
+# A block's firing sum: int64 on the host model (int32 suffices on a chip: it stays below
+# (threshold + one event) x EVENT_WEIGHT[1] x 2^DECAY_FRAC_BITS x growth < 2^31 for
+# threshold <= 4000; FirmwareParams checks it).
+# A bin (sub-position) of a block's post or pre half at a firing: the sum of its events'
+# decay weights, Q15 per unit of EVENT_WEIGHT, int32; it saturates at INT32 (counted).
+BIN_DTYPE = np.int32
+# The deposit (sub-positions -> pixels, one axis): Q8 int16.
+DEPOSIT_FRAC_BITS = 8
+# Bins are shifted down by BIN_SHIFT before the deposit so that the two deposit products stay
+# in int32 (checked: saturation is counted).
+BIN_SHIFT = 10
+
+# --- input vectors ---------------------------------------------------------------------------
+# The standardized, unit-norm 400-dimensional vector: int16 Q12 (|x_i| <= 1).
+X_FRAC_BITS = 12
+
+# --- GASSOM ----------------------------------------------------------------------------------
+# Basis vectors: int8 with one power-of-two scale per scale's GASSOM (BASIS_SHIFT chosen at
+# quantization so that the largest |component| fits); projections int32.
+BASIS_BITS = 8
+# Energies (squared projection lengths) and ||x||^2: Q24 int32; the reconstruction error too.
+ENERGY_FRAC_BITS = 24
+# Emission exp(gain (E - E_max)) by table over E_max - E in [0, 1], Q15.
+EMISSION_TABLE_SIZE = 1024
+EMISSION_FRAC_BITS = 15
+# Posterior, transition kernel and stay weight: Q15.
+POSTERIOR_FRAC_BITS = 15
+
+# --- reward ----------------------------------------------------------------------------------
+# A sample's reward: minus the mean reconstruction error of its firings, Q24 int32.
+REWARD_FRAC_BITS = ENERGY_FRAC_BITS
+
+# --- policy nets -----------------------------------------------------------------------------
+# (firmware_model/policy.py)
