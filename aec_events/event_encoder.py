@@ -200,12 +200,11 @@ def block_codes(x, y, torsions_deg, centre_px, principal_point=PRINCIPAL_POINT) 
     (slots 0-3 coarse, 4-7 fine). ``block`` is the sample's block index scale * 100 + row * 10 +
     col; ``bin`` = (row * S + sub-row) * 10 S + col * S + sub-col, S = SUB_POSITIONS of the scale:
     the event's place on the block's grid of 10 S x 10 S sub-positions, a third of a window pixel
-    apart. The window is centred at
-    the remapped ``centre_px``; a remapped address belongs to its nearest pixel."""
+    apart. The window is centred at the remapped ``centre_px``; a remapped address belongs to
+    its nearest pixel."""
     torsions = np.asarray(torsions_deg, np.float64).reshape(-1, 1)
     xr, yr = remap_torsion(x, y, torsions, principal_point)
     cx, cy = remap_torsion(centre_px[0], centre_px[1], torsions, principal_point)
-    out = np.empty((*xr.shape, 8), np.int32)
     axes = []
     for address, centre in ((xr, cx), (yr, cy)):
         exact = address - (centre - HALF_WINDOW_PX)
@@ -213,6 +212,14 @@ def block_codes(x, y, torsions_deg, centre_px, principal_point=PRINCIPAL_POINT) 
         phase = np.clip(np.floor((exact - pixel + 0.5) * PHASES), 0, PHASES - 1).astype(np.int32)
         axes.append((pixel.astype(np.int32), phase))
     (col, col_phase), (row, row_phase) = axes
+    return window_codes(col, col_phase, row, row_phase)
+
+
+def window_codes(col, col_phase, row, row_phase) -> np.ndarray:
+    """(..., 8) int32 codes (``block_codes``) of window pixels (col, row), each with its
+    sub-position (phase, 0..PHASES-1) in the pixel per axis: integer arithmetic only, shared
+    with the firmware model."""
+    out = np.empty((*np.shape(col), 8), np.int32)
     in_window = (col >= 0) & (col < WINDOW_PX) & (row >= 0) & (row < WINDOW_PX)
     slot = 0
     for scale, sub in enumerate(SUB_POSITIONS):
@@ -272,7 +279,7 @@ def block_vectors(bins: np.ndarray, scale: int, deposit: str) -> np.ndarray:
     return (a @ grid @ a.T).reshape(len(bins), 2 * PART)
 
 
-def _pixels(events: np.ndarray):
+def distinct_pixels(events: np.ndarray):
     """(x, y) of the distinct pixels of events and each event's index among them."""
     flat = events["y"].astype(np.int64) * SENSOR_WIDTH + events["x"]
     seen = np.zeros(SENSOR_WIDTH * SENSOR_HEIGHT, bool)
@@ -290,7 +297,7 @@ def pre_integrators(params: EventEncoderParams, pre_left: np.ndarray, pre_right:
     slots = []  # per eye: (codes (n, P, 8) with the eye's bins, the decayed sum of each pixel)
     for eye, (events, target, torsions) in enumerate(zip((pre_left, pre_right), targets, pre_torsions)):
         if len(events):
-            x, y, index = _pixels(events)
+            x, y, index = distinct_pixels(events)
             # per pixel the decayed sum of its events: the remap moves pixels, not events
             value = np.bincount(index, weights=np.exp((events["t"] - max(ends)) / params.decay_us),
                                 minlength=len(x))
@@ -338,7 +345,7 @@ def post_firings(params: EventEncoderParams, post_left: np.ndarray, post_right: 
         mine = eye == e
         if not mine.any():
             continue
-        x, y, pixel = _pixels(events[mine])
+        x, y, pixel = distinct_pixels(events[mine])
         codes = block_codes(x, y, torsions, PRINCIPAL_POINT)
         tables.append(np.where(codes >= 0, codes + e * EYE_OFFSET, -1))
         index[mine] = pixel + offset

@@ -47,9 +47,10 @@ EVENT_WEIGHT = (1, 4)           # per scale, in the order of aec_events.input_ve
 BIN_DTYPE = np.int32
 # The deposit (sub-positions -> pixels, one axis): Q8 int16.
 DEPOSIT_FRAC_BITS = 8
-# Bins are shifted down by BIN_SHIFT before the deposit so that the two deposit products stay
-# in int32 (checked: saturation is counted).
-BIN_SHIFT = 10
+# Bins are shifted down by BIN_SHIFT before the deposit (a fine event is then 2^11, a coarse
+# one 2^9) so that the two deposit products, each accumulated in int32, do not saturate on
+# busy blocks (checked and counted).
+BIN_SHIFT = 6
 
 # --- input vectors ---------------------------------------------------------------------------
 # The standardized, unit-norm 400-dimensional vector: int16 Q12 (|x_i| <= 1).

@@ -1,0 +1,422 @@
+"""The blocks of the event-driven encoder in integers: torsion remap, leaky integrators, firing,
+the firing's input vector (docs/firmware.md).
+
+The same model as ``aec_events.event_encoder`` (the float reference), with every quantity in a
+format of ``formats``:
+
+- **Remap.** A sample's torsion arrives as an angle in Q16 rad; cos and sin are polynomials in
+  Q14 (once per sample); addresses are rotated in Q8 px and give a window pixel and its
+  sub-position (a third of a pixel) by shifts (``window_codes``, shared with the float model).
+- **Firing sum.** Time runs in ticks of ``TICK_US``. Within an epoch of ``EPOCH_TICKS`` ticks a
+  block's sum is kept undecayed: an event at in-epoch tick k adds ``w GROWTH[k]`` (GROWTH =
+  exp(k TICK_US / decay_us), Q15), and the block fires when the sum reaches ``threshold w_fine
+  GROWTH[k]``, which is the decayed sum reaching the threshold. At each epoch's end every
+  block's sum is decayed once by ``EPOCH_DECAY`` (Q16) into the next epoch's units. Per event
+  and block: a table read, a multiply, an add and a compare; per block and epoch: a multiply.
+- **Firing vector.** A block keeps the events since its last firing (on a chip: indices into
+  the post buffer). At a firing each adds ``w AGE_DECAY[age]`` (Q15, its age in ticks) to its
+  sub-position bin; bins are shifted by ``BIN_SHIFT`` and deposited to pixels by the Q8
+  deposit matrices (the float model's smooth Gaussian); the pre halves are the same with each
+  event's age at the saccade's onset.
+- **Input vector.** Each part [L_pre; L_post; R_pre; R_post] made zero mean (as 100 v - sum v,
+  no division), divided by the integer square root of its squared norm times the number of
+  parts that are not flat (one reciprocal per part), Q12: unit norm, as the float model's.
+
+The full reset (``reset_factor = 0``) is what the model implements.
+
+numpy computes some integer sums and products (``bincount``, ``exact_matmul``) in float64
+arithmetic on integers; every partial sum stays below 2^53, where float64 is exact, so the
+results are the integers a chip's adders and multipliers give (checked at every call).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from aec_events.event_encoder import (BINS, BLOCKS, CODE_SHIFT, EYE_OFFSET, PART, PATCHES_PER_SCALE,
+                                      PHASES, SUB_POSITIONS, EventEncoderParams, deposit_matrix,
+                                      distinct_pixels, window_codes)
+from aec_events.geometry import PRINCIPAL_POINT
+from aec_events.input_vectors import INPUT_DIM, PATCH_PX, WINDOW_PX
+
+from . import formats as F
+
+EXACT_LIMIT = 1 << 53       # below it float64 holds every integer
+INT32_MAX = np.iinfo(np.int32).max
+HALF_WINDOW_Q8 = (WINDOW_PX - 1) << (F.ADDRESS_FRAC_BITS - 1)   # (110 - 1) / 2 px
+PRINCIPAL_POINT_Q8 = tuple(int(round(p * (1 << F.ADDRESS_FRAC_BITS))) for p in PRINCIPAL_POINT)
+EPOCH_SHIFT = int(np.log2(F.EPOCH_TICKS))
+POWERS_OF_TWO = 1 << np.arange(63, dtype=np.int64)
+CENTRED_BITS = 24      # |100 (v - mean)| < 2^24: 4 x 100 squares of it stay below 2^62
+
+
+class FirmwareError(ValueError):
+    """A configuration or input the firmware model cannot run, named."""
+
+
+@dataclass(frozen=True)
+class BlockTables:
+    """The integer tables of the blocks, made once on the host from the encoder's parameters."""
+    growth: np.ndarray        # (EPOCH_TICKS,) int32 Q15: exp(k TICK_US / decay_us)
+    epoch_decay: int          # Q16: exp(-EPOCH_TICKS TICK_US / decay_us)
+    age_decay: np.ndarray     # (age ticks,) int32 Q15: exp(-k TICK_US / decay_us)
+    deposit: tuple            # per scale (10, 10 S) int16 Q8
+    threshold: int            # the firing sum, in units of the event weight (EVENT_WEIGHT)
+
+    @classmethod
+    def of(cls, params: EventEncoderParams) -> "BlockTables":
+        if params.reset_factor != 0:
+            raise FirmwareError(f"the firmware model implements the full reset (reset_factor 0), "
+                                f"got reset_factor {params.reset_factor}")
+        if params.deposit != "smooth":
+            raise FirmwareError(f"the firmware model implements the smooth deposit, got {params.deposit!r}")
+        tau_ticks = params.decay_us / F.TICK_US
+        if tau_ticks < 4:
+            raise FirmwareError(f"decay_us {params.decay_us:g} is under 4 ticks of {F.TICK_US} us")
+        one = 1 << F.DECAY_FRAC_BITS
+        k = np.arange(F.EPOCH_TICKS)
+        growth = np.rint(one * np.exp(k / tau_ticks)).astype(np.int64)
+        age = np.rint(one * np.exp(-np.arange(int(np.ceil(F.AGE_DECAYS * tau_ticks))) / tau_ticks))
+        threshold = int(round(params.threshold * F.EVENT_WEIGHT[1]))
+        # the firing sum's bound (formats: int32 on a chip)
+        bound = (threshold + F.EVENT_WEIGHT[1]) * int(growth.max())
+        if bound > INT32_MAX:
+            raise FirmwareError(f"threshold {params.threshold:g} is too large for an int32 firing "
+                                f"sum at decay_us {params.decay_us:g} (bound {bound} > 2^31)")
+        deposit = tuple(np.rint(deposit_matrix(s, "smooth") * (1 << F.DEPOSIT_FRAC_BITS)).astype(np.int16)
+                        for s in range(2))
+        return cls(growth.astype(np.int32), int(round((1 << F.EPOCH_DECAY_FRAC_BITS)
+                                                       * np.exp(-F.EPOCH_TICKS / tau_ticks))),
+                   age.astype(np.int32), deposit, threshold)
+
+
+# --- exact integer arithmetic ---------------------------------------------------------------
+def exact_bincount(keys: np.ndarray, weights: np.ndarray, length: int) -> np.ndarray:
+    """int64 sums of integer ``weights`` per key (np.bincount, exact: checked below 2^53)."""
+    if len(weights) and int(np.abs(weights).max()) * len(weights) >= EXACT_LIMIT:
+        raise FirmwareError("an integer sum could exceed 2^53")
+    return np.bincount(keys, weights=weights, minlength=length).astype(np.int64)
+
+
+def exact_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """int64 a @ b of integer arrays (float64 products, exact: checked below 2^53)."""
+    bound = int(np.abs(a).max(initial=0)) * int(np.abs(b).max(initial=0)) * a.shape[-1]
+    if bound >= EXACT_LIMIT:
+        raise FirmwareError("an integer product could exceed 2^53")
+    return np.matmul(a.astype(np.float64), b.astype(np.float64)).astype(np.int64)
+
+
+def round_shift(x: np.ndarray, bits: int) -> np.ndarray:
+    """x / 2^bits rounded to nearest (ties up), as a shift."""
+    return (x + (1 << (bits - 1))) >> bits if bits > 0 else x
+
+
+def saturate(x: np.ndarray, counts: Counter, limit: int = INT32_MAX) -> np.ndarray:
+    """x clamped to +-limit; the clamped values counted as ``saturated``."""
+    over = np.abs(x) > limit
+    if over.any():
+        counts["saturated"] += int(over.sum())
+        x = np.clip(x, -limit, limit)
+    return x
+
+
+def isqrt(n: np.ndarray) -> np.ndarray:
+    """floor(sqrt(n)) of int64 n >= 0, bit by bit (a chip's integer square root)."""
+    n = np.asarray(n, np.int64)
+    if n.size and (n.min() < 0 or n.max() >= 1 << 62):
+        raise FirmwareError("isqrt needs 0 <= n < 2^62")
+    r = np.zeros_like(n)
+    for bit in range(31, -1, -1):
+        candidate = r | (1 << bit)
+        r = np.where(candidate * candidate <= n, candidate, r)
+    return r
+
+
+# --- the torsion remap ----------------------------------------------------------------------
+def torsion_q16(torsion_deg) -> np.ndarray:
+    """The interface's angle format: degrees (host, float) to int64 Q16 rad."""
+    deg = np.asarray(torsion_deg, np.float64)
+    if not np.all(np.isfinite(deg)):
+        raise FirmwareError("a torsion angle is not finite")
+    if np.any(np.abs(deg) > F.MAX_TORSION_DEG):
+        raise FirmwareError(f"a torsion angle is beyond +-{F.MAX_TORSION_DEG:g} deg: {np.abs(deg).max():.3g}")
+    return np.rint(np.radians(deg) * (1 << F.ANGLE_FRAC_BITS)).astype(np.int64)
+
+
+def cos_sin_q14(angle_q16: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin in Q14 of angles in Q16 rad (|angle| <= 45 deg), by their Taylor series to
+    the 8th order in Q30 (truncation error < 2^-17)."""
+    q = 30
+    a = np.asarray(angle_q16, np.int64) << (q - F.ANGLE_FRAC_BITS)    # Q30
+
+    def mul(x, y):                       # Q30 x Q30 -> Q30: |x|, |y| < 2^30, the product < 2^60
+        return (x * y) >> q
+    a2 = mul(a, a)
+    cos, sin, term_c, term_s = np.full_like(a, 1 << q), a.copy(), np.full_like(a, 1 << q), a.copy()
+    for k in range(1, 5):  # term_c: a^2k / (2k)!, term_s: a^(2k+1) / (2k+1)!
+        term_c = -mul(term_c, a2) // ((2 * k - 1) * (2 * k))
+        term_s = -mul(term_s, a2) // ((2 * k) * (2 * k + 1))
+        cos, sin = cos + term_c, sin + term_s
+    return round_shift(cos, q - F.TRIG_FRAC_BITS), round_shift(sin, q - F.TRIG_FRAC_BITS)
+
+
+def remap_q8(x_q8, y_q8, cos_q14, sin_q14):
+    """The torsion remap (``event_windows.remap_torsion``) in Q8 px about the principal point;
+    broadcasts like it."""
+    px, py = PRINCIPAL_POINT_Q8
+    u, v = np.asarray(x_q8, np.int64) - px, np.asarray(y_q8, np.int64) - py
+    return (px + round_shift(cos_q14 * u + sin_q14 * v, F.TRIG_FRAC_BITS),
+            py + round_shift(-sin_q14 * u + cos_q14 * v, F.TRIG_FRAC_BITS))
+
+
+def block_codes_q(x, y, angle_q16, centre_q8, counts: Counter) -> np.ndarray:
+    """(n, P, 8) codes (``event_encoder.block_codes``) of sensor pixels (P,) under n torsions
+    (Q16 rad), for a window centred at ``centre_q8`` (Q8 px) before torsion."""
+    cos, sin = cos_sin_q14(np.asarray(angle_q16, np.int64).reshape(-1, 1))
+    shift = F.ADDRESS_FRAC_BITS
+    xr, yr = remap_q8(np.asarray(x, np.int64) << shift, np.asarray(y, np.int64) << shift, cos, sin)
+    cx, cy = remap_q8(int(centre_q8[0]), int(centre_q8[1]), cos, sin)
+    axes = []
+    for address, centre in ((xr, cx), (yr, cy)):
+        exact = address - (centre - HALF_WINDOW_Q8)
+        pixel = round_shift(exact, shift)
+        phase = ((exact - (pixel << shift) + (1 << (shift - 1))) * PHASES) >> shift
+        axes.append((pixel.astype(np.int32), phase.astype(np.int32)))
+    counts["mul"] += 4 * xr.size
+    counts["add"] += 6 * xr.size
+    counts["shift"] += 6 * xr.size
+    (col, col_phase), (row, row_phase) = axes
+    return window_codes(col, col_phase, row, row_phase)
+
+
+def centre_q8(centre_px) -> tuple[int, int]:
+    """The interface's window centre format: px (host) to Q8."""
+    return tuple(int(round(c * (1 << F.ADDRESS_FRAC_BITS))) for c in centre_px)
+
+
+# --- firing ---------------------------------------------------------------------------------
+def fire(tables: BlockTables, unit: np.ndarray, tick: np.ndarray, weight: np.ndarray,
+         counts: Counter) -> np.ndarray:
+    """Positions (into entries sorted by unit, each unit's in time order) of every firing, in
+    that order. ``tick``: each entry's absolute tick; ``weight``: its event weight in the block."""
+    epoch = tick >> EPOCH_SHIFT
+    in_epoch = tick & (F.EPOCH_TICKS - 1)
+    # (epoch, unit) order: each epoch's entries in one slice, each unit's in time order
+    order = np.lexsort((np.arange(len(unit)), unit, epoch))
+    growth = tables.growth[in_epoch].astype(np.int64)
+    omega = weight * growth                       # the undecayed contributions
+    bar = tables.threshold * growth               # the threshold, undecayed
+    carry = np.zeros(BLOCKS, np.int64)
+    fired = []
+    epochs = epoch[order]
+    bounds = np.flatnonzero(np.r_[True, epochs[1:] != epochs[:-1], True])
+    previous = None
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        e = int(epochs[lo])
+        if previous is not None:                  # each epoch's end: every block decays once
+            for _ in range(e - previous):
+                carry = round_shift(carry * tables.epoch_decay, F.EPOCH_DECAY_FRAC_BITS)
+            counts["mul"] += BLOCKS * (e - previous)
+        previous = e
+        idx = order[lo:hi]
+        fired_here, carry = _fire_epoch(unit[idx], omega[idx], bar[idx], carry)
+        fired.append(idx[fired_here])
+    n = len(unit)
+    counts["table_read"] += 2 * n                 # GROWTH and its threshold
+    counts["mul"] += n
+    counts["add"] += n
+    counts["compare"] += n
+    return np.sort(np.concatenate(fired)) if fired else np.zeros(0, np.int64)
+
+
+def _fire_epoch(unit, omega, bar, carry):
+    """One epoch's firings (positions in its entries, sorted by unit) and the sums it leaves."""
+    total = np.cumsum(omega)
+    start = np.flatnonzero(np.r_[True, unit[1:] != unit[:-1]])
+    offset = np.zeros(BLOCKS, np.int64)           # per block: its sum is total - offset
+    offset[unit[start]] = total[start] - omega[start] - carry[unit[start]]
+    excess = total - bar
+    alive = np.arange(len(unit))
+    hit = np.flatnonzero(excess >= offset[unit])
+    fired = []
+    while hit.size:
+        hu = unit[hit]
+        first = np.r_[True, hu[1:] != hu[:-1]]    # each block's first crossing
+        f, fu = hit[first], hu[first]
+        fired.append(f)
+        offset[fu] = total[f]                     # the full reset: the sum is 0 after it
+        last = np.full(BLOCKS, -1)
+        last[fu] = f
+        after = last[unit[alive]]
+        alive = alive[(after >= 0) & (alive > after)]
+        hit = alive[excess[alive] >= offset[unit[alive]]]
+    end = np.r_[start[1:], len(unit)] - 1
+    carry = carry.copy()
+    carry[unit[end]] = total[end] - offset[unit[end]]
+    return (np.sort(np.concatenate(fired)) if fired else np.zeros(0, np.int64)), carry
+
+
+# --- the firing's vector --------------------------------------------------------------------
+def age_weights(tables: BlockTables, age_ticks: np.ndarray, counts: Counter) -> np.ndarray:
+    """AGE_DECAY of ages in ticks (int64); ages past the table weigh 0 (counted: aged_out)."""
+    old = age_ticks >= len(tables.age_decay)
+    if np.any(age_ticks < 0):
+        raise FirmwareError("an event is younger than the firing it enters")
+    counts["aged_out"] += int(old.sum())
+    counts["table_read"] += len(age_ticks)
+    return np.where(old, 0, tables.age_decay[np.minimum(age_ticks, len(tables.age_decay) - 1)]).astype(np.int64)
+
+
+def pixel_values(tables: BlockTables, bins: np.ndarray, scale: int, counts: Counter) -> np.ndarray:
+    """(F, 200) int32 pixel values [left; right] of blocks' bins (F, BINS[scale]) int64: the
+    bins shifted by BIN_SHIFT, then the Q8 deposit on each axis."""
+    a = tables.deposit[scale].astype(np.int64)
+    side = PATCH_PX * SUB_POSITIONS[scale]
+    grid = saturate(round_shift(bins, F.BIN_SHIFT), counts).reshape(-1, side, side)
+    # each product accumulates in int32 (saturation counted)
+    rows = round_shift(saturate(exact_matmul(a, grid), counts), F.DEPOSIT_FRAC_BITS)  # (., 10, side)
+    pixels = round_shift(saturate(exact_matmul(rows, a.T), counts), F.DEPOSIT_FRAC_BITS)
+    counts["mac"] += grid.shape[0] * (PATCH_PX * side * side + PATCH_PX * PATCH_PX * side)
+    counts["shift"] += grid.size + grid.shape[0] * PATCH_PX * (side + PATCH_PX)
+    return saturate(pixels, counts).reshape(len(bins), 2 * PART).astype(np.int32)
+
+
+def post_vectors(tables, unit, tick, inp, weight, fired, counts: Counter) -> np.ndarray:
+    """(F, 200) post halves of the firings: each firing's events since its block's previous
+    firing, decayed by their age at the firing."""
+    marks = np.zeros(len(unit), np.int64)
+    marks[fired] = 1
+    seg = np.cumsum(marks) - marks               # each entry's firing: the next one of its block
+    ok = seg < len(fired)
+    ok[ok] &= unit[fired[seg[ok]]] == unit[ok]
+    post = np.zeros((len(fired), 2 * PART), np.int32)
+    entry_split = int(np.searchsorted(unit, PATCHES_PER_SCALE))
+    fired_split = int(np.searchsorted(unit[fired], PATCHES_PER_SCALE))
+    for scale, entries, firings in ((0, slice(0, entry_split), slice(0, fired_split)),
+                                    (1, slice(entry_split, None), slice(fired_split, None))):
+        count = len(fired[firings])
+        if not count:
+            continue
+        keep = ok[entries]
+        local = seg[entries][keep] - firings.start
+        age = tick[fired[firings]][local] - tick[entries][keep]
+        value = weight[entries][keep] * age_weights(tables, age, counts)
+        bins = exact_bincount(local * BINS[scale] + inp[entries][keep], value, count * BINS[scale])
+        counts["mul"] += len(value)
+        counts["add"] += len(value)
+        post[firings] = pixel_values(tables, bins.reshape(count, BINS[scale]), scale, counts)
+    return post
+
+
+def input_vectors_q(pre: np.ndarray, post: np.ndarray, counts: Counter) -> np.ndarray:
+    """(F, 400) int16 Q12 input vectors [L_pre; L_post; R_pre; R_post] of firings' pre and post
+    halves (F, 200) int32: each part zero mean, the whole unit norm with each part that is not
+    flat carrying an equal share (the float model's standardization)."""
+    parts = np.stack([pre[:, :PART], post[:, :PART], pre[:, PART:], post[:, PART:]], 1).astype(np.int64)
+    centred = PART * parts - parts.sum(-1, keepdims=True)          # 100 (v - mean), exact
+    # a part's scale does not matter (it is normalized): shift each below 2^CENTRED_BITS so
+    # that its squared norm stays in int64 (a chip's count-leading-zeros and a shift)
+    bits = np.searchsorted(POWERS_OF_TWO, np.abs(centred).max(-1, keepdims=True), side="right")
+    centred = centred >> np.maximum(bits - CENTRED_BITS, 0)
+    norm2 = (centred * centred).sum(-1)                              # (F, 4)
+    live = (norm2 > 0).sum(-1, keepdims=True)
+    root = isqrt(norm2 * live)                                       # ||c|| sqrt(parts alive)
+    reciprocal = np.where(root > 0, (1 << 40) // np.maximum(root, 1), 0)
+    x = round_shift(centred * reciprocal[..., None], 40 - F.X_FRAC_BITS)
+    n = len(parts)
+    counts["mac"] += 2 * n * INPUT_DIM
+    counts["add"] += n * INPUT_DIM
+    counts["divide"] += 4 * n
+    counts["compare"] += 4 * n * 32                                  # the square roots
+    counts["shift"] += n * INPUT_DIM
+    return np.clip(x, -(1 << F.X_FRAC_BITS), 1 << F.X_FRAC_BITS).reshape(n, INPUT_DIM).astype(np.int16)
+
+
+# --- one fixation ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FirmwareFirings:
+    """The firings of one fixation, ordered by unit (sample, scale, block) then time: ``unit``,
+    ``tick`` (absolute ticks), ``post`` (F, 200) int32 pixel values [L_post; R_post]."""
+    unit: np.ndarray
+    tick: np.ndarray
+    post: np.ndarray
+
+
+def post_firings_q(tables: BlockTables, post_left, post_right, angles_q16, counts: Counter) -> FirmwareFirings:
+    """Stream the post-saccadic events of both eyes, in time order, through every sample's
+    blocks (``angles_q16``: per eye the n samples' torsions, Q16 rad); the firings."""
+    n = len(angles_q16[0])
+    events = np.concatenate([post_left, post_right])
+    eye = np.repeat(np.arange(2), [len(post_left), len(post_right)])
+    empty = FirmwareFirings(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2 * PART), np.int32))
+    if not len(events):
+        return empty
+    order = np.argsort(events["t"], kind="stable")
+    events, eye = events[order], eye[order]
+    tick = events["t"].astype(np.int64) >> F.TICK_SHIFT
+    tables_codes, index = [], np.empty(len(events), np.int64)
+    offset = 0
+    for e, angles in enumerate(angles_q16):
+        mine = eye == e
+        if not mine.any():
+            continue
+        x, y, pixel = distinct_pixels(events[mine])
+        codes = block_codes_q(x, y, angles, PRINCIPAL_POINT_Q8, counts)
+        tables_codes.append(np.where(codes >= 0, codes + e * EYE_OFFSET, -1))
+        index[mine] = pixel + offset
+        offset += len(x)
+    codes = np.concatenate(tables_codes, 1)
+    useful = (codes >= 0).any(axis=(0, 2))[index]
+    kept = np.flatnonzero(useful)
+    index = index[kept]
+    out = []
+    for s in range(n):
+        flat = codes[s][index].ravel()
+        where = np.flatnonzero(flat >= 0)
+        code = flat[where]
+        by_block = np.argsort((code >> CODE_SHIFT).astype(np.int16), kind="stable")
+        code = code[by_block]
+        event_of = kept[where[by_block] >> 3]
+        unit, inp = (code >> CODE_SHIFT).astype(np.int64), (code & 0xFFFF).astype(np.int64)
+        weight = np.asarray(F.EVENT_WEIGHT, np.int64)[(unit >= PATCHES_PER_SCALE).astype(np.int64)]
+        fired = fire(tables, unit, tick[event_of], weight, counts)
+        if len(fired):
+            post = post_vectors(tables, unit, tick[event_of], inp, weight, fired, counts)
+            out.append((s * BLOCKS + unit[fired], tick[event_of[fired]], post))
+    if not out:
+        return empty
+    return FirmwareFirings(*(np.concatenate(a) for a in zip(*out)))
+
+
+def pre_halves_q(tables: BlockTables, pre_left, pre_right, targets_q8, angles_q16, n: int,
+                 counts: Counter) -> np.ndarray:
+    """(n * 200, 200) int32 pre halves [L_pre; R_pre] of every sample's blocks, frozen at the
+    end of the pre buffers (the saccade's onset): each event decayed by its age then."""
+    ends = [int(e["t"].max()) for e in (pre_left, pre_right) if len(e)]
+    end_tick = max(ends) >> F.TICK_SHIFT if ends else 0
+    slots = []
+    for eye, (events, target, angles) in enumerate(zip((pre_left, pre_right), targets_q8, angles_q16)):
+        if len(events):
+            x, y, index = distinct_pixels(events)
+            age = end_tick - (events["t"].astype(np.int64) >> F.TICK_SHIFT)
+            value = exact_bincount(index, age_weights(tables, age, counts), len(x))
+            codes = block_codes_q(x, y, angles, target, counts)
+            slots.append((np.where(codes >= 0, codes + eye * EYE_OFFSET, -1), value))
+    out = np.zeros((n, BLOCKS, 2 * PART), np.int32)
+    for s in range(n):
+        for scale in range(2):
+            mine = slice(4 * scale, 4 * scale + 4)
+            bins = np.zeros(PATCHES_PER_SCALE * BINS[scale], np.int64)
+            for codes, value in slots:
+                c = codes[s][:, mine]
+                ok = c >= 0
+                block = (c[ok] >> CODE_SHIFT) - scale * PATCHES_PER_SCALE
+                weight = np.broadcast_to(value[:, None], ok.shape)[ok] * F.EVENT_WEIGHT[scale]
+                bins += exact_bincount(block * BINS[scale] + (c[ok] & 0xFFFF), weight, len(bins))
+                counts["add"] += len(weight)
+            out[s, scale * PATCHES_PER_SCALE:(scale + 1) * PATCHES_PER_SCALE] = pixel_values(
+                tables, bins.reshape(PATCHES_PER_SCALE, BINS[scale]), scale, counts)
+    return out.reshape(n * BLOCKS, 2 * PART)
