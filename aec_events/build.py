@@ -21,7 +21,7 @@ from .config import ConfigError, TrainConfig
 from .controller import Controller
 from .encoder import Encoder
 from .event_windows import EventScoring
-from .event_encoder import EventEncoder, EventEncoderParams
+from .event_encoder import STREAMING_ENCODERS, EventEncoder, EventEncoderParams
 from .fixation_source import EmulatedHead, FixationSource
 
 SEED_CHILDREN = ("head", "schedule", "encoder", "controller", "sensor")
@@ -91,8 +91,13 @@ def post_window_us(config: TrainConfig) -> int:
 
 
 def build_encoder(config: TrainConfig) -> Encoder | EventEncoder:
-    """The run's encoder (``config.encoder``): the dense count-window one or the event-driven one."""
-    if config.encoder == "event":
+    """The run's encoder (``config.encoder``): the dense count-window one, the event-driven one
+    or the event-driven one in integers (the firmware model)."""
+    if config.encoder == "firmware":
+        from firmware_model.encoder import FirmwareEncoder
+        encoder = FirmwareEncoder(config.n_subspaces, config.gassom, _int_seed(config, "encoder"),
+                                  EventEncoderParams(**config.event_encoder))
+    elif config.encoder == "event":
         encoder = EventEncoder(config.n_subspaces, config.gassom, _int_seed(config, "encoder"),
                                EventEncoderParams(**config.event_encoder))
     else:
@@ -113,7 +118,7 @@ def build_encoder(config: TrainConfig) -> Encoder | EventEncoder:
 
 def build_event_scoring(config: TrainConfig, encoder) -> EventScoring:
     """How the run's events are scored by ``encoder`` (the run's, ``build_encoder``)."""
-    return EventScoring(encoder, post_window_us(config), streams=config.encoder == "event",
+    return EventScoring(encoder, post_window_us(config), streams=config.encoder in STREAMING_ENCODERS,
                         post_slice_us=post_slice_us(config), interpolation=config.event_interpolation)
 
 

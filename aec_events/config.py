@@ -25,7 +25,7 @@ from emulator.schedule import TEXTURE_ORIENTATIONS, VERGENCE_SAMPLINGS
 from emulator.sensor import SensorConfig
 
 from .controller import EXPLORED, LEARNED, POLICIES
-from .event_encoder import ENCODERS, EventEncoderParams
+from .event_encoder import ENCODERS, STREAMING_ENCODERS, EventEncoderParams
 from .event_windows import INTERPOLATIONS
 from .fixation_source import SENSOR_WORKERS
 from .gassom import GassomParams
@@ -120,7 +120,9 @@ class TrainConfig:
                                       choices=INTERPOLATIONS)
     encoder: str = option("dense", "how the events are encoded: dense, their count windows coded "
                           "by the frame path's GASSOM; event, event-driven GASSOM blocks that "
-                          "integrate the events and fire (docs/event-encoder.md)", choices=ENCODERS)
+                          "integrate the events and fire (docs/event-encoder.md); firmware, the "
+                          "event encoder in integers as a chip runs it (docs/firmware.md)",
+                          choices=ENCODERS)
     event_encoder: dict = option(dict, f"event encoder overrides (event_encoder.EventEncoderParams: "
                                  f"{', '.join(_keys(EventEncoderParams))})")
     learn: str = option("both", "the policies that learn; another is held at zero torsion",
@@ -153,10 +155,10 @@ class TrainConfig:
             if choices and value not in choices:
                 raise ConfigError(f"{f.name}: unknown {f.name.replace('_', ' ')} {value!r}: "
                                   f"choose one of {', '.join(choices)}")
-        if self.encoder == "event" and self.input != "events":
-            raise ConfigError("encoder: the event encoder takes events: it cannot encode input 'frames'")
-        if self.encoder == "event" and self.sensor_config.post_slices != 1:
-            raise ConfigError("encoder: the event encoder scores every sample on all post-saccadic "
+        if self.encoder in STREAMING_ENCODERS and self.input != "events":
+            raise ConfigError(f"encoder: the {self.encoder} encoder takes events: it cannot encode input 'frames'")
+        if self.encoder in STREAMING_ENCODERS and self.sensor_config.post_slices != 1:
+            raise ConfigError(f"encoder: the {self.encoder} encoder scores every sample on all post-saccadic "
                               "events (paired): sensor post_slices must be 1")
         if self.recording and self.input != "events":
             raise ConfigError("recording: a recording holds events: it cannot feed input 'frames'")
@@ -182,6 +184,12 @@ class TrainConfig:
         check_gassom_overrides(self.gassom, self.n_subspaces)
         check_actor_overrides(self.actor)
         check_overrides("event_encoder", self.event_encoder, EventEncoderParams)
+        if self.encoder == "firmware":
+            from firmware_model.blocks import BlockTables, FirmwareError
+            try:
+                BlockTables.of(EventEncoderParams(**self.event_encoder))
+            except FirmwareError as e:
+                raise ConfigError(f"event_encoder: {e}") from None
         self.sensor_config  # resolves and checks the sensor overrides
 
     @property

@@ -52,8 +52,10 @@ from .input_vectors import (INPUT_DIM, PATCH_PX, PATCH_STRIDE_PX, PATCHES_PER_SC
                             SUB_WINDOW_PX, WINDOW_PX, standardize, unit_norm)
 from .messages import Reward
 
-# the encoders a run may choose: the count windows of the dense path (encoder.Encoder), or this one
-ENCODERS = ("dense", "event")
+# the encoders a run may choose: the count windows of the dense path (encoder.Encoder), this
+# one, or this one in integers as a chip runs it (firmware_model.encoder.FirmwareEncoder)
+ENCODERS = ("dense", "event", "firmware")
+STREAMING_ENCODERS = ("event", "firmware")   # those that take the buffers' events themselves
 
 GRID = (SUB_WINDOW_PX - PATCH_PX) // PATCH_STRIDE_PX + 1       # blocks per side of a scale (10)
 BLOCKS = 2 * PATCHES_PER_SCALE                                # blocks of one sample (both scales)

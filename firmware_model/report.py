@@ -1,0 +1,120 @@
+"""The firmware model's resources (``aec-events firmware report``; docs/firmware.md): the memory
+a chip running it needs, region by region, sized from the configuration and the formats, and the
+operations the model counted on a real stream, per event, per firing and per fixation.
+
+The memory is that of a chip that runs the model as the model runs: the samples one after
+another over the buffered post-saccadic events, each block's firing sum and posterior kept for
+the fixation, one firing's workspace at a time, the weights and tables resident.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from aec_events.event_encoder import BINS, BLOCKS, PART
+from aec_events.input_vectors import INPUT_DIM, SCALES
+
+from . import formats as F
+from .blocks import BlockTables
+
+EVENT_BYTES = 8      # a buffered event on the chip: x, y (2 bytes each), t (4 bytes, us), polarity in t's top bit
+POLICY_HIDDEN = 10
+# published capacities of two real targets (docs/firmware.md gives the sources)
+TARGETS = {
+    "STM32H743 (Cortex-M7 microcontroller)": {"ram": 1 << 20, "flash": 2 << 20,
+                                              "source": "ST STM32H743 datasheet DS12110: 2 MB flash, 1 MB RAM"},
+    "Intel Loihi (neuromorphic chip)": {"ram": 16 << 20, "flash": 0,
+                                        "source": "Davies et al., IEEE Micro 38(1), 2018: 128 cores, "
+                                                  "16 MB synaptic memory in all"},
+}
+
+
+def memory_map(n_subspaces: int, samples: int, buffer_capacity: int, tables: BlockTables,
+               basis_bits: int = F.BASIS_BITS) -> list[dict]:
+    """Bytes per region: name, bytes, what (the layout), kind ("state" is written while the
+    chip runs, "weights" and "tables" are written by the host)."""
+    side = int(round(np.sqrt(n_subspaces)))
+    basis_bytes = basis_bits // 8
+    regions = [
+        ("event buffers", 4 * buffer_capacity * EVENT_BYTES, "state",
+         f"pre and post, both eyes: 4 x {buffer_capacity} events x {EVENT_BYTES} B"),
+        ("firing sums", 2 * BLOCKS * 4, "state", f"{BLOCKS} blocks x (int32 sum + int32 first event of its segment)"),
+        ("pre halves", BLOCKS * 2 * PART * 4, "state", f"one sample's {BLOCKS} blocks x {2 * PART} int32 pixels"),
+        ("posteriors", BLOCKS * n_subspaces * 2, "state",
+         f"{BLOCKS} blocks x {n_subspaces} Q15 (int16): each block's forward filter"),
+        ("firing workspace", max(BINS) * 4 + 2 * PART * 4 + INPUT_DIM * 2 + 2 * n_subspaces * 4, "state",
+         f"one firing: {max(BINS)} int32 bins, {2 * PART} int32 pixels, {INPUT_DIM} int16 x, "
+         f"{n_subspaces} int32 energies and emissions"),
+        ("rewards", samples * 3 * 4 * 2, "state", f"{samples} samples x (error sum, firings) x (all, 2 scales), int32"),
+        ("GASSOM bases", len(SCALES) * INPUT_DIM * 2 * n_subspaces * basis_bytes, "weights",
+         f"{len(SCALES)} scales x {INPUT_DIM} x 2 x {n_subspaces} int{basis_bits}"),
+        ("transition", side * side * 2 + n_subspaces * 2, "tables",
+         f"{side} x {side} Q15 kernel (separable), {n_subspaces} Q15 1/rowsum"),
+        ("decay tables", (len(tables.growth) + len(tables.age_decay)) * 4, "tables",
+         f"{len(tables.growth)} growth + {len(tables.age_decay)} age decay, int32 Q15"),
+        ("deposit", sum(d.size for d in tables.deposit) * 2, "tables", "2 scales, Q8 int16"),
+        ("emission table", F.EMISSION_TABLE_SIZE * 4, "tables", f"{F.EMISSION_TABLE_SIZE} x int32"),
+        ("policy nets", 2 * (3 * POLICY_HIDDEN + 2 * POLICY_HIDDEN + 1) * 2, "weights",
+         f"2 nets x (3 x {POLICY_HIDDEN} + {POLICY_HIDDEN} + {POLICY_HIDDEN} + 1) int16"),
+    ]
+    return [{"region": name, "bytes": int(size), "kind": kind, "layout": what} for name, size, kind, what in regions]
+
+
+def operation_counts(ops: dict, events: int, firings: int, fixations: int) -> dict:
+    """Operations per event (the stream's), per firing and per fixation (everything), from the
+    model's counters (``FirmwareEncoder.ops``)."""
+    every = Counter()
+    for part in ops.values():
+        every.update(part)
+    kinds = ("mac", "mul", "add", "compare", "shift", "table_read", "divide")
+    per = {
+        "per event": {k: ops["stream"][k] / max(events, 1) for k in kinds},
+        "per firing": {k: ops["firing"][k] / max(firings, 1) for k in kinds},
+        "per fixation": {k: every[k] / max(fixations, 1) for k in kinds},
+    }
+    return per
+
+
+def fits(memory: list[dict]) -> list[dict]:
+    """Which regions fit each target: the state in RAM; weights and tables in flash where the
+    target has it, else in RAM too."""
+    state = sum(r["bytes"] for r in memory if r["kind"] == "state")
+    fixed = sum(r["bytes"] for r in memory if r["kind"] != "state")
+    buffers = sum(r["bytes"] for r in memory if r["region"] == "event buffers")
+    out = []
+    for name, target in TARGETS.items():
+        ram_need = state + (0 if target["flash"] else fixed)
+        out.append({"target": name, "ram_bytes": target["ram"], "flash_bytes": target["flash"],
+                    "ram_needed": ram_need, "flash_needed": fixed if target["flash"] else 0,
+                    "fits": ram_need <= target["ram"] and (not target["flash"] or fixed <= target["flash"]),
+                    "fits_without_buffers": ram_need - buffers <= target["ram"]
+                    and (not target["flash"] or fixed <= target["flash"]),
+                    "source": target["source"]})
+    return out
+
+
+def format_report(report: dict) -> str:
+    """The report as text: the memory map, the operation counts, the targets."""
+    lines = ["memory map (bytes)"]
+    for r in report["memory"]:
+        lines.append(f"  {r['region']:<18} {r['bytes']:>10,}  {r['kind']:<8} {r['layout']}")
+    total = sum(r["bytes"] for r in report["memory"])
+    lines.append(f"  {'total':<18} {total:>10,}")
+    stream = report["stream"]
+    lines.append(f"operations, counted on {stream['fixations']} fixations of {stream['source']} "
+                 f"({stream['events']:,} post-saccadic events, {stream['firings']:,} firings, "
+                 f"{stream['samples']} samples each)")
+    kinds = list(next(iter(report["operations"].values())))
+    lines.append("  " + " " * 14 + "".join(f"{k:>13}" for k in kinds))
+    for where, counts in report["operations"].items():
+        lines.append(f"  {where:<14}" + "".join(f"{counts[k]:>13,.1f}" for k in kinds))
+    lines.append("targets")
+    for t in report["targets"]:
+        verdict = "fits" if t["fits"] else ("fits without the event buffers" if t["fits_without_buffers"]
+                                            else "does not fit")
+        lines.append(f"  {t['target']}: RAM {t['ram_needed']:,} of {t['ram_bytes']:,} B"
+                     + (f", flash {t['flash_needed']:,} of {t['flash_bytes']:,} B" if t["flash_bytes"] else "")
+                     + f": {verdict} ({t['source']})")
+    return "\n".join(lines)
