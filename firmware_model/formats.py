@@ -73,3 +73,28 @@ REWARD_FRAC_BITS = ENERGY_FRAC_BITS
 
 # --- policy nets -----------------------------------------------------------------------------
 # (firmware_model/policy.py)
+# The efference copy s = (P, T, V) arrives as int32 in 1/256 deg (Q8); every |angle| must be
+# <= POLICY_STATE_MAX_DEG (else ValueError): the bound that keeps the first layer's int32
+# accumulator from overflowing for any accepted state (checked when a net is quantized).
+POLICY_STATE_FRAC_BITS = 8
+POLICY_STATE_MAX_DEG = 64
+# The mean torsion leaves as int32 in 1/4096 deg (Q12): rounding costs <= 1.2e-4 deg.
+POLICY_TORSION_FRAC_BITS = 12
+# Weights int16, biases int32 in their accumulator's format, accumulators int32. The fraction
+# bits of W1 (the normalization (s - centre) / scale folded in: per degree of state) and of W2
+# are chosen per net at quantization: the most that fit int16 and keep the worst-case
+# accumulator below 2^31 - so no accepted input can saturate one (the clamp is still there, and
+# counted). The first layer's accumulator is Q(POLICY_STATE_FRAC_BITS + w1_frac), the second's
+# Q(TANH_FRAC_BITS + w2_frac).
+POLICY_WEIGHT_DTYPE = np.int16
+POLICY_ACC_DTYPE = np.int32
+POLICY_MAX_WEIGHT_FRAC_BITS = 20
+# tanh by table: TANH_TABLE_SIZE int16 entries, Q15, tanh(x) for x = -TANH_RANGE .. +TANH_RANGE
+# in steps of 2^-TANH_STEP_BITS (1/32), linear interpolation between neighbours with
+# TANH_INTERP_BITS bits of the position (error < 1e-4); x outside the range reads the end
+# entries (+-tanh(8), within 2.3e-7 of +-1): the table's saturation, counted ("tanh_clamped").
+TANH_RANGE = 8
+TANH_STEP_BITS = 5
+TANH_INTERP_BITS = 10
+TANH_FRAC_BITS = 15
+TANH_TABLE_SIZE = 2 * TANH_RANGE * (1 << TANH_STEP_BITS) + 1
