@@ -294,3 +294,38 @@ def torsion(qnet: QuantizedTorsionNet, state_q: np.ndarray, counts: dict | None 
         out = out - _raw(qnet, primary, counts)
         _count(counts, "add", len(out))
     return _saturate32(out, counts).astype(np.int32).reshape(state_q.shape[:-1])
+
+
+# --- agreement with the float policy (host side) -----------------------------------------------
+
+def agreement(policy, states_deg: np.ndarray) -> dict[str, dict[str, float]]:
+    """|fixed point - float| (deg) per net over states (N, 3) in degrees: ``max`` and ``p99.9``
+    against the float net itself (``net``) and against the Policy's output (``policy``; a net
+    the run did not learn is zero in both)."""
+    from aec_events.policy_file import net_means
+    states_deg = np.asarray(states_deg, dtype=float)
+    states_q = state_to_q(states_deg)
+    qpolicy = quantize_policy(policy)
+    out = {}
+    for name, net in (("cycloversion", policy.cycloversion_net),
+                      ("cyclovergence", policy.cyclovergence_net)):
+        d_net = np.abs(torsion_to_deg(torsion(quantize_net(net), states_q)) - net_means(net, states_deg))
+        d_pol = np.abs(torsion_to_deg(torsion(qpolicy[name], states_q))
+                       - getattr(policy, name)(*states_deg.T))
+        out[name] = {"net_max": float(d_net.max()), "net_p99.9": float(np.percentile(d_net, 99.9)),
+                     "policy_max": float(d_pol.max()), "policy_p99.9": float(np.percentile(d_pol, 99.9))}
+    return out
+
+
+if __name__ == "__main__":  # the agreement of every shipped policy over the paper's 10^6 grid
+    import torch
+
+    from aec_events.metrics import evaluation_grid
+    from aec_events.policy_file import load_policy
+    from aec_events.pretrained import shipped_names
+    torch.set_num_threads(1)
+    grid = evaluation_grid()
+    print(f"{'policy':22s} {'net':14s} {'max':>8s} {'p99.9':>8s}  (deg, fixed point vs float net)")
+    for shipped in shipped_names():
+        for net_name, a in agreement(load_policy(shipped), grid).items():
+            print(f"{shipped:22s} {net_name:14s} {a['net_max']:8.5f} {a['net_p99.9']:8.5f}", flush=True)
