@@ -91,7 +91,7 @@ POLICY_ACC_DTYPE = np.int32
 POLICY_MAX_WEIGHT_FRAC_BITS = 20
 # tanh by table: TANH_TABLE_SIZE int16 entries, Q15, tanh(x) for x = -TANH_RANGE .. +TANH_RANGE
 # in steps of 2^-TANH_STEP_BITS (1/32), linear interpolation between neighbours with
-# TANH_INTERP_BITS bits of the position (error < 1e-4); x outside the range reads the end
+# TANH_INTERP_BITS bits of the position (error < 1.2e-4); x outside the range reads the end
 # entries (+-tanh(8), within 2.3e-7 of +-1): the table's saturation, counted ("tanh_clamped").
 TANH_RANGE = 8
 TANH_STEP_BITS = 5

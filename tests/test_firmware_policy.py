@@ -11,7 +11,7 @@ from aec_events.policy import TorsionNet
 from aec_events.policy_file import load_policy, net_means
 from aec_events.pretrained import shipped_names
 from firmware_model import formats
-from firmware_model.policy import (COUNT_KEYS, STATE_MAX_Q, QuantizedTorsionNet, _saturate32,
+from firmware_model.policy import (COUNT_KEYS, STATE_MAX_Q, QuantizedTorsionNet, _saturate32, _tanh_q15,
                                    agreement, quantize_net, quantize_policy, state_to_q,
                                    tanh_table, torsion, torsion_to_deg, zero_net)
 
@@ -149,19 +149,15 @@ def test_quantize_large_net_lowers_fraction_bits():
     assert np.abs(fixed - float_).max() <= 1e-3 * np.abs(float_).max()
 
 
-def test_tanh_table_accuracy(policy):
-    """The table through the same path as the net: a net that is tanh of its input."""
-    net = TorsionNet(hidden=1)
-    with torch.no_grad():
-        net.hidden.weight.copy_(torch.tensor([[20.0, 0.0, 0.0]]))  # z_P = P / 20, so x = P
-        net.hidden.bias.zero_()
-        net.out.weight.fill_(1.0)
-        net.out.bias.zero_()
-    qnet = quantize_net(net)
-    p = np.linspace(-12, 12, 4001)
-    states = np.stack([p, np.zeros_like(p), np.full_like(p, 9.0)], -1)
-    out = torsion_to_deg(torsion(qnet, state_to_q(states)))
-    assert np.abs(out - np.tanh(np.round(p * 256) / 256)).max() < 1e-4
+def test_tanh_table_accuracy():
+    """Interpolation error <= h^2/8 max|tanh''| = 9.4e-5 plus the entries' Q15 rounding;
+    beyond +-8 the end entries (tanh(8) = 1 - 2.3e-7)."""
+    x_q = np.arange(-12 << 15, (12 << 15) + 1, 7, dtype=np.int64)    # Q15 positions of x
+    counts = {}
+    t = _tanh_q15(x_q, 0, counts) / 2.0 ** formats.TANH_FRAC_BITS
+    assert np.abs(t - np.tanh(x_q / 2.0 ** 15)).max() < 1.2e-4
+    assert counts["tanh_clamped"] == np.count_nonzero(np.abs(x_q) > 8 << 15)
+    assert t.max() == tanh_table()[-1] / 2.0 ** 15 == -t.min()
 
 
 def test_counts(policy):
