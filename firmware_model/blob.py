@@ -264,4 +264,13 @@ def c_header(regions, golden: dict | None = None, guard: str = "AEC_FIRMWARE_H",
             out += [f"#define {p}_SHAPE{d} {n}u" for d, n in enumerate(array.shape)]
             out.append(_c_array(f"aec_golden_{name}", array, c_type))
     out += ["", f"#endif /* {guard} */", ""]
+    _check_defines(out)
     return "\n".join(out)
+
+
+def _check_defines(lines) -> None:
+    """A name defined twice (a constant named like a region's define) would not compile."""
+    names = [line.split()[1] for line in lines if line.startswith("#define ")]
+    clashes = sorted({n for n in names if names.count(n) > 1})
+    if clashes:
+        raise BlobError(f"C header: defined twice: {', '.join(clashes)}")

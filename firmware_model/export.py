@@ -74,13 +74,13 @@ def policy_from_regions(regions: dict) -> dict[str, QuantizedTorsionNet]:
 
 
 def policy_constants() -> dict[str, int]:
-    """The formats firmware needs that are no region's (become ``AEC_<NAME>`` defines)."""
+    """The formats firmware needs that are no region's (become ``AEC_<NAME>`` defines; the
+    table's length is ``AEC_TANH_TABLE_LEN``, the region's)."""
     f = formats
     return {"policy_hidden": HIDDEN, "policy_state_frac_bits": f.POLICY_STATE_FRAC_BITS,
             "policy_state_max_q": STATE_MAX_Q, "policy_torsion_frac_bits": f.POLICY_TORSION_FRAC_BITS,
             "tanh_range": f.TANH_RANGE, "tanh_step_bits": f.TANH_STEP_BITS,
-            "tanh_interp_bits": f.TANH_INTERP_BITS, "tanh_frac_bits": f.TANH_FRAC_BITS,
-            "tanh_table_size": f.TANH_TABLE_SIZE}
+            "tanh_interp_bits": f.TANH_INTERP_BITS, "tanh_frac_bits": f.TANH_FRAC_BITS}
 
 
 def golden_states(n_random: int = 32, seed: int = 0) -> np.ndarray:
