@@ -97,8 +97,10 @@ class QuantizedTorsionNet:
         if bound1 > INT32_MAX or bound2 > INT32_MAX:
             raise ValueError(f"QuantizedTorsionNet: worst-case accumulators {bound1}, {bound2} "
                              f"overflow int32")
-        for array in (self.w1, self.b1, self.w2):
+        for name in ("w1", "b1", "w2"):   # a private read-only copy: frozen means frozen
+            array = getattr(self, name).copy()
             array.setflags(write=False)
+            object.__setattr__(self, name, array)
 
     @property
     def hidden(self) -> int:

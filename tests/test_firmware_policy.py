@@ -179,3 +179,11 @@ def test_counts(policy):
 def test_zero_net_is_zero():
     states = state_to_q(evaluation_grid(4))
     assert np.all(torsion(zero_net(), states) == 0)
+
+
+def test_quantized_net_is_frozen_and_leaves_its_inputs_alone():
+    w1 = np.zeros((10, 3), np.int16)
+    qnet = QuantizedTorsionNet(w1, np.zeros(10, np.int32), np.zeros(10, np.int16), 0, 15, 0)
+    assert w1.flags.writeable and not qnet.w1.flags.writeable
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        qnet.b2 = 1
