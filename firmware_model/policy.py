@@ -139,10 +139,6 @@ def _folded(net: TorsionNet) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]
         float(net.out.bias.detach().double().numpy()[0])
 
 
-def _round(x: np.ndarray, frac: int, dtype) -> np.ndarray:
-    return np.round(np.asarray(x, dtype=float) * 2.0 ** frac).astype(np.int64).astype(dtype)
-
-
 def quantize_net(net: TorsionNet) -> QuantizedTorsionNet:
     """Quantize a float net (host side, once): per layer the most fraction bits that fit int16
     weights and keep the worst-case int32 accumulator in range."""
