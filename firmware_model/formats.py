@@ -56,16 +56,27 @@ BIN_SHIFT = 10
 X_FRAC_BITS = 12
 
 # --- GASSOM ----------------------------------------------------------------------------------
-# Basis vectors: int8 with one power-of-two scale per scale's GASSOM (BASIS_SHIFT chosen at
+# Basis vectors: int8 with one power-of-two scale per scale's GASSOM (basis_shift chosen at
 # quantization so that the largest |component| fits); projections int32.
 BASIS_BITS = 8
+BASIS_BITS_CHOICES = (8, 16)
+# Projections are shifted to Q14 (int16 range) before squaring: two squares then sum below 2^31.
+PROJECTION_FRAC_BITS = 14
 # Energies (squared projection lengths) and ||x||^2: Q24 int32; the reconstruction error too.
 ENERGY_FRAC_BITS = 24
-# Emission exp(gain (E - E_max)) by table over E_max - E in [0, 1], Q15.
+# Emission exp(gain (E - E_max)) by table over d = E_max - E in [0, D), D the smallest power of
+# two where the emission has fallen below Q15's resolution; EMISSION_TABLE_SIZE entries, the
+# index d rounded to the step D / EMISSION_TABLE_SIZE; d >= D emits 0. Q15.
 EMISSION_TABLE_SIZE = 1024
 EMISSION_FRAC_BITS = 15
-# Posterior, transition kernel and stay weight: Q15.
+# Posterior, transition kernel (with the map's 1/rowsum folded in) and stay weight: Q15.
 POSTERIOR_FRAC_BITS = 15
+KERNEL_FRAC_BITS = 15
+STAY_FRAC_BITS = 15
+# Normalization: the posterior's unnormalized sum is shifted to at most NORM_BITS bits before
+# its one reciprocal 2^RECIPROCAL_BITS // sum, so that value x reciprocal stays below 2^31.
+NORM_BITS = 15
+RECIPROCAL_BITS = 30
 
 # --- reward ----------------------------------------------------------------------------------
 # A sample's reward: minus the mean reconstruction error of its firings, Q24 int32.
