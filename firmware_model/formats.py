@@ -64,17 +64,24 @@ BASIS_BITS_CHOICES = (8, 16)
 PROJECTION_FRAC_BITS = 14
 # Energies (squared projection lengths) and ||x||^2: Q24 int32; the reconstruction error too.
 ENERGY_FRAC_BITS = 24
-# Emission exp(gain (E - E_max)) by table over d = E_max - E in [0, D), D the smallest power of
-# two where the emission has fallen below Q15's resolution; EMISSION_TABLE_SIZE entries, the
-# index d rounded to the step D / EMISSION_TABLE_SIZE; d >= D emits 0. Q15.
-EMISSION_TABLE_SIZE = 1024
+# Emission exp(gain (E - E_max)) over d = E_max - E in [0, D), D the smallest power of two where
+# the emission has fallen below Q15's resolution, d rounded to the step D / SIZE^2, as the
+# product of two tables of SIZE = EMISSION_TABLE_SIZE entries (high and low half of the index:
+# exp(-g (h + l)) = exp(-g h) exp(-g l)); d >= D emits 0. Q15. (Was one table of 1024: its
+# step, 1.2% in emission at the default gain, cost 1-3% of winner agreement; 256 x 256 steps
+# cost ~0.1%, with 512 entries instead of 1024 and one multiply more per subspace.)
+EMISSION_TABLE_SIZE = 256
 EMISSION_FRAC_BITS = 15
-# Posterior, transition kernel (with the map's 1/rowsum folded in) and stay weight: Q15.
+# Posterior, transition kernel (with the map's 1/rowsum folded in) and stay weight: Q15. The
+# posterior is kept up to a factor per firing, scaled so that its largest entry is 1: scaled to
+# its sum, a flat posterior over 900 subspaces would keep 5 bits per entry (winner agreement
+# 94% instead of 99+% with exact energies).
 POSTERIOR_FRAC_BITS = 15
 KERNEL_FRAC_BITS = 15
 STAY_FRAC_BITS = 15
-# Normalization: the posterior's unnormalized sum is shifted to at most NORM_BITS bits before
-# its one reciprocal 2^RECIPROCAL_BITS // sum, so that value x reciprocal stays below 2^31.
+# Normalization: the unnormalized posterior is shifted so that its maximum has NORM_BITS bits,
+# then multiplied by one reciprocal 2^RECIPROCAL_BITS // maximum, so that value x reciprocal
+# stays <= 2^30.
 NORM_BITS = 15
 RECIPROCAL_BITS = 30
 

@@ -10,7 +10,7 @@ block firing, in integers only, as a chip without a float unit would run it:
 - ``forward_filter``: each block's time-aware forward filter over its firings (ordered by
   block, then time): emission by table, transition by the separable map kernel (1/rowsum
   folded in) and a stay weight by table of the time since the block's last firing, posterior
-  Q15 normalized with one integer reciprocal per firing; the winners.
+  Q15 scaled to its maximum with one integer reciprocal per firing; the winners.
 
 ``quantize_gassom`` makes the integer tables once on the host from a float ``Gassom``;
 ``quantize_vectors`` quantizes float input vectors (host side, for tests and replay).
@@ -46,8 +46,10 @@ class QuantizedGassom:
     kernel: (side, side) int32 Q15, the map's 1-D Gaussian kernel with the 1/rowsum of the
         transition folded in: kernel[a, r] = G[a, r] / rowsum[r] (the rowsum of the 2-D kernel
         is the product of the 1-D ones, so the transition is kernel P kernel^T).
-    emission_table: (EMISSION_TABLE_SIZE + 1,) int32 Q15, exp(-gain d) at d = i 2^-(24 -
-        emission_shift) for d = E_max - E in Q24; the last entry 0 (d beyond the table).
+    emission_high, emission_low: int32 Q15, the emission exp(-gain d) of d = E_max - E (Q24)
+        as a product of two tables: with i = d >> emission_shift (rounded) = h S + l, S =
+        EMISSION_TABLE_SIZE, exp(-gain d) = high[h] low[l], high[h] = exp(-gain h S u), low[l]
+        = exp(-gain l u), u = 2^(emission_shift - 24); high has a last entry 0 (d beyond).
     stay_table: (L + 1,) int32 Q15, (1 - a) exp(-dt / stay_decay_us) at dt = i ticks, L the
         first dt where it rounds to 0; the last entry 0 (dt beyond: a uniform transition).
     """
@@ -59,14 +61,15 @@ class QuantizedGassom:
     bases: np.ndarray
     kernel: np.ndarray
     emission_shift: int
-    emission_table: np.ndarray
+    emission_high: np.ndarray
+    emission_low: np.ndarray
     stay_table: np.ndarray
 
     def __post_init__(self):
         for name in ("n_subspaces", "side", "dim", "bits", "basis_shift", "emission_shift"):
             if not isinstance(getattr(self, name), int):
                 raise TypeError(f"{name} must be an int, got {type(getattr(self, name)).__name__}")
-        for name in ("bases", "kernel", "emission_table", "stay_table"):
+        for name in ("bases", "kernel", "emission_high", "emission_low", "stay_table"):
             a = getattr(self, name)
             if not (isinstance(a, np.ndarray) and a.dtype.kind == "i"):
                 raise TypeError(f"{name} must be a numpy integer array")
@@ -104,11 +107,14 @@ def quantize_gassom(gassom, stay_decay_us: float, bits: int = F.BASIS_BITS) -> Q
     if not gain > 0:
         raise ValueError(f"the emission gain must be > 0 (sigma_n < sigma_w), got {gain}")
     size = F.EMISSION_TABLE_SIZE
-    # the table spans [0, D): D the smallest power of two beyond which exp(-gain d) < 2^-16
+    # the tables span [0, D): D the smallest power of two beyond which exp(-gain d) < 2^-16,
+    # in EMISSION_TABLE_SIZE^2 steps
     reach = math.ceil(math.log2((F.EMISSION_FRAC_BITS + 1) * math.log(2) / gain))
-    emission_shift = F.ENERGY_FRAC_BITS + reach - int(math.log2(size))
-    d = np.arange(size) * 2.0 ** (emission_shift - F.ENERGY_FRAC_BITS)
-    emission = np.round(np.exp(-gain * d) * 2.0 ** F.EMISSION_FRAC_BITS).astype(np.int32)
+    emission_shift = F.ENERGY_FRAC_BITS + reach - 2 * int(math.log2(size))
+    step = 2.0 ** (emission_shift - F.ENERGY_FRAC_BITS)
+    one = 2.0 ** F.EMISSION_FRAC_BITS
+    high = np.round(np.exp(-gain * np.arange(size) * size * step) * one).astype(np.int32)
+    low = np.round(np.exp(-gain * np.arange(size) * step) * one).astype(np.int32)
 
     stay_full = (1 - p.transition_a) * 2.0 ** F.STAY_FRAC_BITS
     # the first dt (ticks) where the stay weight rounds to 0
@@ -118,7 +124,7 @@ def quantize_gassom(gassom, stay_decay_us: float, bits: int = F.BASIS_BITS) -> Q
     return QuantizedGassom(
         n_subspaces=int(p.n_subspaces), side=int(gassom.side), dim=int(p.dim), bits=int(bits),
         basis_shift=int(shift), bases=q_bases, kernel=kernel, emission_shift=int(emission_shift),
-        emission_table=np.append(emission, 0).astype(np.int32),
+        emission_high=np.append(high, 0).astype(np.int32), emission_low=low,
         stay_table=np.append(stay, 0).astype(np.int32))
 
 
@@ -169,10 +175,14 @@ def emissions(qg: QuantizedGassom, energies_q: np.ndarray, counts=None) -> np.nd
     """exp(gain (P_k - max P)) of energies (F, N) int32 Q24, by table: (F, N) int32 Q15."""
     e = check_energies(energies_q, qg.n_subspaces)
     d = e.max(1, keepdims=True).astype(np.int64) - e          # >= 0
-    index = np.minimum(_round_shift(d, qg.emission_shift), len(qg.emission_table) - 1)
+    index = _round_shift(d, qg.emission_shift)
+    size = len(qg.emission_low)                                 # a power of two
+    high = np.minimum(index >> (size.bit_length() - 1), len(qg.emission_high) - 1)
+    product = qg.emission_high[high].astype(np.int64) * qg.emission_low[index & (size - 1)]  # <= 2^30
     rows, n = e.shape
-    _add(counts, compare=rows * (n - 1) + rows * n, add=2 * rows * n, shift=rows * n, table_read=rows * n)
-    return qg.emission_table[index]
+    _add(counts, compare=rows * (n - 1) + rows * n, add=3 * rows * n, shift=3 * rows * n, mul=rows * n,
+         table_read=2 * rows * n)
+    return _int32(_round_shift(product, F.EMISSION_FRAC_BITS))
 
 
 def stay_weights(qg: QuantizedGassom, dt_ticks: np.ndarray, counts=None) -> np.ndarray:
@@ -186,39 +196,44 @@ def stay_weights(qg: QuantizedGassom, dt_ticks: np.ndarray, counts=None) -> np.n
 
 
 def transition(qg: QuantizedGassom, posterior_q: np.ndarray, stay_q: np.ndarray, counts=None) -> np.ndarray:
-    """The time-aware transition of posteriors (B, N) int32 Q15: (1 - stay)/N + stay
-    kernel P kernel^T, stay (B,) Q15; (B, N) int32 Q15."""
+    """The time-aware transition of posteriors (B, N) int32 Q15 (each up to a factor of its
+    own): (1 - stay) mean(P) + stay kernel P kernel^T, stay (B,) Q15; (B, N) int32 Q15, the
+    same factor."""
     rows, side, n = len(posterior_q), qg.side, qg.n_subspaces
     p = posterior_q.reshape(rows, side, side).astype(np.int64)
     k = qg.kernel.astype(np.int64)
-    # each product sums to at most max(kernel) x sum(P) <= 2^15 (2^15 + N) < 2^31
+    # each product sums to at most max(P) x (a kernel row's sum, <= 1.0x) <= 2^15 x 2^15 < 2^31
     y = _round_shift(_clamp(np.einsum("ar,brc->bac", k, p), INT32_MIN, INT32_MAX, counts), F.KERNEL_FRAC_BITS)
     q = _round_shift(_clamp(np.einsum("bac,dc->bad", y, k), INT32_MIN, INT32_MAX, counts), F.KERNEL_FRAC_BITS)
     stay = stay_q.astype(np.int64)[:, None]
     one = 1 << F.STAY_FRAC_BITS
-    uniform = ((one - stay) << F.POSTERIOR_FRAC_BITS) // n     # (1 - stay)/N, Q30: <= 2^30
-    prior = _round_shift(stay * q.reshape(rows, n) + uniform, F.STAY_FRAC_BITS)
-    _add(counts, mac=2 * rows * side ** 3, add=rows * (3 * n + 1) + 2 * rows * n, shift=rows * (3 * n + 1),
-         mul=rows * n, divide=rows)
+    mean = p.reshape(rows, n).sum(1, keepdims=True) // n       # sum(P) <= N 2^15 < 2^31; mean <= 2^15
+    prior = _round_shift(stay * q.reshape(rows, n) + (one - stay) * mean, F.STAY_FRAC_BITS)  # Q30 sum <= 2^31
+    _add(counts, mac=2 * rows * side ** 3, add=rows * (n - 1) + rows * (3 * n + 1) + 2 * rows * n,
+         shift=rows * (3 * n), mul=rows * (2 * n), divide=rows)
     return _int32(_clamp(prior, 0, INT32_MAX, counts))
 
 
 def normalize(v: np.ndarray, counts=None) -> np.ndarray:
-    """Non-negative rows (B, N) (any Q, each row's sum < 2^31) divided by their sums: (B, N)
-    int32 Q15. One reciprocal per row: the row and its sum are first shifted so that the sum
-    has at most NORM_BITS bits, then value x (2^RECIPROCAL_BITS // sum) <= 2^30."""
-    v = np.asarray(v).astype(np.int64)
+    """Non-negative rows (B, N) (any Q, int32 range, each with a positive entry) scaled so that
+    their largest entry is 1: (B, N) int32 Q15. A posterior is kept up to a factor per firing
+    (the argmax and the next step do not depend on it): scaled to its maximum, a flat posterior
+    over 900 subspaces keeps 15 bits per entry, where scaled to its sum it would keep 5. One
+    reciprocal per row: the row is first shifted so that its maximum has NORM_BITS bits, then
+    value x (2^RECIPROCAL_BITS // maximum) <= 2^RECIPROCAL_BITS."""
+    v = np.asarray(v)
     _assert_integer(v)
-    total = v.sum(1)
-    if np.any(total <= 0) or np.any(total > INT32_MAX) or np.any(v < 0):
-        raise ValueError("normalize takes non-negative rows with a positive int32 sum")
-    shift = np.zeros(len(v), np.int64)     # bit_length(total) - NORM_BITS, at least 0 (a clz)
+    v = v.astype(np.int64)
+    top = v.max(1)
+    if np.any(top <= 0) or np.any(top > INT32_MAX) or np.any(v < 0):
+        raise ValueError("normalize takes non-negative int32 rows with a positive entry")
+    shift = np.zeros(len(v), np.int64)     # bit_length(top) - NORM_BITS, at least 0 (a clz)
     for bit in range(31 - F.NORM_BITS + 1):
-        shift += (total >> (F.NORM_BITS + bit)) > 0
-    reciprocal = (np.int64(1) << F.RECIPROCAL_BITS) // (total >> shift)
+        shift += (top >> (F.NORM_BITS + bit)) > 0
+    reciprocal = (np.int64(1) << F.RECIPROCAL_BITS) // (top >> shift)
     scaled = (v >> shift[:, None]) * reciprocal[:, None]      # <= 2^RECIPROCAL_BITS
     rows, n = v.shape
-    _add(counts, add=rows * (n - 1) + rows * n, shift=rows * (2 * n + 2), divide=rows, mul=rows * n)
+    _add(counts, compare=rows * (n - 1), add=rows * n, shift=rows * (2 * n + 2), divide=rows, mul=rows * n)
     return _int32(_round_shift(scaled, F.RECIPROCAL_BITS - F.POSTERIOR_FRAC_BITS))
 
 
@@ -245,7 +260,7 @@ def forward_filter(qg: QuantizedGassom, energies_q: np.ndarray, unit: np.ndarray
         prior = transition(qg, posterior[i - 1], stay, counts)
         # prior <= 2^15 (1 + rounding), emission <= 2^15: the products and their sum fit int32
         v = _clamp(prior.astype(np.int64) * emission[i], 0, INT32_MAX, counts)
-        empty = v.sum(1) == 0                  # only with transition_a = 0: restart from the emission
+        empty = v.max(1) == 0                  # only with transition_a = 0: restart from the emission
         v[empty] = emission[i[empty]]
         winners[i] = v.argmax(1)
         posterior[i] = normalize(v, counts)
