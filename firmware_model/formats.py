@@ -56,9 +56,13 @@ BIN_SHIFT = 10
 X_FRAC_BITS = 12
 
 # --- GASSOM ----------------------------------------------------------------------------------
-# Basis vectors: int8 with one power-of-two scale per scale's GASSOM (basis_shift chosen at
-# quantization so that the largest |component| fits); projections int32.
-BASIS_BITS = 8
+# Basis vectors: int16 (or int8) with one power-of-two scale per scale's GASSOM (basis_shift
+# chosen at quantization so that the largest |component| fits); projections int32. int16, not
+# int8: int8 rounding moves the energies by ~1e-4 (rms), and 1.5-2.5% of real firings have their
+# two best subspaces closer than that, so int8 agrees with the float winners on 97.4-98.6% of
+# firings (target 98%), int16 on 99.7-99.8% (what remains is the Q12 of the inputs).
+# tests/test_firmware_gassom.py measures both.
+BASIS_BITS = 16
 BASIS_BITS_CHOICES = (8, 16)
 # Projections are shifted to Q14 (int16 range) before squaring: two squares then sum below 2^31.
 PROJECTION_FRAC_BITS = 14
