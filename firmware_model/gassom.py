@@ -78,6 +78,8 @@ class QuantizedGassom:
             raise ValueError(f"side {self.side} does not make {self.n_subspaces} subspaces")
         if self.bases.shape != (self.dim, 2, self.n_subspaces):
             raise ValueError(f"bases must be ({self.dim}, 2, {self.n_subspaces}), got {self.bases.shape}")
+        if self.bases.dtype.itemsize * 8 != self.bits:
+            raise ValueError(f"bases of {self.bits} bits must be int{self.bits}, got {self.bases.dtype}")
 
 
 # --- host side: tables and inputs ---------------------------------------------------------------
@@ -102,6 +104,8 @@ def quantize_gassom(gassom, stay_decay_us: float, bits: int = F.BASIS_BITS) -> Q
     kernel_1d = gassom._kernel_1d.double().numpy()
     folded = kernel_1d / kernel_1d.sum(1)[None, :]   # G[a, r] / rowsum[r] (G is symmetric)
     kernel = np.round(folded * 2.0 ** F.KERNEL_FRAC_BITS).astype(np.int32)
+    if kernel.sum(1).max() >= 1.41 * 2 ** F.KERNEL_FRAC_BITS:   # the transition's int32 bound
+        raise ValueError("the transition kernel's rows sum to sqrt(2) or more: its products overflow int32")
 
     gain = 1 / (2 * p.sigma_n ** 2) - 1 / (2 * p.sigma_w ** 2)
     if not gain > 0:
@@ -165,7 +169,8 @@ def reconstruction_errors(x_q: np.ndarray, energies_q: np.ndarray, counts=None) 
     e = check_energies(energies_q, frames=len(x))
     x64 = x.astype(np.int64)
     # ||x||^2 <= 2^24 (1 + rounding) for a unit x; an input of norm >= 8 saturates
-    norm2 = _int32(_clamp(np.einsum("fi,fi->f", x64, x64), 0, INT32_MAX, counts))
+    norm2 = _round_shift(np.einsum("fi,fi->f", x64, x64), 2 * F.X_FRAC_BITS - F.ENERGY_FRAC_BITS)
+    norm2 = _int32(_clamp(norm2, 0, INT32_MAX, counts))
     best = e.max(1) if e.shape[1] else np.zeros(len(e), np.int32)
     _add(counts, mac=x.size, compare=len(e) * max(e.shape[1] - 1, 0), add=len(e))
     return _int32(norm2.astype(np.int64) - best)    # both in [0, 2^31): the difference fits
@@ -202,7 +207,8 @@ def transition(qg: QuantizedGassom, posterior_q: np.ndarray, stay_q: np.ndarray,
     rows, side, n = len(posterior_q), qg.side, qg.n_subspaces
     p = posterior_q.reshape(rows, side, side).astype(np.int64)
     k = qg.kernel.astype(np.int64)
-    # each product sums to at most max(P) x (a kernel row's sum, <= 1.0x) <= 2^15 x 2^15 < 2^31
+    # each product sums to at most max(P) x (a kernel row's sum) <= 2^15 x 1.12 x 2^15 < 2^31, and
+    # the second to 2^15 1.12^2 2^15; quantize_gassom checks the row sums (< sqrt 2)
     y = _round_shift(_clamp(np.einsum("ar,brc->bac", k, p), INT32_MIN, INT32_MAX, counts), F.KERNEL_FRAC_BITS)
     q = _round_shift(_clamp(np.einsum("bac,dc->bad", y, k), INT32_MIN, INT32_MAX, counts), F.KERNEL_FRAC_BITS)
     stay = stay_q.astype(np.int64)[:, None]
@@ -251,20 +257,20 @@ def forward_filter(qg: QuantizedGassom, energies_q: np.ndarray, unit: np.ndarray
     winners = np.empty(len(e), np.int64)
     posterior = np.empty(e.shape, np.int32)
     first = np.flatnonzero(rank == 0)
-    winners[first] = e[first].argmax(1) if qg.n_subspaces else 0  # the emission's argmax, exact
+    # the argmax comes with the maximum that emissions() (energies) and normalize() (v) take
+    winners[first] = e[first].argmax(1)     # the emission's argmax, from the exact energies
     posterior[first] = normalize(emission[first], counts)
-    _add(counts, compare=len(first) * (qg.n_subspaces - 1))
     for k in range(1, int(rank.max()) + 1 if len(rank) else 0):
         i = np.flatnonzero(rank == k)
         stay = stay_weights(qg, t[i] - t[i - 1], counts)
         prior = transition(qg, posterior[i - 1], stay, counts)
-        # prior <= 2^15 (1 + rounding), emission <= 2^15: the products and their sum fit int32
+        # prior <= 1.12^2 2^15 (the kernel's row sums), emission <= 2^15: the products fit int32
         v = _clamp(prior.astype(np.int64) * emission[i], 0, INT32_MAX, counts)
         empty = v.max(1) == 0                  # only with transition_a = 0: restart from the emission
         v[empty] = emission[i[empty]]
         winners[i] = v.argmax(1)
         posterior[i] = normalize(v, counts)
-        _add(counts, add=len(i), mul=v.size, compare=len(i) * (qg.n_subspaces - 1))
+        _add(counts, add=len(i), mul=v.size)
     return winners
 
 

@@ -356,6 +356,18 @@ def test_bad_input_is_refused_by_name():
     assert counts["clipped"] == 2
 
 
+def test_no_firings_no_work():
+    qg = fg.quantize_gassom(golden_gassom(), PARAMS.stay_decay_us)
+    counts = collections.Counter()
+    x = np.zeros((0, 4), np.int16)
+    e_q = fg.energies(qg, x, counts)
+    assert e_q.shape == (0, 4) and e_q.dtype == np.int32
+    assert fg.reconstruction_errors(x, e_q, counts).shape == (0,)
+    winners = fg.forward_filter(qg, e_q, np.zeros(0, np.int64), np.zeros(0, np.int64), counts)
+    assert winners.shape == (0,) and winners.dtype == np.int64
+    assert sum(counts.values()) == 0
+
+
 @pytest.mark.parametrize("bits", [8, 16])
 def test_overflow_saturates_and_is_counted(bits):
     """An input of norm far beyond 1 (every component int16's largest) saturates the
