@@ -215,8 +215,9 @@ def transition(qg: QuantizedGassom, posterior_q: np.ndarray, stay_q: np.ndarray,
     one = 1 << F.STAY_FRAC_BITS
     mean = p.reshape(rows, n).sum(1, keepdims=True) // n       # sum(P) <= N 2^15 < 2^31; mean <= 2^15
     prior = _round_shift(stay * q.reshape(rows, n) + (one - stay) * mean, F.STAY_FRAC_BITS)  # Q30 sum <= 2^31
-    _add(counts, mac=2 * rows * side ** 3, add=rows * (n - 1) + rows * (3 * n + 1) + 2 * rows * n,
-         shift=rows * (3 * n), mul=rows * (2 * n), divide=rows)
+    # adds: the mean's sum (n - 1), 1 - stay, three roundings and the two terms' sum (4 n)
+    _add(counts, mac=2 * rows * side ** 3, add=rows * 5 * n, shift=rows * 3 * n, mul=rows * (n + 1),
+         divide=rows)
     return _int32(_clamp(prior, 0, INT32_MAX, counts))
 
 
