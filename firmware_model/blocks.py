@@ -20,7 +20,7 @@ format of ``formats``:
   event's age at the saccade's onset.
 - **Input vector.** Each part [L_pre; L_post; R_pre; R_post] made zero mean (as 100 v - sum v,
   no division), divided by the integer square root of its squared norm times the number of
-  parts that are not flat (one reciprocal per part), Q12: unit norm, as the float model's.
+  parts that are not flat (one reciprocal per part), Q14: unit norm, as the float model's.
 
 The full reset (``reset_factor = 0``) is what the model implements.
 
@@ -312,7 +312,7 @@ def post_vectors(tables, unit, tick, inp, weight, fired, counts: Counter) -> np.
 
 
 def input_vectors_q(pre: np.ndarray, post: np.ndarray, counts: Counter) -> np.ndarray:
-    """(F, 400) int16 Q12 input vectors [L_pre; L_post; R_pre; R_post] of firings' pre and post
+    """(F, 400) int16 Q14 input vectors [L_pre; L_post; R_pre; R_post] of firings' pre and post
     halves (F, 200) int32: each part zero mean, the whole unit norm with each part that is not
     flat carrying an equal share (the float model's standardization)."""
     parts = np.stack([pre[:, :PART], post[:, :PART], pre[:, PART:], post[:, PART:]], 1).astype(np.int64)

@@ -5,7 +5,7 @@ with the GASSOMs learning in float on the host.
 A fixation's rewards come from the integer model alone: the torsion remap, the blocks'
 integrators and firings, the input vectors, the energies, the forward filter's winners and the
 reconstruction errors. The host keeps the float GASSOMs and learns them from the chip's
-firings (their Q12 vectors and integer winners) with the float encoder's batch update; every
+firings (their Q14 vectors and integer winners) with the float encoder's batch update; every
 ``requantize_every`` fixations it quantizes them into the chip again.
 """
 

@@ -53,15 +53,15 @@ DEPOSIT_FRAC_BITS = 8
 BIN_SHIFT = 6
 
 # --- input vectors ---------------------------------------------------------------------------
-# The standardized, unit-norm 400-dimensional vector: int16 Q12 (|x_i| <= 1).
-X_FRAC_BITS = 12
+# The standardized, unit-norm 400-dimensional vector: int16 Q14 (|x_i| <= 1, so it fits).
+X_FRAC_BITS = 14
 
 # --- GASSOM ----------------------------------------------------------------------------------
 # Basis vectors: int16 (or int8) with one power-of-two scale per scale's GASSOM (basis_shift
 # chosen at quantization so that the largest |component| fits); projections int32. int16, not
 # int8: int8 rounding moves the energies by ~1e-4 (rms), and 1.5-2.5% of real firings have their
 # two best subspaces closer than that, so int8 agrees with the float winners on 97.4-98.6% of
-# firings (target 98%), int16 on 99.7-99.8% (what remains is the Q12 of the inputs).
+# firings (target 98%), int16 on 99.7-99.9% (with Q12 inputs; Q14 gains ~0.1%).
 # tests/test_firmware_gassom.py measures both.
 BASIS_BITS = 16
 BASIS_BITS_CHOICES = (8, 16)

@@ -3,7 +3,7 @@
 The same computation as ``aec_events.event_encoder`` does with a float ``Gassom`` for each
 block firing, in integers only, as a chip without a float unit would run it:
 
-- ``energies``: P_k = ||B_k^T x||^2 for input vectors x (int16, Q12): int8 (or int16) bases
+- ``energies``: P_k = ||B_k^T x||^2 for input vectors x (int16, Q14: formats.X_FRAC_BITS): int8 (or int16) bases
   with one power-of-two scale, int32 accumulators, projections shifted to Q14 before squaring,
   energies Q24 int32;
 - ``reconstruction_errors``: ||x||^2 - max_k P_k, Q24 int32;
@@ -146,7 +146,7 @@ def quantize_vectors(x, counts=None) -> np.ndarray:
 
 # --- the chip side: integers only -------------------------------------------------------------
 def energies(qg: QuantizedGassom, x_q: np.ndarray, counts=None) -> np.ndarray:
-    """P_k = ||B_k^T x||^2 of input vectors x_q (F, dim) int16 Q12: (F, N) int32 Q24."""
+    """P_k = ||B_k^T x||^2 of input vectors x_q (F, dim) int16 Q14: (F, N) int32 Q24."""
     x = check_vectors(x_q, qg.dim)
     n, frames = qg.n_subspaces, len(x)
     b = qg.bases.reshape(qg.dim, 2 * n)
@@ -163,7 +163,7 @@ def energies(qg: QuantizedGassom, x_q: np.ndarray, counts=None) -> np.ndarray:
 
 
 def reconstruction_errors(x_q: np.ndarray, energies_q: np.ndarray, counts=None) -> np.ndarray:
-    """||x||^2 - max_k P_k of input vectors x_q (F, dim) int16 Q12 and their energies (F, N)
+    """||x||^2 - max_k P_k of input vectors x_q (F, dim) int16 Q14 and their energies (F, N)
     int32 Q24: (F,) int32 Q24."""
     x = check_vectors(x_q)
     e = check_energies(energies_q, frames=len(x))

@@ -240,10 +240,10 @@ def py_energies(qg, x):
     for row in x:
         es = []
         for k in range(qg.n_subspaces):
-            c = [_rs(sum(int(row[i]) * b[i][j][k] for i in range(qg.dim)), 12 + qg.basis_shift - 14)
+            c = [_rs(sum(int(row[i]) * b[i][j][k] for i in range(qg.dim)), F.X_FRAC_BITS + qg.basis_shift - F.PROJECTION_FRAC_BITS)
                  for j in (0, 1)]
             c = [max(-32767, min(32767, v)) for v in c]
-            es.append(_rs(c[0] * c[0] + c[1] * c[1], 4))
+            es.append(_rs(c[0] * c[0] + c[1] * c[1], 2 * F.PROJECTION_FRAC_BITS - F.ENERGY_FRAC_BITS))
         out.append(es)
     return out
 
@@ -299,8 +299,9 @@ def golden_gassom():
     return g
 
 
-GOLDEN_X = np.array([[4096, 0, 0, 0], [2896, 2896, 0, 0], [2048, 2048, 2048, 2048],
-                     [0, 0, 4096, 0], [0, 0, 2896, -2896], [-4096, 0, 0, 0]], np.int16)
+ONE, HALF, ROOT_HALF = 1 << F.X_FRAC_BITS, 1 << (F.X_FRAC_BITS - 1), round(2 ** (F.X_FRAC_BITS - 0.5))
+GOLDEN_X = np.array([[ONE, 0, 0, 0], [ROOT_HALF, ROOT_HALF, 0, 0], [HALF, HALF, HALF, HALF],
+                     [0, 0, ONE, 0], [0, 0, ROOT_HALF, -ROOT_HALF], [-ONE, 0, 0, 0]], np.int16)
 GOLDEN_UNIT = np.array([0, 0, 0, 0, 3, 3])
 GOLDEN_T = np.array([0, 100, 101, 9000, 7, 7])
 
@@ -314,7 +315,8 @@ def test_golden_case_bit_exact(bits):
     assert e_q.tolist() == py_energies(qg, GOLDEN_X)
     assert e_q[0, 0] == 1 << 24 and e_q[0, 1] == 0          # x = e0: all of it in subspace 0
     errors = fg.reconstruction_errors(GOLDEN_X, e_q, counts)
-    norm2 = [sum(int(v) ** 2 for v in row) for row in GOLDEN_X]
+    shift = 2 * F.X_FRAC_BITS - F.ENERGY_FRAC_BITS                 # ||x||^2 into Q24, rounded
+    norm2 = [(sum(int(v) ** 2 for v in row) + (1 << shift >> 1)) >> shift for row in GOLDEN_X]
     assert errors.tolist() == [n - max(es) for n, es in zip(norm2, e_q.tolist())]
     assert errors[0] == 0
     assert fg.emissions(qg, e_q).tolist() == [py_emission(qg, es) for es in e_q.tolist()]
@@ -352,7 +354,7 @@ def test_bad_input_is_refused_by_name():
     with pytest.raises(ValueError, match="bits"):
         fg.quantize_gassom(golden_gassom(), PARAMS.stay_decay_us, bits=12)
     counts = collections.Counter()
-    assert fg.quantize_vectors(np.array([[9.0, -9.0, 0.5, 0.0]]), counts).tolist() == [[32767, -32768, 2048, 0]]
+    assert fg.quantize_vectors(np.array([[9.0, -9.0, 0.5, 0.0]]), counts).tolist() == [[32767, -32768, HALF, 0]]
     assert counts["clipped"] == 2
 
 
