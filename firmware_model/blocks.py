@@ -345,9 +345,13 @@ class FirmwareFirings:
     post: np.ndarray
 
 
-def post_firings_q(tables: BlockTables, post_left, post_right, angles_q16, counts: Counter) -> FirmwareFirings:
+def post_firings_q(tables: BlockTables, post_left, post_right, angles_q16, counts: Counter,
+                   firing_counts: Counter | None = None) -> FirmwareFirings:
     """Stream the post-saccadic events of both eyes, in time order, through every sample's
-    blocks (``angles_q16``: per eye the n samples' torsions, Q16 rad); the firings."""
+    blocks (``angles_q16``: per eye the n samples' torsions, Q16 rad); the firings. The work
+    of the stream is counted in ``counts``, that of the firings' vectors in ``firing_counts``
+    (default: ``counts`` too)."""
+    firing_counts = counts if firing_counts is None else firing_counts
     n = len(angles_q16[0])
     events = np.concatenate([post_left, post_right])
     eye = np.repeat(np.arange(2), [len(post_left), len(post_right)])
@@ -384,7 +388,7 @@ def post_firings_q(tables: BlockTables, post_left, post_right, angles_q16, count
         weight = np.asarray(F.EVENT_WEIGHT, np.int64)[(unit >= PATCHES_PER_SCALE).astype(np.int64)]
         fired = fire(tables, unit, tick[event_of], weight, counts)
         if len(fired):
-            post = post_vectors(tables, unit, tick[event_of], inp, weight, fired, counts)
+            post = post_vectors(tables, unit, tick[event_of], inp, weight, fired, firing_counts)
             out.append((s * BLOCKS + unit[fired], tick[event_of[fired]], post))
     if not out:
         return empty

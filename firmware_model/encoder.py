@@ -87,7 +87,7 @@ class FirmwareEncoder(EventEncoder):
                    (fixation.pre_left, fixation.pre_right, fixation.post_left, fixation.post_right)]
         ops = self.ops
         firings = post_firings_q(self.tables, streams[2], streams[3], (torsion_q16(post_l), torsion_q16(post_r)),
-                                 ops["stream"])
+                                 ops["stream"], ops["firing"])
         pre = pre_halves_q(self.tables, streams[0], streams[1],
                            (centre_q8(fixation.target_left_px), centre_q8(fixation.target_right_px)),
                            (torsion_q16(pre_l), torsion_q16(pre_r)), n, ops["fixation"])

@@ -317,20 +317,15 @@ def check_firings(unit, t_ticks, frames: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _projections(x: np.ndarray, b: np.ndarray, counts) -> np.ndarray:
     """x b (F, 2N) as int64 values of int32 accumulators. By Cauchy-Schwarz every partial sum
-    is at most ||x|| max_k ||b_k||; where that is below 2^31 (always for int8 bases: 400 x
-    2^15 x 2^7 < 2^31; for int16 ones for x of norm <~ 2^31 / 2^(basis_shift)) the sums run in
-    int32, elsewhere in int64 and clamp (counted)."""
-    column = np.einsum("ij,ij->j", b.astype(np.int64), b.astype(np.int64)).max(initial=1)
-    elementwise = b.shape[0] * (INT16_MAX + 1) * int(np.abs(b.astype(np.int64)).max(initial=0))
-    if elementwise < 2 ** 31:
-        return np.einsum("fi,ij->fj", x.astype(np.int32), b.astype(np.int32)).astype(np.int64)
-    x64 = x.astype(np.int64)
-    safe = np.einsum("fi,fi->f", x64, x64) < (1 << 62) // column
-    c = np.empty((len(x), b.shape[1]), np.int64)
-    c[safe] = np.einsum("fi,ij->fj", x[safe].astype(np.int32), b.astype(np.int32))
-    if not safe.all():
-        c[~safe] = _clamp(np.einsum("fi,ij->fj", x64[~safe], b.astype(np.int64)), INT32_MIN, INT32_MAX, counts)
-    return c
+    is at most ||x|| max_k ||b_k||: below 2^31 for a unit x (Q14) and unit basis vectors, so an
+    int32 accumulator never overflows; a sum past int32 (an input of larger norm) is clamped
+    (counted). numpy forms the sums as float64 products of integers: each partial sum is below
+    dim x 2^15 x 2^15 < 2^53, where float64 is exact, so they are the integer sums (and BLAS
+    makes them ~20x faster than an integer einsum)."""
+    if b.shape[0] * (INT16_MAX + 1) ** 2 >= 2 ** 53:
+        raise ValueError(f"dim {b.shape[0]} is too large for exact products")
+    c = np.matmul(x.astype(np.float64), b.astype(np.float64)).astype(np.int64)
+    return _clamp(c, INT32_MIN, INT32_MAX, counts)
 
 
 def _round_shift(a: np.ndarray, k: int) -> np.ndarray:
