@@ -62,7 +62,8 @@ class BlockTables:
     """The integer tables of the blocks, made once on the host from the encoder's parameters."""
     growth: np.ndarray        # (EPOCH_TICKS,) int32 Q15: exp(k TICK_US / decay_us)
     epoch_decay: int          # Q16: exp(-EPOCH_TICKS TICK_US / decay_us)
-    age_decay: np.ndarray     # (age ticks,) int32 Q15: exp(-k TICK_US / decay_us)
+    age_high: np.ndarray      # int32 Q15: exp(-(k << AGE_LOW_BITS) TICK_US / decay_us)
+    age_low: np.ndarray       # (2^AGE_LOW_BITS,) int32 Q15: exp(-k TICK_US / decay_us)
     deposit: tuple            # per scale (10, 10 S) int16 Q8
     threshold: int            # the firing sum, in units of the event weight (EVENT_WEIGHT)
 
@@ -79,7 +80,9 @@ class BlockTables:
         one = 1 << F.DECAY_FRAC_BITS
         k = np.arange(F.EPOCH_TICKS)
         growth = np.rint(one * np.exp(k / tau_ticks)).astype(np.int64)
-        age = np.rint(one * np.exp(-np.arange(int(np.ceil(F.AGE_DECAYS * tau_ticks))) / tau_ticks))
+        ages = int(np.ceil(F.AGE_DECAYS * tau_ticks / (1 << F.AGE_LOW_BITS)))
+        age_high = np.rint(one * np.exp(-(np.arange(ages) << F.AGE_LOW_BITS) / tau_ticks))
+        age_low = np.rint(one * np.exp(-np.arange(1 << F.AGE_LOW_BITS) / tau_ticks))
         threshold = int(round(params.threshold * F.EVENT_WEIGHT[1]))
         # the firing sum's bound (formats: int32 on a chip)
         bound = (threshold + F.EVENT_WEIGHT[1]) * int(growth.max())
@@ -90,7 +93,7 @@ class BlockTables:
                         for s in range(2))
         return cls(growth.astype(np.int32), int(round((1 << F.EPOCH_DECAY_FRAC_BITS)
                                                        * np.exp(-F.EPOCH_TICKS / tau_ticks))),
-                   age.astype(np.int32), deposit, threshold)
+                   age_high.astype(np.int32), age_low.astype(np.int32), deposit, threshold)
 
 
 # --- exact integer arithmetic ---------------------------------------------------------------
@@ -261,13 +264,19 @@ def _fire_epoch(unit, omega, bar, carry):
 
 # --- the firing's vector --------------------------------------------------------------------
 def age_weights(tables: BlockTables, age_ticks: np.ndarray, counts: Counter) -> np.ndarray:
-    """AGE_DECAY of ages in ticks (int64); ages past the table weigh 0 (counted: aged_out)."""
-    old = age_ticks >= len(tables.age_decay)
+    """Q15 decay weights (int64) of ages in ticks, AGE_HIGH[k >> b] AGE_LOW[k & (2^b - 1)];
+    ages past the table weigh 0 (counted: aged_out)."""
     if np.any(age_ticks < 0):
         raise FirmwareError("an event is younger than the firing it enters")
+    high = age_ticks >> F.AGE_LOW_BITS
+    old = high >= len(tables.age_high)
     counts["aged_out"] += int(old.sum())
-    counts["table_read"] += len(age_ticks)
-    return np.where(old, 0, tables.age_decay[np.minimum(age_ticks, len(tables.age_decay) - 1)]).astype(np.int64)
+    counts["table_read"] += 2 * len(age_ticks)
+    counts["mul"] += len(age_ticks)
+    counts["shift"] += 2 * len(age_ticks)
+    weight = round_shift(tables.age_high[np.minimum(high, len(tables.age_high) - 1)].astype(np.int64)
+                         * tables.age_low[age_ticks & ((1 << F.AGE_LOW_BITS) - 1)], F.DECAY_FRAC_BITS)
+    return np.where(old, 0, weight)
 
 
 def pixel_values(tables: BlockTables, bins: np.ndarray, scale: int, counts: Counter) -> np.ndarray:

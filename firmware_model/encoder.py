@@ -130,6 +130,8 @@ class FirmwareEncoder(EventEncoder):
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
         firmware = state.get("firmware")
+        if firmware:
+            self.requantize_every = int(firmware["requantize_every"])
         if firmware and firmware["quantized_from"] is not None:
             self.quantized_from = firmware["quantized_from"]
             self._quantize()

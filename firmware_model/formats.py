@@ -11,17 +11,23 @@ from __future__ import annotations
 import numpy as np
 
 # --- time ------------------------------------------------------------------------------------
-# The integrators' clock: an event's timestamp (us) >> TICK_SHIFT. 128 us is 0.26% of the
-# default decay time, the largest error an event's decay weight can carry.
-TICK_SHIFT = 7
+# The integrators' clock: an event's timestamp (us) >> TICK_SHIFT. 32 us is 0.06% of the
+# default decay time, the largest error an event's decay weight can carry. (A block near its
+# threshold fires earlier or later for any error in its sum: with 128 us ticks the firings
+# agreed with the float encoder's winners on 97.7% of firings, with 32 us on 98.2%, 16 us
+# 98.3%: tests/test_firmware_encoder.py, docs/firmware.md.)
+TICK_SHIFT = 5
 TICK_US = 1 << TICK_SHIFT
 # A block's firing sum is kept undecayed within an epoch of EPOCH_TICKS ticks (weights grow by
 # the growth table instead) and decayed once at each epoch's end: one multiply per block per
 # epoch instead of one per event.
-EPOCH_TICKS = 256
-# The decay weight of an event of age k ticks, AGE_DECAY[k] = exp(-k TICK_US / decay_us) in
-# Q15, for ages up to AGE_DECAYS decay times; an older event weighs 0 (counted: "aged_out").
+EPOCH_TICKS = 1024
+# The decay weight of an event of age k ticks, exp(-k TICK_US / decay_us) in Q15, for ages up
+# to AGE_DECAYS decay times (an older event weighs 0, counted: "aged_out"), as the product of
+# two tables, AGE_HIGH[k >> AGE_LOW_BITS] AGE_LOW[k & (2^AGE_LOW_BITS - 1)] (a few hundred
+# entries instead of 12 500).
 AGE_DECAYS = 8
+AGE_LOW_BITS = 7
 DECAY_FRAC_BITS = 15            # AGE_DECAY, GROWTH: Q15 (int32)
 EPOCH_DECAY_FRAC_BITS = 16      # the decay over one epoch: Q16
 
@@ -84,6 +90,9 @@ EMISSION_FRAC_BITS = 15
 POSTERIOR_FRAC_BITS = 15
 KERNEL_FRAC_BITS = 15
 STAY_FRAC_BITS = 15
+# The stay weight's table is indexed by the time since a block's last firing in ticks >>
+# STAY_TICK_SHIFT (256 us steps, 0.5% of the default stay decay).
+STAY_TICK_SHIFT = 3
 # Normalization: the unnormalized posterior is shifted so that its maximum has NORM_BITS bits,
 # then multiplied by one reciprocal 2^RECIPROCAL_BITS // maximum, so that value x reciprocal
 # stays <= 2^30.

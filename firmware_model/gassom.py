@@ -50,7 +50,7 @@ class QuantizedGassom:
         as a product of two tables: with i = d >> emission_shift (rounded) = h S + l, S =
         EMISSION_TABLE_SIZE, exp(-gain d) = high[h] low[l], high[h] = exp(-gain h S u), low[l]
         = exp(-gain l u), u = 2^(emission_shift - 24); high has a last entry 0 (d beyond).
-    stay_table: (L + 1,) int32 Q15, (1 - a) exp(-dt / stay_decay_us) at dt = i ticks, L the
+    stay_table: (L + 1,) int32 Q15, (1 - a) exp(-dt / stay_decay_us) at dt = i << STAY_TICK_SHIFT ticks, L the
         first dt where it rounds to 0; the last entry 0 (dt beyond: a uniform transition).
     """
     n_subspaces: int
@@ -122,8 +122,9 @@ def quantize_gassom(gassom, stay_decay_us: float, bits: int = F.BASIS_BITS) -> Q
 
     stay_full = (1 - p.transition_a) * 2.0 ** F.STAY_FRAC_BITS
     # the first dt (ticks) where the stay weight rounds to 0
-    length = max(0, math.ceil(stay_decay_us / F.TICK_US * math.log(2 * stay_full))) if stay_full >= 0.5 else 0
-    stay = np.round(stay_full * np.exp(-np.arange(length) * F.TICK_US / stay_decay_us)).astype(np.int32)
+    step_us = F.TICK_US << F.STAY_TICK_SHIFT
+    length = max(0, math.ceil(stay_decay_us / step_us * math.log(2 * stay_full))) if stay_full >= 0.5 else 0
+    stay = np.round(stay_full * np.exp(-np.arange(length) * step_us / stay_decay_us)).astype(np.int32)
 
     return QuantizedGassom(
         n_subspaces=int(p.n_subspaces), side=int(gassom.side), dim=int(p.dim), bits=int(bits),
@@ -195,8 +196,8 @@ def stay_weights(qg: QuantizedGassom, dt_ticks: np.ndarray, counts=None) -> np.n
     (B,) in ticks, by table: (B,) int32 Q15; dt beyond the table weighs 0."""
     dt = np.asarray(dt_ticks)
     _assert_integer(dt)
-    index = np.minimum(dt.astype(np.int64), len(qg.stay_table) - 1)
-    _add(counts, compare=dt.size, table_read=dt.size)
+    index = np.minimum(dt.astype(np.int64) >> F.STAY_TICK_SHIFT, len(qg.stay_table) - 1)
+    _add(counts, compare=dt.size, table_read=dt.size, shift=dt.size)
     return qg.stay_table[index]
 
 

@@ -1,6 +1,7 @@
 """The firmware model's blocks: integer only, the same firings as a per-event integer model,
 close to the float event encoder on real emulator fixations, and bad input named or counted."""
 
+import dataclasses
 from collections import Counter
 
 import numpy as np
@@ -58,7 +59,7 @@ def test_the_vectorized_firings_are_the_per_event_integer_model():
         mine = unit == u
         tick[mine] = np.sort(rng.integers(0, 5 * F.EPOCH_TICKS, mine.sum()))
     weight = np.where(unit >= ee.PATCHES_PER_SCALE, 4, 1).astype(np.int64)
-    small = fb.BlockTables(TABLES.growth, TABLES.epoch_decay, TABLES.age_decay, TABLES.deposit, threshold=12)
+    small = dataclasses.replace(TABLES, threshold=12)
     fired = fb.fire(small, unit, tick, weight, Counter())
     assert len(fired) > 100
     np.testing.assert_array_equal(fired, per_event_firings(small, unit, tick, weight))
@@ -129,7 +130,7 @@ def test_what_the_model_cannot_run_is_named_and_saturation_is_counted():
     with pytest.raises(fb.FirmwareError, match="younger"):
         fb.age_weights(TABLES, np.array([-1]), Counter())
     counts = Counter()
-    old = fb.age_weights(TABLES, np.array([0, len(TABLES.age_decay) + 5]), counts)
+    old = fb.age_weights(TABLES, np.array([0, len(TABLES.age_high) << F.AGE_LOW_BITS]), counts)
     assert old.tolist() == [1 << F.DECAY_FRAC_BITS, 0] and counts["aged_out"] == 1
     bins = np.zeros((1, ee.BINS[1]), np.int64)
     bins[0, :50] = 1 << 45                       # a bin far past int32

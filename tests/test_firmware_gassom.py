@@ -198,10 +198,11 @@ def test_the_tables_hold_integers_only_and_reach_zero(gassoms):
     assert qg.emission_high[-2] <= 1                        # the table reaches ~0 before its end
     assert qg.stay_table[0] == round(0.6 * one) and qg.stay_table[-1] == 0 and qg.stay_table[-2] > 0
     # the stay weight falls to half in stay_decay_us ln 2
-    half = int(round(PARAMS.stay_decay_us * np.log(2) / F.TICK_US))
-    assert qg.stay_table[half] == round(0.6 * one * np.exp(-half * F.TICK_US / PARAMS.stay_decay_us))
-    assert abs(qg.stay_table[half] - 0.3 * one) < 0.3 * one * F.TICK_US / PARAMS.stay_decay_us
-    assert np.array_equal(fg.stay_weights(qg, np.array([0, len(qg.stay_table) + 5])), [qg.stay_table[0], 0])
+    step_us = F.TICK_US << F.STAY_TICK_SHIFT
+    half = int(round(PARAMS.stay_decay_us * np.log(2) / step_us))
+    assert qg.stay_table[half] == round(0.6 * one * np.exp(-half * step_us / PARAMS.stay_decay_us))
+    assert abs(qg.stay_table[half] - 0.3 * one) < 0.3 * one * step_us / PARAMS.stay_decay_us
+    assert np.array_equal(fg.stay_weights(qg, np.array([0, len(qg.stay_table) << F.STAY_TICK_SHIFT])), [qg.stay_table[0], 0])
     # the kernel's columns sum to 1 (the 1/rowsum folded in)
     assert np.all(np.abs(qg.kernel.sum(0) - one) <= qg.side)
 
@@ -282,7 +283,7 @@ def py_forward_filter(qg, energies, unit, t):
             winners.append(es.index(max(es)))
         else:
             p, t0 = last[u]
-            stay = int(qg.stay_table[min(tt - t0, len(qg.stay_table) - 1)])
+            stay = int(qg.stay_table[min((tt - t0) >> F.STAY_TICK_SHIFT, len(qg.stay_table) - 1)])
             v = [a * b for a, b in zip(py_transition(qg, p, stay), em)]
             winners.append(v.index(max(v)))
         last[u] = (py_normalize(v), tt)

@@ -38,7 +38,7 @@ def log_of(tmp_path, name) -> str:
     return (tmp_path / f"{name}.err").read_text()
 
 
-@pytest.mark.parametrize("encoder", ["dense", "event"])
+@pytest.mark.parametrize("encoder", ["dense", "event", "firmware"])
 def test_lockstep_nodes_learn_what_embedded_learns_and_drop_bad_payloads(tmp_path, encoder):
     config = dataclasses.replace(CONFIG, encoder=encoder)
     config_path = tmp_path / "config.json"
