@@ -495,6 +495,7 @@ class EventEncoder:
         self.state = EventEncoderState()
         self.seconds = {"encode": 0.0, "gassom": 0.0}
         self.last_firings: Firings | None = None   # the last fixation's (statistics, tests)
+        self.last_winners: np.ndarray | None = None  # their winners, in the same order
 
     def score(self, fixation: FixationEvents, commands: list, t_us: int) -> list[Reward]:
         """The Rewards, stamped ``t_us``, of n commands from the fixation's events."""
@@ -511,6 +512,7 @@ class EventEncoder:
         t1 = time.perf_counter()
         sample, scale = firings.unit // BLOCKS, (firings.unit % BLOCKS) // PATCHES_PER_SCALE
         errors = np.zeros(len(x))
+        self.last_winners = np.zeros(len(x), np.int64)
         for i, name in enumerate(SCALES):
             mine = np.flatnonzero(scale == i)
             if not len(mine):
@@ -520,6 +522,7 @@ class EventEncoder:
             energies = g.energies(xs)
             errors[mine] = ((xs * xs).sum(-1) - energies.max(-1).values).double().numpy()
             winners = forward_filter(g, self.params, energies, firings.unit[mine], firings.t_us[mine])
+            self.last_winners[mine] = winners.numpy()
             self._queue(name, xs, winners, firings.t_us[mine], firings.unit[mine])
             self.state.firings[name] += len(mine)
         rewards, scale_errors = sample_rewards(errors, sample, scale, n)

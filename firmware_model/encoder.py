@@ -115,7 +115,7 @@ class FirmwareEncoder(EventEncoder):
         self.state.events += len(streams[2]) + len(streams[3])
         self.last_integers = {"unit": firings.unit, "tick": firings.tick, "winner": winners, "error": errors,
                               "reward": rewards, "scale_error": scale_errors}
-        self.last_firings = firings
+        self.last_firings, self.last_winners = firings, winners
         self.seconds["encode"] += t1 - t0
         self.seconds["gassom"] += time.perf_counter() - t1
         unit = 1.0 / (1 << F.REWARD_FRAC_BITS)   # the chip's integers leave as floats

@@ -63,7 +63,7 @@ def memory_map(n_subspaces: int, samples: int, buffer_capacity: int, tables: Blo
 
 
 def operation_counts(ops: dict, events: int, firings: int, fixations: int) -> dict:
-    """Operations per event (the stream's), per firing and per fixation (everything), from the
+    """Operations per post-saccadic event (the stream's, all samples), per firing and per fixation (all), from the
     model's counters (``FirmwareEncoder.ops``)."""
     every = Counter()
     for part in ops.values():
@@ -118,3 +118,35 @@ def format_report(report: dict) -> str:
                      + (f", flash {t['flash_needed']:,} of {t['flash_bytes']:,} B" if t["flash_bytes"] else "")
                      + f": {verdict} ({t['source']})")
     return "\n".join(lines)
+
+
+def measure(config, fixations: int, gassoms: dict | None = None, controller=None, progress=None) -> dict:
+    """The resource report of the firmware encoder run on ``fixations`` fixations of the
+    config's source (GASSOMs learning as in training, from ``gassoms`` if given)."""
+    from aec_events.build import build_address_filter
+    from .agreement import deliveries
+    from .encoder import FirmwareEncoder
+    from aec_events.event_encoder import EventEncoderParams
+    encoder = FirmwareEncoder(config.n_subspaces, config.gassom, config.seed,
+                              EventEncoderParams(**config.event_encoder))
+    if gassoms:
+        encoder.load_state_dict({"gassoms": gassoms})
+    peak = 0
+    for k, (delivery, commands) in enumerate(deliveries(config, fixations, controller)):
+        encoder.score(delivery.events, commands, 0)
+        peak = max(peak, *(len(getattr(delivery.events, b)) for b in
+                           ("pre_left", "pre_right", "post_left", "post_right")))
+        if progress:
+            progress(k + 1, fixations)
+    stats = encoder.statistics()
+    firings = sum(stats["firings"].values())
+    capacity = build_address_filter(config).pre["left"].capacity
+    samples = config.iterations_per_fixation
+    memory = memory_map(config.n_subspaces, samples, capacity, encoder.tables)
+    source = f"the recording {config.recording}" if config.recording else "the emulated head"
+    return {"memory": memory, "targets": fits(memory),
+            "operations": operation_counts(encoder.ops, stats["events"], firings, stats["fixations"]),
+            "stream": {"source": source, "fixations": stats["fixations"], "events": stats["events"],
+                       "firings": firings, "samples": samples, "peak_buffer_events": peak,
+                       "buffer_capacity": capacity, "saturated": stats["saturated"],
+                       "aged_out": stats["aged_out"], "dropped": stats["dropped"]}}

@@ -54,36 +54,13 @@ def test_the_integer_rewards_and_winners_are_the_float_encoders(fixations):
         key = lambda unit: unit * 100_000 + _rank(unit)
         fl, fq = floats.last_firings, ints.last_firings
         _, i, j = np.intersect1d(key(fl.unit), key(fq.unit), return_indices=True)
-        winners_f = floats_winners(floats, f, commands(torsions, k))
-        agree += int((winners_f[i] == ints.last_integers["winner"][j]).sum())
+        agree += int((floats.last_winners[i] == ints.last_winners[j]).sum())
         firings += max(len(fl.unit), len(fq.unit))
     r = np.corrcoef(np.array(rewards).T)[0, 1]
-    print(f"winner agreement {agree / firings:.4f} reward r {r:.5f}")
     assert r > 0.99, r
     assert agree / firings > 0.98, agree / firings
     assert ints.statistics()["saturated"] == 0
     assert ints.last_integers["reward"].dtype == np.int64
-
-
-def floats_winners(encoder, fixation, torsion_commands):
-    """The float encoder's winners of its last fixation's firings (its queue holds them in time
-    order; the firings are in block order)."""
-    from aec_events.event_encoder import (BLOCKS, PATCHES_PER_SCALE, command_torsions, firing_vectors,
-                                          forward_filter, pre_integrators, valid_events)
-    firings = encoder.last_firings
-    pre_l, pre_r = command_torsions(torsion_commands)[0]
-    dropped = {"outside_sensor": 0, "time_backwards": 0}
-    pre = pre_integrators(encoder.params, valid_events(fixation.pre_left, dropped), valid_events(fixation.pre_right, dropped),
-                          (fixation.target_left_px, fixation.target_right_px), (pre_l, pre_r), len(torsion_commands))
-    x = torch.from_numpy(firing_vectors(pre, firings))
-    scale = (firings.unit % BLOCKS) // PATCHES_PER_SCALE
-    winners = np.zeros(len(x), np.int64)
-    for i, name in enumerate(("coarse", "fine")):
-        mine = np.flatnonzero(scale == i)
-        g = encoder.gassoms[name]
-        winners[mine] = forward_filter(g, encoder.params, g.energies(x[mine]), firings.unit[mine],
-                                       firings.t_us[mine]).numpy()
-    return winners
 
 
 def test_same_seed_same_result_and_resume_equals_straight(fixations):
