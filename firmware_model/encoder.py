@@ -11,6 +11,7 @@ firings (their Q14 vectors and integer winners) with the float encoder's batch u
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 
 import numpy as np
@@ -24,8 +25,8 @@ from aec_events.messages import Reward
 
 from . import formats as F
 from . import gassom as qgassom
-from .blocks import (BlockTables, FirmwareError, centre_q8, input_vectors_q, post_firings_q, pre_halves_q,
-                     torsion_q16)
+from .blocks import (BlockTables, FirmwareError, FirmwareFirings, centre_q8, input_vectors_q, post_firings_q,
+                     pre_halves_q, torsion_q16)
 
 # Fixations between two re-quantizations of the host's GASSOMs into the chip: one scene (its
 # saccades see the same texture), a 1.4 MB transfer per scene instead of per fixation.
@@ -47,6 +48,34 @@ def sample_rewards_q(errors: np.ndarray, sample: np.ndarray, scale: np.ndarray, 
         return np.where(count > 0, value, fill)
     every = np.ones(len(errors), bool)
     return -means(every), np.stack([means(scale == i) for i in range(len(SCALES))], 1)
+
+
+def encode_fixation(tables: BlockTables, quantized: dict, pre_left, pre_right, post_left, post_right,
+                    targets_q8, pre_angles_q16, post_angles_q16, ops: dict) -> dict:
+    """One fixation through the chip: the events of its four buffers (valid: on the sensor, in
+    time order), the plan's targets (Q8 px, per eye) and each sample's torsions (Q16 rad, per
+    eye, before and after the saccade) in; the integers out: per firing (ordered by unit =
+    (sample, scale, block), then time) ``unit``, ``tick``, ``post`` halves, input vector ``x``,
+    ``winner`` and reconstruction ``error`` (Q24); per sample ``reward`` and ``scale_error``
+    (Q24). ``ops``: the counters of each part of the work (``WORK``)."""
+    n = len(post_angles_q16[0])
+    firings = post_firings_q(tables, post_left, post_right, post_angles_q16, ops["stream"], ops["firing"])
+    pre = pre_halves_q(tables, pre_left, pre_right, targets_q8, pre_angles_q16, n, ops["fixation"])
+    x = input_vectors_q(pre[firings.unit], firings.post, ops["firing"])
+    sample, scale = firings.unit // BLOCKS, (firings.unit % BLOCKS) // PATCHES_PER_SCALE
+    errors = np.zeros(len(x), np.int64)
+    winners = np.zeros(len(x), np.int64)
+    for i, name in enumerate(SCALES):
+        mine = np.flatnonzero(scale == i)
+        if len(mine):
+            q = quantized[name]
+            energies = qgassom.energies(q, x[mine], counts=ops["firing"])
+            errors[mine] = qgassom.reconstruction_errors(x[mine], energies, counts=ops["firing"])
+            winners[mine] = qgassom.forward_filter(q, energies, firings.unit[mine], firings.tick[mine],
+                                                   counts=ops["firing"])
+    rewards, scale_errors = sample_rewards_q(errors, sample, scale, n)
+    return {"unit": firings.unit, "tick": firings.tick, "post": firings.post, "x": x, "winner": winners,
+            "error": errors, "reward": rewards, "scale_error": scale_errors}
 
 
 class FirmwareEncoder(EventEncoder):
@@ -76,51 +105,36 @@ class FirmwareEncoder(EventEncoder):
 
     def score(self, fixation: FixationEvents, commands: list, t_us: int) -> list[Reward]:
         """The Rewards, stamped ``t_us``, of n commands from the fixation's events."""
-        import time
         t0 = time.perf_counter()
         if self.quantized is None or self.state.fixations % self.requantize_every == 0:
             self.requantize()
-        n = len(commands)
         (pre_l, pre_r), (post_l, post_r) = command_torsions(commands)
         dropped = self.state.dropped
         streams = [valid_events(e, dropped) for e in
                    (fixation.pre_left, fixation.pre_right, fixation.post_left, fixation.post_right)]
-        ops = self.ops
-        firings = post_firings_q(self.tables, streams[2], streams[3], (torsion_q16(post_l), torsion_q16(post_r)),
-                                 ops["stream"], ops["firing"])
-        pre = pre_halves_q(self.tables, streams[0], streams[1],
-                           (centre_q8(fixation.target_left_px), centre_q8(fixation.target_right_px)),
-                           (torsion_q16(pre_l), torsion_q16(pre_r)), n, ops["fixation"])
-        x = input_vectors_q(pre[firings.unit], firings.post, ops["firing"])
+        out = encode_fixation(self.tables, self.quantized, *streams,
+                              (centre_q8(fixation.target_left_px), centre_q8(fixation.target_right_px)),
+                              tuple(map(torsion_q16, (pre_l, pre_r))), tuple(map(torsion_q16, (post_l, post_r))),
+                              self.ops)
         t1 = time.perf_counter()
-        sample, scale = firings.unit // BLOCKS, (firings.unit % BLOCKS) // PATCHES_PER_SCALE
-        errors = np.zeros(len(x), np.int64)
-        winners = np.zeros(len(x), np.int64)
+        # the host learns from the chip's firings: their vectors and winners, in time order
+        scale = (out["unit"] % BLOCKS) // PATCHES_PER_SCALE
         for i, name in enumerate(SCALES):
             mine = np.flatnonzero(scale == i)
-            if not len(mine):
-                continue
-            q = self.quantized[name]
-            energies = qgassom.energies(q, x[mine], counts=ops["firing"])
-            errors[mine] = qgassom.reconstruction_errors(x[mine], energies, counts=ops["firing"])
-            winners[mine] = qgassom.forward_filter(q, energies, firings.unit[mine], firings.tick[mine],
-                                                   counts=ops["firing"])
-            # the host learns from the chip's firings
-            xs = torch.from_numpy(x[mine].astype(np.float32) / (1 << F.X_FRAC_BITS))
-            self._queue(name, xs, torch.from_numpy(winners[mine]), firings.tick[mine], firings.unit[mine])
-            self.state.firings[name] += len(mine)
-        rewards, scale_errors = sample_rewards_q(errors, sample, scale, n)
+            if len(mine):
+                xs = torch.from_numpy(out["x"][mine].astype(np.float32) / (1 << F.X_FRAC_BITS))
+                self._queue(name, xs, torch.from_numpy(out["winner"][mine]), out["tick"][mine], out["unit"][mine])
+                self.state.firings[name] += len(mine)
         self.state.fixations += 1
-        self.state.samples += n
+        self.state.samples += len(commands)
         self.state.events += len(streams[2]) + len(streams[3])
-        self.last_integers = {"unit": firings.unit, "tick": firings.tick, "winner": winners, "error": errors,
-                              "reward": rewards, "scale_error": scale_errors}
-        self.last_firings, self.last_winners = firings, winners
+        self.last_integers = {k: v for k, v in out.items() if k not in ("x", "post")}
+        self.last_firings = FirmwareFirings(out["unit"], out["tick"], out["post"])
+        self.last_winners = out["winner"]
         self.seconds["encode"] += t1 - t0
-        self.seconds["gassom"] += time.perf_counter() - t1
         unit = 1.0 / (1 << F.REWARD_FRAC_BITS)   # the chip's integers leave as floats
         return [Reward(t_us, c.iteration, float(r) * unit, tuple(float(e) * unit for e in es))
-                for c, r, es in zip(commands, rewards, scale_errors)]
+                for c, r, es in zip(commands, out["reward"], out["scale_error"])]
 
     def state_dict(self) -> dict:
         state = super().state_dict()
