@@ -1,5 +1,5 @@
 """Command line: ``aec-events train | eval | bench | up | sensor | encoder | controller | record |
-replay | import | export``."""
+replay | import | export | firmware``."""
 
 from __future__ import annotations
 
@@ -251,6 +251,41 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_firmware(args) -> int:
+    """The firmware model: its resources, its agreement with the float encoder, its export."""
+    if args.action == "export":
+        from firmware_model.export import export_checkpoint_or_policy
+        summary = export_checkpoint_or_policy(args.source, args.out_dir)
+        print(json.dumps(summary, indent=2) if args.json else
+              f"{summary['blob']} ({summary['total_bytes']:,} bytes, {len(summary['regions'])} regions"
+              f"{', the encoder' if summary['encoder'] else ', the policy only: no GASSOMs in ' + args.source}), "
+              f"{summary['header']}" + (f"; golden vectors {summary['golden_blob']}" if "golden_blob" in summary else ""))
+        return 0
+    from firmware_model.agreement import encoder_agreement, from_checkpoint, policy_agreement
+    if args.checkpoint:
+        config, gassoms, controller = from_checkpoint(args.checkpoint)
+    else:
+        config, gassoms, controller = TrainConfig(encoder="firmware", n_subspaces=args.subspaces,
+                                                  seed=args.seed), None, None
+    config = dataclasses.replace(config, encoder="firmware", prefetch_fixations=0, threads=1,
+                                 **({"recording": args.from_recording} if args.from_recording else {}))
+    progress = None if args.json else (lambda k, n: print(f"\r{k}/{n} fixations", end="", file=sys.stderr, flush=True))
+    if args.action == "report":
+        from firmware_model.report import format_report, measure
+        result = measure(config, args.fixations, gassoms, controller, progress)
+        text = format_report(result)
+    else:
+        result = encoder_agreement(config, args.fixations, gassoms, controller, progress)
+        if args.checkpoint:
+            from .policy_file import load_policy
+            result["policy"] = policy_agreement(load_policy(args.checkpoint))
+        text = "\n".join(f"{k}: {v}" for k, v in result.items())
+    if progress:
+        print(file=sys.stderr)
+    print(json.dumps(result, indent=2) if args.json else text)
+    return 0
+
+
 def cmd_node(args) -> int:
     from .nodes import run_node
     config = TrainConfig.from_dict(json.loads(Path(args.config).read_text())) if args.config else TrainConfig()
@@ -380,6 +415,26 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("out", metavar="OUT.aedat4")
     x.add_argument("--eye", choices=EYES, default=EYES[0])
     x.set_defaults(func=cmd_export)
+
+    f = sub.add_parser("firmware", help="the encoder in fixed point as a chip runs it: report, "
+                       "agreement, export (docs/firmware.md)")
+    fsub = f.add_subparsers(dest="action", required=True)
+    for action, what in (("report", "the memory map and the operations counted on a real stream"),
+                         ("agreement", "winners and rewards against the float event encoder")):
+        a = fsub.add_parser(action, help=what)
+        a.add_argument("--checkpoint", help="a training checkpoint: its GASSOMs, policies and "
+                       "fixations (default: a fresh run's)")
+        a.add_argument("--fixations", type=int, default=10 if action == "report" else 100)
+        a.add_argument("--subspaces", type=int, default=900, help="without --checkpoint")
+        a.add_argument("--seed", type=int, default=0, help="without --checkpoint")
+        a.add_argument("--from-recording", metavar="MCAP", help="fixations of a recording instead")
+        a.add_argument("--json", action="store_true")
+    x = fsub.add_parser("export", help="the quantized weights and tables as one blob and a C header")
+    x.add_argument("source", metavar="POLICY_OR_CHECKPOINT", help="a policy (file or shipped name) "
+                   "or a training checkpoint (with its GASSOMs)")
+    x.add_argument("out_dir", metavar="OUT_DIR")
+    x.add_argument("--json", action="store_true")
+    f.set_defaults(func=cmd_firmware)
 
     for name, what in zip(NODES, ("the emulated head and event camera", "address filter, encoding, "
                                   "GASSOM: publishes rewards", "the torsion policies and learner")):

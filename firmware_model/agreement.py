@@ -31,8 +31,9 @@ def deliveries(config: TrainConfig, fixations: int, controller=None):
     controller = controller or build_controller(config)
     for _ in range(fixations):
         delivery = source.next()
-        yield delivery, controller.commands(delivery.joints_pre, delivery.joints_post)
-        controller.forget(delivery.fixation + 1)
+        commands = controller.commands(delivery.joints_pre, delivery.joints_post)
+        yield delivery, commands
+        controller.forget(commands[0].fixation + 1)   # no reward comes: the policies stay as they are
 
 
 def frozen_pair(config: TrainConfig, gassoms: dict | None):

@@ -126,3 +126,99 @@ def export(policy_path_or_name, out_dir, extra_regions=(), golden: dict | None =
             "header": str(out / HEADER_FILE), "total_bytes": len(blob),
             "crc32": int.from_bytes(blob[HEADER_FIELDS["CRC32"]:HEADER_FIELDS["CRC32"] + 4], "little"),
             "regions": {r.name: int(r.array.nbytes) for r in regions}}
+
+
+# --- the encoder's regions -------------------------------------------------------------------
+def encoder_regions(quantized: dict, tables) -> list[Region]:
+    """The encoder's regions: per scale (``c`` coarse, ``f`` fine) the GASSOM's bases,
+    transition kernel, emission and stay tables; the blocks' decay tables and deposit."""
+    from .gassom import QuantizedGassom
+    regions = []
+    for scale, prefix in (("coarse", "c"), ("fine", "f")):
+        q: QuantizedGassom = quantized[scale]
+        regions += [
+            Region(f"{prefix}_bases", np.ascontiguousarray(q.bases), q.basis_shift,
+                   f"{scale} GASSOM: (400, 2, N) basis vectors"),
+            Region(f"{prefix}_kernel", np.ascontiguousarray(q.kernel), formats.KERNEL_FRAC_BITS,
+                   f"{scale} GASSOM: 1-D transition kernel, 1/rowsum folded in"),
+            Region(f"{prefix}_em_high", np.ascontiguousarray(q.emission_high), formats.EMISSION_FRAC_BITS,
+                   f"{scale} GASSOM: emission, high part of the index"),
+            Region(f"{prefix}_em_low", np.ascontiguousarray(q.emission_low), formats.EMISSION_FRAC_BITS,
+                   f"{scale} GASSOM: emission, low part of the index"),
+            Region(f"{prefix}_stay", np.ascontiguousarray(q.stay_table), formats.STAY_FRAC_BITS,
+                   f"{scale} GASSOM: stay weight by (dt ticks >> STAY_TICK_SHIFT)"),
+        ]
+    regions += [
+        Region("growth", tables.growth, formats.DECAY_FRAC_BITS, "exp(k tick / decay) within an epoch"),
+        Region("age_high", tables.age_high, formats.DECAY_FRAC_BITS, "exp(-(k << AGE_LOW_BITS) tick / decay)"),
+        Region("age_low", tables.age_low, formats.DECAY_FRAC_BITS, "exp(-k tick / decay)"),
+        Region("deposit_c", tables.deposit[0], formats.DEPOSIT_FRAC_BITS, "coarse deposit, one axis"),
+        Region("deposit_f", tables.deposit[1], formats.DEPOSIT_FRAC_BITS, "fine deposit, one axis"),
+    ]
+    return regions
+
+
+def encoder_constants(quantized: dict, tables) -> dict[str, int]:
+    """The encoder's formats and scalars that are no region's (``AEC_<NAME>`` defines)."""
+    f = formats
+    out = {"tick_shift": f.TICK_SHIFT, "epoch_ticks": f.EPOCH_TICKS, "age_low_bits": f.AGE_LOW_BITS,
+           "epoch_decay_q16": tables.epoch_decay, "threshold": tables.threshold,
+           "event_weight_coarse": f.EVENT_WEIGHT[0], "event_weight_fine": f.EVENT_WEIGHT[1],
+           "address_frac_bits": f.ADDRESS_FRAC_BITS, "angle_frac_bits": f.ANGLE_FRAC_BITS,
+           "trig_frac_bits": f.TRIG_FRAC_BITS, "bin_shift": f.BIN_SHIFT, "x_frac_bits": f.X_FRAC_BITS,
+           "energy_frac_bits": f.ENERGY_FRAC_BITS, "projection_frac_bits": f.PROJECTION_FRAC_BITS,
+           "stay_tick_shift": f.STAY_TICK_SHIFT, "subspaces": quantized["fine"].n_subspaces}
+    for scale, prefix in (("coarse", "c"), ("fine", "f")):
+        out[f"{prefix}_emission_shift"] = quantized[scale].emission_shift
+    return out
+
+
+def export_checkpoint_or_policy(path_or_name, out_dir) -> dict:
+    """``export`` of a policy, with the encoder's regions when ``path_or_name`` is a training
+    checkpoint (it holds the GASSOMs) and the encoder's golden vectors
+    (tests/data/firmware_golden.npz) as a second blob, ``golden.bin``, with ``aec_golden.h``."""
+    from aec_events.checkpoint import read_checkpoint
+    from aec_events.event_encoder import EventEncoderParams
+    from aec_events.gassom import Gassom
+    from aec_events.policy_file import policy_path
+    from .blocks import BlockTables
+    from .gassom import quantize_gassom
+    state = read_checkpoint(policy_path(path_or_name))
+    extra, constants = [], {}
+    if "gassoms" in state:
+        params = EventEncoderParams(**state["config"].get("event_encoder", {}))
+        tables = BlockTables.of(params)
+        quantized = {s: quantize_gassom(Gassom.from_state_dict(g), params.stay_decay_us)
+                     for s, g in state["gassoms"].items()}
+        extra, constants = encoder_regions(quantized, tables), encoder_constants(quantized, tables)
+    summary = export(path_or_name, out_dir, extra_regions=extra, constants=constants)
+    summary["encoder"] = bool(extra)
+    summary.update(export_golden(out_dir))
+    return summary
+
+
+GOLDEN_NPZ = Path(__file__).resolve().parents[1] / "tests" / "data" / "firmware_golden.npz"
+GOLDEN_BLOB, GOLDEN_HEADER = "golden.bin", "aec_golden.h"
+
+
+def export_golden(out_dir, golden_npz: Path = GOLDEN_NPZ) -> dict:
+    """The encoder's golden vectors (inputs: a recorded fixation's events, torsions, GASSOMs
+    and tables; outputs: firings, winners, errors, rewards) as ``golden.bin`` and
+    ``aec_golden.h``; nothing when the file is not there (an installed package)."""
+    if not golden_npz.exists():
+        return {}
+    data = np.load(golden_npz)
+    regions = []
+    for name in data.files:
+        array = np.asarray(data[name])
+        short = name.replace("post_", "po_").replace("pre_", "pr_").replace("right", "r").replace("left", "l") \
+            .replace("emission_", "em_").replace("coarse_", "c_").replace("fine_", "f_").replace("table_", "t_")
+        regions.append(Region(short[:16], np.ascontiguousarray(array.reshape(-1) if array.ndim == 0 else array)
+                              .astype(np.int64 if array.dtype.kind == "i" and np.abs(array).max(initial=0) >= 2 ** 31
+                                      else np.int32), 0, name))
+    blob = write_blob(regions)
+    read_blob(blob)
+    out = Path(out_dir)
+    (out / GOLDEN_BLOB).write_bytes(blob)
+    (out / GOLDEN_HEADER).write_text(c_header(regions, guard="AEC_GOLDEN_H"))
+    return {"golden_blob": str(out / GOLDEN_BLOB), "golden_header": str(out / GOLDEN_HEADER)}

@@ -20,7 +20,7 @@ from . import formats as F
 from .blocks import BlockTables
 
 EVENT_BYTES = 8      # a buffered event on the chip: x, y (2 bytes each), t (4 bytes, us), polarity in t's top bit
-POLICY_HIDDEN = 10
+from aec_events.policy import HIDDEN as POLICY_HIDDEN
 # published capacities of two real targets (docs/firmware.md gives the sources)
 TARGETS = {
     "STM32H743 (Cortex-M7 microcontroller)": {"ram": 1 << 20, "flash": 2 << 20,
@@ -31,33 +31,35 @@ TARGETS = {
 }
 
 
-def memory_map(n_subspaces: int, samples: int, buffer_capacity: int, tables: BlockTables,
-               basis_bits: int = F.BASIS_BITS) -> list[dict]:
-    """Bytes per region: name, bytes, what (the layout), kind ("state" is written while the
-    chip runs, "weights" and "tables" are written by the host)."""
-    side = int(round(np.sqrt(n_subspaces)))
-    basis_bytes = basis_bits // 8
+def memory_map(quantized: dict, samples: int, buffer_capacity: int, tables: BlockTables) -> list[dict]:
+    """Bytes per region: name, bytes, kind ("state" is written while the chip runs, "weights"
+    and "tables" by the host) and layout, from the chip's GASSOMs (``quantized``, per scale),
+    the blocks' tables and the configuration."""
+    q = next(iter(quantized.values()))
+    n = q.n_subspaces
+    per_scale = lambda name: sum(getattr(g, name).nbytes for g in quantized.values())
     regions = [
         ("event buffers", 4 * buffer_capacity * EVENT_BYTES, "state",
          f"pre and post, both eyes: 4 x {buffer_capacity} events x {EVENT_BYTES} B"),
         ("firing sums", 2 * BLOCKS * 4, "state", f"{BLOCKS} blocks x (int32 sum + int32 first event of its segment)"),
         ("pre halves", BLOCKS * 2 * PART * 4, "state", f"one sample's {BLOCKS} blocks x {2 * PART} int32 pixels"),
-        ("posteriors", BLOCKS * n_subspaces * 2, "state",
-         f"{BLOCKS} blocks x {n_subspaces} Q15 (int16): each block's forward filter"),
-        ("firing workspace", max(BINS) * 4 + 2 * PART * 4 + INPUT_DIM * 2 + 2 * n_subspaces * 4, "state",
+        ("posteriors", BLOCKS * n * 2, "state", f"{BLOCKS} blocks x {n} Q15 (int16): each block's forward filter"),
+        ("firing workspace", max(BINS) * 4 + 2 * PART * 4 + INPUT_DIM * 2 + 2 * n * 4, "state",
          f"one firing: {max(BINS)} int32 bins, {2 * PART} int32 pixels, {INPUT_DIM} int16 x, "
-         f"{n_subspaces} int32 energies and emissions"),
-        ("rewards", samples * 3 * 4 * 2, "state", f"{samples} samples x (error sum, firings) x (all, 2 scales), int32"),
-        ("GASSOM bases", len(SCALES) * INPUT_DIM * 2 * n_subspaces * basis_bytes, "weights",
-         f"{len(SCALES)} scales x {INPUT_DIM} x 2 x {n_subspaces} int{basis_bits}"),
-        ("transition", side * side * 2 + n_subspaces * 2, "tables",
-         f"{side} x {side} Q15 kernel (separable), {n_subspaces} Q15 1/rowsum"),
-        ("decay tables", (len(tables.growth) + len(tables.age_high) + len(tables.age_low)) * 4, "tables",
+         f"{n} int32 energies and emissions"),
+        ("rewards", samples * 3 * 2 * 4, "state", f"{samples} samples x (all, 2 scales) x (error sum, firings), int32"),
+        ("GASSOM bases", per_scale("bases"), "weights",
+         f"{len(quantized)} scales x {q.dim} x 2 x {n} int{q.bits}"),
+        ("transition", per_scale("kernel") + per_scale("stay_table"), "tables",
+         f"per scale a {q.side} x {q.side} Q15 kernel (1/rowsum folded in) and {len(q.stay_table)} stay weights"),
+        ("emission tables", per_scale("emission_high") + per_scale("emission_low"), "tables",
+         f"per scale {len(q.emission_high)} + {len(q.emission_low)} int32 Q15"),
+        ("decay tables", tables.growth.nbytes + tables.age_high.nbytes + tables.age_low.nbytes, "tables",
          f"{len(tables.growth)} growth + {len(tables.age_high)} + {len(tables.age_low)} age decay, int32 Q15"),
-        ("deposit", sum(d.size for d in tables.deposit) * 2, "tables", "2 scales, Q8 int16"),
-        ("emission table", F.EMISSION_TABLE_SIZE * 4, "tables", f"{F.EMISSION_TABLE_SIZE} x int32"),
-        ("policy nets", 2 * (3 * POLICY_HIDDEN + 2 * POLICY_HIDDEN + 1) * 2, "weights",
-         f"2 nets x (3 x {POLICY_HIDDEN} + {POLICY_HIDDEN} + {POLICY_HIDDEN} + 1) int16"),
+        ("deposit", sum(d.nbytes for d in tables.deposit), "tables", f"2 scales, Q{F.DEPOSIT_FRAC_BITS} int16"),
+        ("policy nets", 2 * (3 * POLICY_HIDDEN + 2 * POLICY_HIDDEN + 1) * 4, "weights",
+         f"2 nets x (3 x {POLICY_HIDDEN} + {POLICY_HIDDEN} + {POLICY_HIDDEN} + 1) int16 weights, int32 biases"),
+        ("tanh table", F.TANH_TABLE_SIZE * 2, "tables", f"{F.TANH_TABLE_SIZE} int16 Q15"),
     ]
     return [{"region": name, "bytes": int(size), "kind": kind, "layout": what} for name, size, kind, what in regions]
 
@@ -103,6 +105,7 @@ def format_report(report: dict) -> str:
     total = sum(r["bytes"] for r in report["memory"])
     lines.append(f"  {'total':<18} {total:>10,}")
     stream = report["stream"]
+    lines.append(f"  (the fullest buffer held {stream['peak_buffer_events']:,} of its {stream['buffer_capacity']:,} events)")
     lines.append(f"operations, counted on {stream['fixations']} fixations of {stream['source']} "
                  f"({stream['events']:,} post-saccadic events, {stream['firings']:,} firings, "
                  f"{stream['samples']} samples each)")
@@ -142,7 +145,7 @@ def measure(config, fixations: int, gassoms: dict | None = None, controller=None
     firings = sum(stats["firings"].values())
     capacity = build_address_filter(config).pre["left"].capacity
     samples = config.iterations_per_fixation
-    memory = memory_map(config.n_subspaces, samples, capacity, encoder.tables)
+    memory = memory_map(encoder.quantized, samples, capacity, encoder.tables)
     source = f"the recording {config.recording}" if config.recording else "the emulated head"
     return {"memory": memory, "targets": fits(memory),
             "operations": operation_counts(encoder.ops, stats["events"], firings, stats["fixations"]),
