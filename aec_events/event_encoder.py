@@ -385,7 +385,16 @@ def _fire(params: EventEncoderParams, unit, growth, w) -> np.ndarray:
     offset = np.zeros(BLOCKS)                                 # per block: the sum is total - offset
     offset[unit[start]] = total[start] - omega[start]
     # fires where total - offset >= the threshold, undecayed
-    excess = total - params.threshold * growth
+    fired = crossings(unit, total, total - params.threshold * growth, offset, params.reset_factor)
+    return np.sort(np.concatenate(fired)) if fired else np.zeros(0, np.int64)
+
+
+def crossings(unit, total, excess, offset, reset_factor: float = 0.0) -> list:
+    """The firings of blocks whose sum is ``total - offset[unit]`` over their entries (sorted by
+    unit, each unit's in time order): where ``excess`` (total minus the threshold) reaches the
+    offset, round after round (each round every block's next firing); a firing moves the
+    block's offset (in place) so that ``reset_factor`` of its sum remains. Integer arrays
+    (the firmware model) take the full reset only. The positions, one array per round."""
     alive = np.arange(len(unit))
     hit = np.flatnonzero(excess >= offset[unit])
     fired = []
@@ -394,13 +403,16 @@ def _fire(params: EventEncoderParams, unit, growth, w) -> np.ndarray:
         first = np.r_[True, hu[1:] != hu[:-1]]                # each block's first crossing
         fire, fu = hit[first], hu[first]
         fired.append(fire)
-        offset[fu] += (1 - params.reset_factor) * (total[fire] - offset[fu])
+        if offset.dtype.kind == "i":                           # integers: the full reset
+            offset[fu] = total[fire]
+        else:
+            offset[fu] += (1 - reset_factor) * (total[fire] - offset[fu])
         last = np.full(BLOCKS, -1)
         last[fu] = fire
         after = last[unit[alive]]
         alive = alive[(after >= 0) & (alive > after)]          # only blocks that fired go on
         hit = alive[excess[alive] >= offset[unit[alive]]]       # in block order, as alive is
-    return np.sort(np.concatenate(fired)) if fired else np.zeros(0, np.int64)
+    return fired
 
 
 def _post_vectors(params, unit, event_of, inp, w, growth, fired) -> np.ndarray:

@@ -38,7 +38,7 @@ import numpy as np
 
 from aec_events.event_encoder import (BINS, BLOCKS, CODE_SHIFT, EYE_OFFSET, PART, PATCHES_PER_SCALE,
                                       PHASES, SUB_POSITIONS, EventEncoderParams, deposit_matrix,
-                                      distinct_pixels, window_codes)
+                                      crossings, distinct_pixels, window_codes)
 from aec_events.geometry import PRINCIPAL_POINT
 from aec_events.input_vectors import INPUT_DIM, PATCH_PX, WINDOW_PX
 
@@ -241,21 +241,7 @@ def _fire_epoch(unit, omega, bar, carry):
     start = np.flatnonzero(np.r_[True, unit[1:] != unit[:-1]])
     offset = np.zeros(BLOCKS, np.int64)           # per block: its sum is total - offset
     offset[unit[start]] = total[start] - omega[start] - carry[unit[start]]
-    excess = total - bar
-    alive = np.arange(len(unit))
-    hit = np.flatnonzero(excess >= offset[unit])
-    fired = []
-    while hit.size:
-        hu = unit[hit]
-        first = np.r_[True, hu[1:] != hu[:-1]]    # each block's first crossing
-        f, fu = hit[first], hu[first]
-        fired.append(f)
-        offset[fu] = total[f]                     # the full reset: the sum is 0 after it
-        last = np.full(BLOCKS, -1)
-        last[fu] = f
-        after = last[unit[alive]]
-        alive = alive[(after >= 0) & (alive > after)]
-        hit = alive[excess[alive] >= offset[unit[alive]]]
+    fired = crossings(unit, total, total - bar, offset)   # the full reset: the sum is 0 after a firing
     end = np.r_[start[1:], len(unit)] - 1
     carry = carry.copy()
     carry[unit[end]] = total[end] - offset[unit[end]]

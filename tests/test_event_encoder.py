@@ -79,37 +79,46 @@ def test_a_quiet_fixation_costs_almost_nothing_and_gives_zero_reward(fixations):
     assert quiet_s < 0.1 * (time.perf_counter() - t0)
 
 
-def test_same_seed_same_result_and_resume_equals_straight(fixations):
+# the firmware model (firmware_model.encoder) is the same encoder in integers: what holds for
+# one holds for the other
+STREAMING = ["event", "firmware"]
+
+
+@pytest.mark.parametrize("encoder", STREAMING)
+def test_same_seed_same_result_and_resume_equals_straight(fixations, encoder):
     def run(encoder, parts):
         return [[r.reward for r in encoder.score(f, commands(SAMPLES, k), 0)] for k, f in parts]
-    straight = build_encoder(CONFIG)
+    config = dataclasses.replace(CONFIG, encoder=encoder)
+    straight = build_encoder(config)
     expected = run(straight, enumerate(fixations))
     assert straight.state.updates > 0 and len(straight.state.pending_x["fine"]) > 0
-    again = build_encoder(CONFIG)
+    again = build_encoder(config)
     assert run(again, enumerate(fixations)) == expected
-    first = build_encoder(CONFIG)
+    first = build_encoder(config)
     run(first, enumerate(fixations[:1]))
-    resumed = build_encoder(CONFIG)
+    resumed = build_encoder(config)   # the firmware's: with the code its chip held
     resumed.load_state_dict(first.state_dict())
     assert run(resumed, list(enumerate(fixations))[1:]) == expected[1:]
     for scale in straight.gassoms:
         assert torch.equal(straight.gassoms[scale].bases, resumed.gassoms[scale].bases)
         assert torch.equal(straight.state.pending_x[scale], resumed.state.pending_x[scale])
     assert straight.statistics() == resumed.statistics()
-    other = build_encoder(dataclasses.replace(CONFIG, seed=4))
+    other = build_encoder(dataclasses.replace(config, seed=4))
     assert run(other, enumerate(fixations[:1])) != expected[:1]
 
 
-def test_events_off_the_sensor_and_back_in_time_are_counted_and_dropped(fixations):
+@pytest.mark.parametrize("encoder", STREAMING)
+def test_events_off_the_sensor_and_back_in_time_are_counted_and_dropped(fixations, encoder):
+    config = dataclasses.replace(CONFIG, encoder=encoder)
     f = fixations[0]
-    clean = build_encoder(CONFIG)
+    clean = build_encoder(config)
     expected = [r.reward for r in clean.score(f, commands(SAMPLES), 0)]
     bad = f.post_left.copy()
     off, back = bad[100].copy(), bad[200].copy()
     off["x"] = 400
     back["t"] = bad["t"][0] - 1
     bad = np.insert(bad, [100, 200], [off, back])
-    encoder = build_encoder(CONFIG)
+    encoder = build_encoder(config)
     rewards = [r.reward for r in encoder.score(dataclasses.replace(f, post_left=bad), commands(SAMPLES), 0)]
     assert encoder.state.dropped == {"outside_sensor": 1, "time_backwards": 1}
     assert rewards == expected
@@ -128,10 +137,11 @@ def test_the_config_says_what_the_event_encoder_cannot_do():
         TrainConfig(encoder="spiking")
 
 
-def test_a_short_training_improves_the_reward():
+@pytest.mark.parametrize("encoder", STREAMING)
+def test_a_short_training_improves_the_reward(encoder):
     from aec_events.embedded import EmbeddedTrainer
     trainer = EmbeddedTrainer(TrainConfig(iterations=200, n_subspaces=16, threads=1, seed=3, snapshots=10,
-                                          offset_deg=5.0, encoder="event"))
+                                          offset_deg=5.0, encoder=encoder))
     trainer.train(progress=False)
     r = np.array(trainer.fixation_rewards)
     assert len(r) == 20 and np.all(np.isfinite(r))

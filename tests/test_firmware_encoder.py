@@ -1,5 +1,6 @@
 """The firmware encoder on real emulator fixations: its integer rewards and winners against the
-float event encoder's under the same GASSOMs, determinism and resume, learning, bad input."""
+float event encoder's under the same GASSOMs; what it cannot run. (Determinism, resume,
+learning and bad input: tests/test_event_encoder.py, for both encoders.)"""
 
 import dataclasses
 
@@ -63,42 +64,6 @@ def test_the_integer_rewards_and_winners_are_the_float_encoders(fixations):
     assert ints.last_integers["reward"].dtype == np.int64
 
 
-def test_same_seed_same_result_and_resume_equals_straight(fixations):
-    def run(encoder, parts):
-        return [[r.reward for r in encoder.score(f, commands(SAMPLES, k), 0)] for k, f in parts]
-    config = dataclasses.replace(CONFIG)
-    straight = build_encoder(config)
-    straight.requantize_every = 2
-    expected = run(straight, enumerate(fixations))
-    assert straight.state.updates > 0
-    again = build_encoder(config)
-    again.requantize_every = 2
-    assert run(again, enumerate(fixations)) == expected
-    first = build_encoder(config)
-    first.requantize_every = 2
-    run(first, enumerate(fixations[:1]))
-    resumed = build_encoder(config)
-    resumed.load_state_dict(first.state_dict())   # the chip's code (quantized at fixation 0) too
-    assert resumed.requantize_every == 2
-    assert run(resumed, list(enumerate(fixations))[1:]) == expected[1:]
-    for scale in straight.gassoms:
-        assert torch.equal(straight.gassoms[scale].bases, resumed.gassoms[scale].bases)
-
-
-def test_events_off_the_sensor_and_back_in_time_are_counted_and_dropped(fixations):
-    f = fixations[0]
-    expected = [r.reward for r in build_encoder(CONFIG).score(f, commands(SAMPLES), 0)]
-    bad = f.post_left.copy()
-    off, back = bad[100].copy(), bad[200].copy()
-    off["x"] = 400
-    back["t"] = bad["t"][0] - 1
-    bad = np.insert(bad, [100, 200], [off, back])
-    encoder = build_encoder(CONFIG)
-    rewards = [r.reward for r in encoder.score(dataclasses.replace(f, post_left=bad), commands(SAMPLES), 0)]
-    assert encoder.state.dropped == {"outside_sensor": 1, "time_backwards": 1}
-    assert rewards == expected
-
-
 def test_the_config_says_what_the_firmware_cannot_run():
     with pytest.raises(ConfigError, match="full reset"):
         TrainConfig(encoder="firmware", event_encoder={"reset_factor": 0.5})
@@ -106,14 +71,3 @@ def test_the_config_says_what_the_firmware_cannot_run():
         TrainConfig(encoder="firmware", event_encoder={"deposit": "nearest"})
     with pytest.raises(ConfigError, match="firmware encoder takes events"):
         TrainConfig(input="frames", encoder="firmware")
-
-
-def test_a_short_training_with_the_firmware_improves_the_reward():
-    from aec_events.embedded import EmbeddedTrainer
-    trainer = EmbeddedTrainer(TrainConfig(iterations=200, n_subspaces=16, threads=1, seed=3, snapshots=10,
-                                          offset_deg=5.0, encoder="firmware"))
-    trainer.train(progress=False)
-    r = np.array(trainer.fixation_rewards)
-    assert len(r) == 20 and np.all(np.isfinite(r))
-    assert r[-10:].mean() > r[:5].mean() + 0.05
-    assert trainer.encoder.state.updates > 0 and trainer.encoder.statistics()["saturated"] == 0
