@@ -340,3 +340,305 @@ def bench_recording(fixations: int = 20, seed: int = 0, roi: bool = False) -> di
         f"  replay (read + decode): {result['replay_events_per_second'] / 1e6:.2f} M events/s, "
         f"{result['replay_mb_per_second']:.0f} MB/s of payload"])
     return result
+
+
+# --- the three encoders side by side ---------------------------------------------------------
+BENCH_ENCODERS = ("dense", "event", "firmware")
+# DVS contrast thresholds of the work-against-events sweep, as factors of the run's: a higher
+# threshold sees fewer events in the same scenes (quiet), a lower one more (busy)
+THRESHOLD_FACTORS = (2.0, 1.0, 0.5)
+DVS_DEFAULT_THRESHOLD = 0.25          # emulator.DVS's pos_threshold and neg_threshold
+# counters of the firmware model that count events (saturations, clipped values), not operations
+NOT_OPERATIONS = ("saturated", "aged_out", "clipped")
+
+
+def update_macs(gassom, winners) -> int:
+    """Multiply-accumulates of one ``Gassom.learn`` on ``winners``, in the regime it takes at
+    the GASSOM's clock: while the neighbourhood is wide the dense products (the mass, x^T (h c)
+    over all N subspaces), late the sparse ones over the (sample, subspace) pairs of non-zero
+    weight; then the moments, the step and the Gram-Schmidt of the subspaces moved. Elementwise
+    weights (h / ||c||) and the neighbourhood table are not counted."""
+    p = gassom.params
+    dim, n, side = p.dim, p.n_subspaces, gassom.side
+    m = len(winners)
+    _, nb_sigma = gassom.schedule()
+    profile = torch.exp(-gassom._map_d2_1d[0] / (2 * nb_sigma ** 2))  # as learn builds its table
+    reach = int((profile >= p.weight_floor).sum())
+    if reach ** 2 > n // 50:   # learn's dense regime
+        return m * n * (1 + 2 * dim) + 11 * dim * n
+    w = np.asarray(winners)
+    rows, cols = w // side, w % side
+    low = lambda a: np.maximum(a - reach + 1, 0)                   # noqa: E731
+    high = lambda a: np.minimum(a + reach - 1, side - 1) + 1       # noqa: E731
+    pairs = int(((high(rows) - low(rows)) * (high(cols) - low(cols))).sum())
+    cover = np.zeros((side + 1, side + 1), np.int64)   # the subspaces moved: a difference map
+    np.add.at(cover, (low(rows), low(cols)), 1)
+    np.add.at(cover, (low(rows), high(cols)), -1)
+    np.add.at(cover, (high(rows), low(cols)), -1)
+    np.add.at(cover, (high(rows), high(cols)), 1)
+    moved = int((cover.cumsum(0).cumsum(1)[:side, :side] > 0).sum())
+    return 2 * pairs * dim + 3 * pairs + 8 * dim * moved
+
+
+class GassomWork:
+    """Counts the multiply-accumulates of a pair of GASSOMs (one per scale) by wrapping their
+    ``projections`` (rows x 400 x 2N), ``transition`` (the forward filter's two side x side
+    kernel products per row: 2 side^3) and ``learn`` (``update_macs``); ``vectors``: the rows
+    projected. Wraps the instances only: the encoders' code runs as in training."""
+
+    KINDS = ("projection", "filter", "update")
+
+    def __init__(self, gassoms: dict):
+        self.macs = dict.fromkeys(self.KINDS, 0)
+        self.vectors = 0
+        for g in gassoms.values():
+            self._wrap(g)
+
+    def _wrap(self, g) -> None:
+        projections, transition, learn = g.projections, g.transition, g.learn
+        dim, n, side = g.params.dim, g.params.n_subspaces, g.side
+
+        def counted_projections(x):
+            rows = x.numel() // dim
+            self.vectors += rows
+            self.macs["projection"] += rows * dim * 2 * n
+            return projections(x)
+
+        def counted_transition(posterior, stay=None):
+            self.macs["filter"] += posterior.shape[0] * 2 * side ** 3
+            return transition(posterior, stay)
+
+        def counted_learn(x, proj, winners, energies=None):
+            self.macs["update"] += update_macs(g, winners)
+            return learn(x, proj, winners, energies)
+
+        g.projections, g.transition, g.learn = counted_projections, counted_transition, counted_learn
+
+    def snapshot(self) -> dict:
+        return {"vectors": self.vectors, **self.macs}
+
+
+def firmware_operations(encoder) -> dict:
+    """The firmware model's operation counters, summed over its parts (stream, firing, fixation)."""
+    total = {}
+    for part in encoder.ops.values():
+        for kind, value in part.items():
+            if kind not in NOT_OPERATIONS:
+                total[kind] = total.get(kind, 0) + int(value)
+    return total
+
+
+def bench_encoder_set(config: TrainConfig) -> dict:
+    """{name: (scoring, GassomWork)}: the dense, event and firmware encoders of ``config``, built
+    as a run builds them (the same encoder seed, so the same initial GASSOMs), each with the
+    run's scoring (the dense one codes count windows, the others stream the buffers)."""
+    from .build import build_encoder, build_event_scoring
+    out = {}
+    for name in BENCH_ENCODERS:
+        c = dataclasses.replace(config, encoder=name)
+        encoder = build_encoder(c)
+        out[name] = (build_event_scoring(c, encoder), GassomWork(encoder.gassoms))
+    return out
+
+
+def _difference(after: dict, before: dict) -> dict:
+    return {k: v - before.get(k, 0) for k, v in after.items()}
+
+
+def deliveries(config: TrainConfig, fixations: int):
+    """(delivery, commands) of ``fixations`` emulated fixations, delivered on demand (no
+    prefetching: the emulation never runs beside the timed work), the commands drawn by the
+    run's controller, fresh (it does not learn: the commands only have to be the same for all)."""
+    from .build import build_address_filter, build_controller, build_eyes, build_source
+    config = dataclasses.replace(config, prefetch_fixations=0)
+    _, eyes = build_eyes(config)
+    source = build_source(config, eyes, build_address_filter(config), worker="thread")
+    controller = build_controller(config)
+    try:
+        for _ in range(fixations):
+            delivery = source.next()
+            yield delivery, controller.commands(delivery.joints_pre, delivery.joints_post)
+            controller.forget(delivery.joints_post.fixation + 1)
+    finally:
+        source.close()
+
+
+def time_fixations(config: TrainConfig, encoders: dict, fixations: int, warmup: int = 1) -> list[dict]:
+    """Each encoder scores each of ``warmup + fixations`` emulated fixations with the same
+    commands, learning as in training; per timed fixation: its events and, per encoder, the
+    milliseconds of its scoring and its work (GASSOM MACs; firings; the firmware's operations)."""
+    records = []
+    names = list(encoders)
+    for k, (delivery, commands) in enumerate(deliveries(config, warmup + fixations)):
+        fixation = delivery.events
+        post = len(fixation.post_left) + len(fixation.post_right)
+        record = {"events": post + len(fixation.pre_left) + len(fixation.pre_right), "post_events": post,
+                  "samples": len(commands)}
+        for name in names[k % len(names):] + names[:k % len(names)]:  # rotated: no encoder always first
+            scoring, work = encoders[name]
+            encoder = scoring.encoder
+            before = work.snapshot()
+            ops_before = firmware_operations(encoder) if name == "firmware" else None
+            t0 = time.perf_counter()
+            scoring.score(fixation, commands)
+            r = {"ms": (time.perf_counter() - t0) * 1e3, **_difference(work.snapshot(), before)}
+            if name != "dense":
+                r["firings"] = len(encoder.last_firings.unit)
+            if ops_before is not None:
+                r["ops"] = _difference(firmware_operations(encoder), ops_before)
+            record[name] = r
+        if k >= warmup:
+            records.append(record)
+    return records
+
+
+def _mean(values) -> float:
+    return float(np.mean(values)) if len(values) else float("nan")
+
+
+def encoder_summary(records: list[dict], name: str) -> dict:
+    """One encoder over timed fixations: latency median and p90 (ms), and its mean work per
+    fixation (GASSOM MACs by kind; firings and MACs per firing for the streaming encoders; the
+    firmware model's operations, with the host's float learning apart)."""
+    rs = [r[name] for r in records]
+    ms = [r["ms"] for r in rs]
+    macs = {kind: _mean([r[kind] for r in rs]) for kind in GassomWork.KINDS}
+    out = {"ms_p50": float(np.median(ms)), "ms_p90": float(np.percentile(ms, 90)), "ms_mean": _mean(ms),
+           "vectors_per_fixation": _mean([r["vectors"] for r in rs])}
+    if name == "firmware":   # the chip scores; the host's float GASSOMs only learn
+        out["ops_per_fixation"] = {k: _mean([r["ops"].get(k, 0) for r in rs])
+                                   for k in sorted({k for r in rs for k in r["ops"]})}
+        out["ops_total_per_fixation"] = sum(out["ops_per_fixation"].values())
+        out["host_gassom_macs_per_fixation"] = {**macs, "total": sum(macs.values())}
+    else:
+        out["gassom_macs_per_fixation"] = {**macs, "total": sum(macs.values())}
+    if name != "dense":
+        out["firings_per_fixation"] = _mean([r["firings"] for r in rs])
+        if name == "event":
+            out["gassom_macs_per_firing"] = out["gassom_macs_per_fixation"]["total"] / max(out["firings_per_fixation"], 1e-9)
+    return out
+
+
+def linear_fit(events, ms) -> dict:
+    """Least squares ms = a + b events over fixations (a: ms, b: ms per event)."""
+    b, a = np.polyfit(np.asarray(events, float), np.asarray(ms, float), 1)
+    return {"a_ms": float(a), "b_ms_per_event": float(b), "b_us_per_1000_events": float(b) * 1e6}
+
+
+def crossing(event_fit: dict, dense_fit: dict, low: float, high: float) -> dict:
+    """Where the two fits cross (events per fixation), which side the event encoder is the
+    faster on, and whether the crossing is within the measured range [low, high]."""
+    a_e, b_e, a_d, b_d = (event_fit["a_ms"], event_fit["b_ms_per_event"], dense_fit["a_ms"], dense_fit["b_ms_per_event"])
+    out = {"measured_events": [float(low), float(high)]}
+    if b_e == b_d:
+        out.update(events=None, in_range=False, event_faster="everywhere" if a_e < a_d else "nowhere")
+        return out
+    x = (a_d - a_e) / (b_e - b_d)
+    out.update(events=float(x), in_range=bool(low <= x <= high),
+               event_faster="below" if b_e > b_d else "above")   # the side of x where its fit is lower
+    if not out["in_range"]:  # one is the faster over the whole measured range
+        mid = (low + high) / 2
+        out["event_faster_in_range"] = bool(a_e + b_e * mid < a_d + b_d * mid)
+    return out
+
+
+def threshold_sensor(sensor: dict, factor: float) -> dict:
+    """The sensor overrides with the DVS contrast thresholds (ON and OFF) scaled by ``factor``."""
+    dvs = dict(sensor.get("dvs", {}))
+    for key in ("pos_threshold", "neg_threshold"):
+        dvs[key] = factor * float(dvs.get(key, DVS_DEFAULT_THRESHOLD))
+    return {**sensor, "dvs": dvs}
+
+
+def bench_encoders(fixations: int = 20, n_subspaces: int = 900, seed: int = 0, sensor: dict | None = None,
+                   threads: int = 1, factors=THRESHOLD_FACTORS, sweep_fixations: int | None = None) -> dict:
+    """The dense, event and firmware encoders side by side on the same emulated fixations and
+    commands, from the same initial GASSOMs, learning as in training: latency per fixation and
+    work per fixation; then the work against the number of events, over scenes made quieter and
+    busier by the DVS contrast threshold (``factors`` of the run's; ``sweep_fixations`` each,
+    default ``fixations``; the factor 1 is the side-by-side run), with a linear fit per encoder
+    and where the event encoder's fit crosses the dense one's."""
+    from .build import use_threads
+    use_threads(threads)
+    sensor = sensor or {}
+    config = TrainConfig(n_subspaces=n_subspaces, threads=threads, seed=seed, snapshots=0, sensor=sensor)
+    encoders = bench_encoder_set(config)
+    records = time_fixations(config, encoders, fixations, warmup=1)
+    levels = [{"factor": 1.0, "records": records}]
+    for factor in (f for f in factors if f != 1.0):  # the encoders learn on: one history
+        level_config = dataclasses.replace(config, sensor=threshold_sensor(sensor, factor))
+        levels.append({"factor": float(factor),
+                       "records": time_fixations(level_config, encoders, sweep_fixations or fixations, warmup=0)})
+    levels.sort(key=lambda level: -level["factor"])   # quiet to busy
+    every = [r for level in levels for r in level["records"]]
+    events = [r["events"] for r in every]
+    fits = {name: linear_fit(events, [r[name]["ms"] for r in every]) for name in BENCH_ENCODERS}
+    result = {
+        "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, {threads} thread(s)",
+        "n_subspaces": n_subspaces, "fixations": fixations, "seed": seed, "sensor": sensor,
+        "samples_per_fixation": records[0]["samples"] if records else 0,
+        "events_per_fixation": _mean([r["events"] for r in records]),
+        "post_events_per_fixation": _mean([r["post_events"] for r in records]),
+        "encoders": {name: encoder_summary(records, name) for name in BENCH_ENCODERS},
+        "sweep": [{"factor": level["factor"],
+                   "dvs_threshold": threshold_sensor(sensor, level["factor"])["dvs"]["pos_threshold"],
+                   "fixations": len(level["records"]),
+                   "events_per_fixation": _mean([r["events"] for r in level["records"]]),
+                   "ms_p50": {name: float(np.median([r[name]["ms"] for r in level["records"]]))
+                              for name in BENCH_ENCODERS}} for level in levels],
+        "fits": fits,
+        "crossing": {name: crossing(fits[name], fits["dense"], min(events), max(events))
+                     for name in ("event", "firmware")},
+    }
+    result["table"] = encoders_table(result)
+    return result
+
+
+def _crossing_line(name: str, c: dict) -> str:
+    low, high = c["measured_events"]
+    if c["events"] is None:
+        return f"  {name} vs dense: parallel fits; {name} is the faster {c['event_faster']}"
+    where = f"{c['events'] / 1e3:.1f} k events per fixation"
+    if c["in_range"]:
+        return (f"  {name} vs dense: the fits cross at {where}; {name} is the faster {c['event_faster']} it "
+                f"(measured {low / 1e3:.1f}-{high / 1e3:.1f} k)")
+    return (f"  {name} vs dense: the fits do not cross in the measured range ({low / 1e3:.1f}-{high / 1e3:.1f} k "
+            f"events; they would at {where}): {name} is the {'faster' if c['event_faster_in_range'] else 'slower'} "
+            f"throughout")
+
+
+def encoders_table(result: dict) -> str:
+    """The rows ``bench encoders`` prints."""
+    enc = result["encoders"]
+    rows = [f"encoders side by side, N = {result['n_subspaces']}, {result['machine']}, {result['fixations']} "
+            f"fixations after 1 warm-up, {result['samples_per_fixation']} samples each; "
+            f"{result['events_per_fixation'] / 1e3:.1f} k events per fixation "
+            f"({result['post_events_per_fixation'] / 1e3:.1f} k post-saccadic), both eyes",
+            f"  {'encoder':<10}{'ms p50':>9}{'ms p90':>9}{'vectors':>9}{'firings':>9}"
+            f"{'GASSOM MMAC: project':>22}{'filter':>8}{'update':>8}{'total':>8}"]
+    for name in BENCH_ENCODERS:
+        e = enc[name]
+        macs = e.get("gassom_macs_per_fixation") or e["host_gassom_macs_per_fixation"]
+        firings = f"{e['firings_per_fixation']:.0f}" if "firings_per_fixation" in e else "-"
+        label = name + (" (host: learning only)" if name == "firmware" else "")
+        rows.append(f"  {name:<10}{e['ms_p50']:>9.1f}{e['ms_p90']:>9.1f}{e['vectors_per_fixation']:>9.0f}{firings:>9}"
+                    f"{macs['projection'] / 1e6:>22.0f}{macs['filter'] / 1e6:>8.0f}{macs['update'] / 1e6:>8.0f}"
+                    f"{macs['total'] / 1e6:>8.0f}" + ("  " + label[len(name):].strip() if name == "firmware" else ""))
+    ops = enc["firmware"]["ops_per_fixation"]
+    rows.append("  firmware model, operations per fixation (M): " +
+                ", ".join(f"{k} {v / 1e6:.1f}" for k, v in sorted(ops.items(), key=lambda kv: -kv[1])) +
+                f"; total {enc['firmware']['ops_total_per_fixation'] / 1e6:.1f}")
+    rows.append(f"  event encoder: {enc['event']['gassom_macs_per_firing'] / 1e6:.2f} M GASSOM MACs per firing "
+                "(its projection counts each firing twice: scored, then again under the code at its batch update)")
+    rows.append("work against events, DVS contrast threshold x factor (fixations, mean events, ms p50 per encoder):")
+    rows.append(f"  {'factor':>7}{'threshold':>10}{'fixations':>10}{'k events':>10}" +
+                "".join(f"{name + ' ms':>13}" for name in BENCH_ENCODERS))
+    for level in result["sweep"]:
+        rows.append(f"  {level['factor']:>7.2f}{level['dvs_threshold']:>10.3f}{level['fixations']:>10}"
+                    f"{level['events_per_fixation'] / 1e3:>10.1f}" +
+                    "".join(f"{level['ms_p50'][name]:>13.1f}" for name in BENCH_ENCODERS))
+    rows.append("  fit ms = a + b events over all fixations: " + "; ".join(
+        f"{name} a = {f['a_ms']:.1f} ms, b = {f['b_us_per_1000_events']:.1f} us per 1000 events"
+        for name, f in result["fits"].items()))
+    rows += [_crossing_line(name, c) for name, c in result["crossing"].items()]
+    return "\n".join(rows)
