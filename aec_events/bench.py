@@ -346,7 +346,8 @@ def bench_recording(fixations: int = 20, seed: int = 0, roi: bool = False) -> di
 BENCH_ENCODERS = ("dense", "event", "firmware")
 # DVS contrast thresholds of the work-against-events sweep, as factors of the run's: a higher
 # threshold sees fewer events in the same scenes (quiet), a lower one more (busy)
-THRESHOLD_FACTORS = (2.0, 1.0, 0.5)
+# (below 1 the address filter's buffers overflow: a scene twice as busy as the default fills them)
+THRESHOLD_FACTORS = (4.0, 2.0, 1.0, 0.7)
 DVS_DEFAULT_THRESHOLD = 0.25          # emulator.DVS's pos_threshold and neg_threshold
 # counters of the firmware model that count events (saturations, clipped values), not operations
 NOT_OPERATIONS = ("saturated", "aged_out", "clipped")
@@ -446,18 +447,23 @@ def _difference(after: dict, before: dict) -> dict:
 
 
 def deliveries(config: TrainConfig, fixations: int):
-    """(delivery, commands) of ``fixations`` emulated fixations, delivered on demand (no
-    prefetching: the emulation never runs beside the timed work), the commands drawn by the
-    run's controller, fresh (it does not learn: the commands only have to be the same for all)."""
+    """(delivery, commands, overflow) of ``fixations`` emulated fixations, delivered on demand
+    (no prefetching: the emulation never runs beside the timed work), the commands drawn by the
+    run's controller, fresh (it does not learn: the commands only have to be the same for all);
+    ``overflow``: the fixation's events the address filter's full buffers dropped."""
     from .build import build_address_filter, build_controller, build_eyes, build_source
     config = dataclasses.replace(config, prefetch_fixations=0)
     _, eyes = build_eyes(config)
-    source = build_source(config, eyes, build_address_filter(config), worker="thread")
+    address_filter = build_address_filter(config)
+    buffers = [*address_filter.pre.values(), *address_filter.post.values()]
+    source = build_source(config, eyes, address_filter, worker="thread")
     controller = build_controller(config)
     try:
         for _ in range(fixations):
+            before = sum(b.overflow for b in buffers)
             delivery = source.next()
-            yield delivery, controller.commands(delivery.joints_pre, delivery.joints_post)
+            overflow = sum(b.overflow for b in buffers) - before
+            yield delivery, controller.commands(delivery.joints_pre, delivery.joints_post), overflow
             controller.forget(delivery.joints_post.fixation + 1)
     finally:
         source.close()
@@ -469,11 +475,11 @@ def time_fixations(config: TrainConfig, encoders: dict, fixations: int, warmup: 
     milliseconds of its scoring and its work (GASSOM MACs; firings; the firmware's operations)."""
     records = []
     names = list(encoders)
-    for k, (delivery, commands) in enumerate(deliveries(config, warmup + fixations)):
+    for k, (delivery, commands, overflow) in enumerate(deliveries(config, warmup + fixations)):
         fixation = delivery.events
         post = len(fixation.post_left) + len(fixation.post_right)
         record = {"events": post + len(fixation.pre_left) + len(fixation.pre_right), "post_events": post,
-                  "samples": len(commands)}
+                  "overflow": int(overflow), "samples": len(commands)}
         for name in names[k % len(names):] + names[:k % len(names)]:  # rotated: no encoder always first
             scoring, work = encoders[name]
             encoder = scoring.encoder
@@ -584,6 +590,8 @@ def bench_encoders(fixations: int = 20, n_subspaces: int = 900, seed: int = 0, s
                    "dvs_threshold": threshold_sensor(sensor, level["factor"])["dvs"]["pos_threshold"],
                    "fixations": len(level["records"]),
                    "events_per_fixation": _mean([r["events"] for r in level["records"]]),
+                   # fixations whose buffers overflowed: their events stop at the capacity
+                   "overflowed_fixations": sum(r["overflow"] > 0 for r in level["records"]),
                    "ms_p50": {name: float(np.median([r[name]["ms"] for r in level["records"]]))
                               for name in BENCH_ENCODERS}} for level in levels],
         "fits": fits,
@@ -634,9 +642,11 @@ def encoders_table(result: dict) -> str:
     rows.append(f"  {'factor':>7}{'threshold':>10}{'fixations':>10}{'k events':>10}" +
                 "".join(f"{name + ' ms':>13}" for name in BENCH_ENCODERS))
     for level in result["sweep"]:
+        full = level["overflowed_fixations"]
         rows.append(f"  {level['factor']:>7.2f}{level['dvs_threshold']:>10.3f}{level['fixations']:>10}"
                     f"{level['events_per_fixation'] / 1e3:>10.1f}" +
-                    "".join(f"{level['ms_p50'][name]:>13.1f}" for name in BENCH_ENCODERS))
+                    "".join(f"{level['ms_p50'][name]:>13.1f}" for name in BENCH_ENCODERS) +
+                    (f"  ({full} with full buffers)" if full else ""))
     rows.append("  fit ms = a + b events over all fixations: " + "; ".join(
         f"{name} a = {f['a_ms']:.1f} ms, b = {f['b_us_per_1000_events']:.1f} us per 1000 events"
         for name, f in result["fits"].items()))

@@ -149,10 +149,13 @@ def cmd_eval(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import bench_emulator, bench_latency, bench_recording, bench_train
+    from .bench import bench_emulator, bench_encoders, bench_latency, bench_recording, bench_train
     sensor = sensor_overrides(args.sensor)
     resolve_sensor_config(sensor, TrainConfig.iterations_per_fixation)  # checked before timing
-    if args.what == "recording":
+    if args.what == "encoders":
+        result = bench_encoders(fixations=args.fixations or 20, n_subspaces=args.n_subspaces,
+                                seed=args.seed, sensor=sensor, threads=args.threads)
+    elif args.what == "recording":
         result = bench_recording(fixations=args.fixations or 10, seed=args.seed)
     elif args.what == "emulator":
         result = bench_emulator(fixations=args.fixations or 24, seed=args.seed, sensor=sensor)
@@ -315,13 +318,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="train: iterations per second of the embedded loop, per "
                        "stage; emulator: the event camera's speed; latency: per fixation, "
-                       "embedded and distributed; recording: MCAP record and replay throughput")
-    b.add_argument("what", nargs="?", choices=("train", "emulator", "latency", "recording"),
+                       "embedded and distributed; recording: MCAP record and replay throughput; "
+                       "encoders: the dense, event and firmware encoders side by side, latency and "
+                       "work against the events per fixation")
+    b.add_argument("what", nargs="?", choices=("train", "emulator", "latency", "recording", "encoders"),
                    default="train")
     add_config_option(b, "input")
     add_config_option(b, "sensor")
     b.add_argument("--fixations", type=int, default=None,
-                   help="emulator: saccades to time (24: two in each of 12 scenes); recording: 10")
+                   help="emulator: saccades to time (24: two in each of 12 scenes); recording: 10; "
+                   "encoders: 20 per DVS threshold level")
     add_config_option(b, "iterations", default=2000, help="iterations to time")
     for name in ("n_subspaces", "threads", "sensor_worker", "seed"):
         add_config_option(b, name)
