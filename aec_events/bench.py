@@ -7,6 +7,8 @@ cannot avoid (projections X W and, while the neighbourhood is wide, the update X
 motion and during a saccade: sensor time emulated per wall second, events per second, and
 milliseconds per frame for rendering and for the DVS pixel model. ``bench_latency`` times a
 fixation from its last event packet to the policy update, embedded and over zenoh.
+``bench_encoders`` times the dense, event and firmware encoders on the same fixations and counts
+their work, then fits their latency against the events per fixation (docs/speed.md).
 """
 
 from __future__ import annotations
@@ -346,7 +348,8 @@ def bench_recording(fixations: int = 20, seed: int = 0, roi: bool = False) -> di
 BENCH_ENCODERS = ("dense", "event", "firmware")
 # DVS contrast thresholds of the work-against-events sweep, as factors of the run's: a higher
 # threshold sees fewer events in the same scenes (quiet), a lower one more (busy)
-# (below 1 the address filter's buffers overflow: a scene twice as busy as the default fills them)
+# (not 0.5: a scene that busy fills the address filter's buffers, so its events stop at their
+# capacity; a level whose fixations overflow is flagged)
 THRESHOLD_FACTORS = (4.0, 2.0, 1.0, 0.7)
 DVS_DEFAULT_THRESHOLD = 0.25          # emulator.DVS's pos_threshold and neg_threshold
 # counters of the firmware model that count events (saturations, clipped values), not operations
