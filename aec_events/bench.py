@@ -445,6 +445,13 @@ def bench_encoder_set(config: TrainConfig) -> dict:
     return out
 
 
+def stage_seconds(scoring) -> dict:
+    """Seconds so far of a scoring's two parts: ``encode`` (the count windows and input vectors,
+    or streaming the events through the blocks) and ``gassom`` (energies, filter, learning)."""
+    s = scoring.encoder.seconds
+    return {"encode": s["encode"] + scoring.seconds["windows"], "gassom": s["gassom"]}
+
+
 def _difference(after: dict, before: dict) -> dict:
     return {k: v - before.get(k, 0) for k, v in after.items()}
 
@@ -486,11 +493,12 @@ def time_fixations(config: TrainConfig, encoders: dict, fixations: int, warmup: 
         for name in names[k % len(names):] + names[:k % len(names)]:  # rotated: no encoder always first
             scoring, work = encoders[name]
             encoder = scoring.encoder
-            before = work.snapshot()
+            before, seconds = work.snapshot(), stage_seconds(scoring)
             ops_before = firmware_operations(encoder) if name == "firmware" else None
             t0 = time.perf_counter()
             scoring.score(fixation, commands)
-            r = {"ms": (time.perf_counter() - t0) * 1e3, **_difference(work.snapshot(), before)}
+            r = {"ms": (time.perf_counter() - t0) * 1e3, **_difference(work.snapshot(), before),
+                 "stage_ms": {k: v * 1e3 for k, v in _difference(stage_seconds(scoring), seconds).items()}}
             if name != "dense":
                 r["firings"] = len(encoder.last_firings.unit)
             if ops_before is not None:
@@ -513,6 +521,7 @@ def encoder_summary(records: list[dict], name: str) -> dict:
     ms = [r["ms"] for r in rs]
     macs = {kind: _mean([r[kind] for r in rs]) for kind in GassomWork.KINDS}
     out = {"ms_p50": float(np.median(ms)), "ms_p90": float(np.percentile(ms, 90)), "ms_mean": _mean(ms),
+           "stage_ms_p50": {k: float(np.median([r["stage_ms"][k] for r in rs])) for k in rs[0]["stage_ms"]},
            "vectors_per_fixation": _mean([r["vectors"] for r in rs])}
     if name == "firmware":   # the chip scores; the host's float GASSOMs only learn
         out["ops_per_fixation"] = {k: _mean([r["ops"].get(k, 0) for r in rs])
@@ -568,6 +577,8 @@ def bench_encoders(fixations: int = 20, n_subspaces: int = 900, seed: int = 0, s
     default ``fixations``; the factor 1 is the side-by-side run), with a linear fit per encoder
     and where the event encoder's fit crosses the dense one's."""
     from .build import use_threads
+    if fixations < 1 or (sweep_fixations is not None and sweep_fixations < 1):
+        raise ValueError("bench encoders: at least one fixation per level")
     use_threads(threads)
     sensor = sensor or {}
     config = TrainConfig(n_subspaces=n_subspaces, threads=threads, seed=seed, snapshots=0, sensor=sensor)
@@ -625,16 +636,17 @@ def encoders_table(result: dict) -> str:
             f"fixations after 1 warm-up, {result['samples_per_fixation']} samples each; "
             f"{result['events_per_fixation'] / 1e3:.1f} k events per fixation "
             f"({result['post_events_per_fixation'] / 1e3:.1f} k post-saccadic), both eyes",
-            f"  {'encoder':<10}{'ms p50':>9}{'ms p90':>9}{'vectors':>9}{'firings':>9}"
+            f"  {'encoder':<10}{'ms p50':>9}{'ms p90':>9}{'encode':>8}{'gassom':>8}{'vectors':>9}{'firings':>9}"
             f"{'GASSOM MMAC: project':>22}{'filter':>8}{'update':>8}{'total':>8}"]
     for name in BENCH_ENCODERS:
         e = enc[name]
         macs = e.get("gassom_macs_per_fixation") or e["host_gassom_macs_per_fixation"]
         firings = f"{e['firings_per_fixation']:.0f}" if "firings_per_fixation" in e else "-"
-        label = name + (" (host: learning only)" if name == "firmware" else "")
-        rows.append(f"  {name:<10}{e['ms_p50']:>9.1f}{e['ms_p90']:>9.1f}{e['vectors_per_fixation']:>9.0f}{firings:>9}"
+        stage = e["stage_ms_p50"]
+        rows.append(f"  {name:<10}{e['ms_p50']:>9.1f}{e['ms_p90']:>9.1f}{stage['encode']:>8.1f}{stage['gassom']:>8.1f}"
+                    f"{e['vectors_per_fixation']:>9.0f}{firings:>9}"
                     f"{macs['projection'] / 1e6:>22.0f}{macs['filter'] / 1e6:>8.0f}{macs['update'] / 1e6:>8.0f}"
-                    f"{macs['total'] / 1e6:>8.0f}" + ("  " + label[len(name):].strip() if name == "firmware" else ""))
+                    f"{macs['total'] / 1e6:>8.0f}" + ("  (MACs: the host's learning only)" if name == "firmware" else ""))
     ops = enc["firmware"]["ops_per_fixation"]
     rows.append("  firmware model, operations per fixation (M): " +
                 ", ".join(f"{k} {v / 1e6:.1f}" for k, v in sorted(ops.items(), key=lambda kv: -kv[1])) +

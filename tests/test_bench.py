@@ -21,6 +21,7 @@ def test_the_encoders_bench_reports_latency_and_work_of_each_encoder(result):
     for name, e in result["encoders"].items():
         assert 0 < e["ms_p50"] <= e["ms_p90"], name
         assert e["vectors_per_fixation"] > 0, name
+        assert set(e["stage_ms_p50"]) == {"encode", "gassom"}, name
     dense, event, firmware = (result["encoders"][n] for n in BENCH_ENCODERS)
     # every fixation's vectors are coded and learned from: samples x 2 scales x 100 patches
     assert dense["vectors_per_fixation"] == result["samples_per_fixation"] * 200
