@@ -418,18 +418,10 @@ def crossings(unit, total, excess, offset, reset_factor: float = 0.0) -> list:
 def _post_vectors(params, unit, event_of, inp, w, growth, fired) -> np.ndarray:
     """(F, 200) post integrators of each firing, as pixels: the decayed events since the block's
     previous firing, plus what the reset left of the state then, decayed."""
-    marks = np.zeros(len(unit), np.int64)
-    marks[fired] = 1
-    seg = np.cumsum(marks) - marks          # the firings before each entry: its segment's firing
-    ok = seg < len(fired)
-    ok[ok] &= unit[fired[seg[ok]]] == unit[ok]
+    seg, ok, scales = firing_segments(unit, fired)
     fire_growth = growth[event_of[fired]]
     post = np.zeros((len(fired), 2 * PART))
-    # entries and firings are in block order: the coarse scale's come first
-    entry_split = int(np.searchsorted(unit, PATCHES_PER_SCALE))
-    fired_split = int(np.searchsorted(unit[fired], PATCHES_PER_SCALE))
-    for scale, entries, firings in ((0, slice(0, entry_split), slice(0, fired_split)),
-                                    (1, slice(entry_split, None), slice(fired_split, None))):
+    for scale, entries, firings in scales:
         count = len(fired[firings])
         if not count:
             continue
@@ -445,6 +437,21 @@ def _post_vectors(params, unit, event_of, inp, w, growth, fired) -> np.ndarray:
             i = np.flatnonzero(rank == k)
             post[i] += params.reset_factor * (fire_growth[i - 1] / fire_growth[i])[:, None] * post[i - 1]
     return post
+
+
+def firing_segments(unit: np.ndarray, fired: np.ndarray):
+    """Which firing each entry (sorted by unit, each unit's in time order) enters: ``seg`` (its
+    block's next firing, an index into ``fired``), ``ok`` (there is one), and per scale
+    (scale, its entries, its firings) as slices: the coarse scale's blocks come first."""
+    marks = np.zeros(len(unit), np.int64)
+    marks[fired] = 1
+    seg = np.cumsum(marks) - marks          # the firings before each entry: its segment's firing
+    ok = seg < len(fired)
+    ok[ok] &= unit[fired[seg[ok]]] == unit[ok]
+    entry_split = int(np.searchsorted(unit, PATCHES_PER_SCALE))
+    fired_split = int(np.searchsorted(unit[fired], PATCHES_PER_SCALE))
+    return seg, ok, ((0, slice(0, entry_split), slice(0, fired_split)),
+                     (1, slice(entry_split, None), slice(fired_split, None)))
 
 
 def _rank(unit: np.ndarray) -> np.ndarray:

@@ -38,7 +38,8 @@ import numpy as np
 
 from aec_events.event_encoder import (BINS, BLOCKS, CODE_SHIFT, EYE_OFFSET, PART, PATCHES_PER_SCALE,
                                       PHASES, SUB_POSITIONS, EventEncoderParams, deposit_matrix,
-                                      crossings, distinct_pixels, window_codes)
+                                      crossings, distinct_pixels, firing_segments,
+                                      window_codes)
 from aec_events.geometry import PRINCIPAL_POINT
 from aec_events.input_vectors import INPUT_DIM, PATCH_PX, WINDOW_PX
 
@@ -282,16 +283,9 @@ def pixel_values(tables: BlockTables, bins: np.ndarray, scale: int, counts: Coun
 def post_vectors(tables, unit, tick, inp, weight, fired, counts: Counter) -> np.ndarray:
     """(F, 200) post halves of the firings: each firing's events since its block's previous
     firing, decayed by their age at the firing."""
-    marks = np.zeros(len(unit), np.int64)
-    marks[fired] = 1
-    seg = np.cumsum(marks) - marks               # each entry's firing: the next one of its block
-    ok = seg < len(fired)
-    ok[ok] &= unit[fired[seg[ok]]] == unit[ok]
+    seg, ok, scales = firing_segments(unit, fired)
     post = np.zeros((len(fired), 2 * PART), np.int32)
-    entry_split = int(np.searchsorted(unit, PATCHES_PER_SCALE))
-    fired_split = int(np.searchsorted(unit[fired], PATCHES_PER_SCALE))
-    for scale, entries, firings in ((0, slice(0, entry_split), slice(0, fired_split)),
-                                    (1, slice(entry_split, None), slice(fired_split, None))):
+    for scale, entries, firings in scales:
         count = len(fired[firings])
         if not count:
             continue

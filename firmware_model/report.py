@@ -11,10 +11,8 @@ from __future__ import annotations
 
 from collections import Counter
 
-import numpy as np
-
 from aec_events.event_encoder import BINS, BLOCKS, PART
-from aec_events.input_vectors import INPUT_DIM, SCALES
+from aec_events.input_vectors import INPUT_DIM
 
 from . import formats as F
 from .blocks import BlockTables

@@ -2,36 +2,18 @@
 float event encoder's under the same GASSOMs; what it cannot run. (Determinism, resume,
 learning and bad input: tests/test_event_encoder.py, for both encoders.)"""
 
-import dataclasses
-
 import numpy as np
 import pytest
-import torch
 
-from aec_events.build import build_address_filter, build_encoder, build_eyes, build_source
 from aec_events.config import ConfigError, TrainConfig
 from aec_events.event_encoder import EventEncoder, EventEncoderParams, _rank
-from aec_events.messages import TorsionCommand
 from firmware_model.encoder import FirmwareEncoder
+from test_event_encoder import SAMPLES, commands, fixations  # noqa: F401 (a fixture)
 
-CONFIG = TrainConfig(iterations=100, n_subspaces=16, threads=1, seed=3, prefetch_fixations=0,
-                     encoder="firmware", event_encoder={"batch_firings": 300})
 FROZEN = EventEncoderParams(batch_firings=2 ** 62)   # a batch never fills: the code stays as it is
 
 
-@pytest.fixture(scope="module")
-def fixations():
-    _, eyes = build_eyes(CONFIG)
-    source = build_source(CONFIG, eyes, build_address_filter(CONFIG), worker="thread")
-    return [source.next().events for _ in range(3)]
-
-
-def commands(torsions, fixation=0):
-    return [TorsionCommand(0, fixation * len(torsions) + i, cs, cg, cs, cg, fixation)
-            for i, (cs, cg) in enumerate(torsions)]
-
-
-SAMPLES = [(0.0, 0.0), (2.0, -1.0), (0.0, 0.0), (-3.0, 2.0), (1.0, 4.0), (-1.5, -3.0)]
+SAMPLES = SAMPLES + [(1.0, 4.0), (-1.5, -3.0)]
 
 
 def test_the_integer_rewards_and_winners_are_the_float_encoders(fixations):
