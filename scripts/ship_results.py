@@ -3,7 +3,8 @@
     python scripts/ship_results.py RUN_DIR [RUN_DIR ...] [--commit SHA]
 
 Each RUN_DIR is an `aec-events train --out` folder. Its policy is named by what it is,
-``{kind}-o{offset:+g}-seed{seed}`` (events-o+15-seed0, frames-o-15-seed0, recorded-o+10-seed0),
+``{kind}-o{offset:+g}-seed{seed}`` (events-o+15-seed0, frames-o-15-seed0, event-encoder-o+15-seed0,
+recorded-o+10-seed0),
 and shipped only if its configuration is at the defaults of its kind in every field that
 changes what it learns (aec_events.pretrained.departures_from_defaults); a run that is not is
 refused and nothing is written. For each run: policy.pt is copied to
@@ -58,10 +59,12 @@ def results_table(results: dict) -> str:
     """The README's table of the shipped policies."""
     rows = ["| policy | input | offset | Cs RMSE (zero torsion) | Cs f | Cg RMSE (zero torsion) | Cg f "
             "| iterations | to 0.5 deg |", "|---|---|---|---|---|---|---|---|---|"]
-    for name, r in sorted(results.items(), key=lambda item: (item[0].split("-")[0], item[1]["offset_deg"])):
+    for name, r in sorted(results.items(), key=lambda item: (item[0].rsplit("-o", 1)[0], item[1]["offset_deg"])):
         cs, cg, config = r["cycloversion"], r["cyclovergence"], r["config"]
         held = config.get("learn", "both") == "cyclovergence"
-        kind = "recorded events, Cg learned alone" if config.get("recording") else config["input"]
+        encoder = config.get("encoder", "dense")
+        kind = ("recorded events, Cg learned alone" if config.get("recording") else
+                f"events, {encoder} encoder" if encoder != "dense" else config["input"])
         rows.append(f"| `{name}` | {kind} | {r['offset_deg']:+g} "
                     + (f"| held at 0 ({cs['zero_torsion_rmse_deg']:.2f}) | - " if held else
                        f"| {cs['rmse_deg']:.2f} ({cs['zero_torsion_rmse_deg']:.2f}) | {cs['fit']['f']:+.2f} ")

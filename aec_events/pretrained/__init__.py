@@ -1,8 +1,9 @@
 """The canonical policies that ship with the package, loadable by name.
 
 Each file is named by what it is, ``{kind}-o{offset:+g}-seed{seed}``: ``kind`` is the input
-(``events`` or ``frames``) or ``recorded`` for a policy learned from a recording, ``offset`` the
-camera orientation offset o in degrees. For example::
+(``events`` or ``frames``), ``event-encoder`` or ``firmware`` for events coded by the
+event-driven encoder or its fixed-point model (``--encoder``), or ``recorded`` for a policy
+learned from a recording; ``offset`` the camera orientation offset o in degrees. For example::
 
     import aec_events
     policy = aec_events.load_policy("events-o+15-seed0")   # a shipped name, or a path
@@ -51,9 +52,17 @@ def results() -> dict:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
+# the kinds a run's encoder makes of an events run (the dense encoder's is ``events``)
+ENCODER_KINDS = {"event": "event-encoder", "firmware": "firmware"}
+KINDS = ("events", "frames", "recorded", *ENCODER_KINDS.values())
+
+
 def kind_of(config: dict) -> str:
-    """``recorded`` for a run fed by a recording, else its input (``events``, ``frames``)."""
-    return "recorded" if config.get("recording") else str(config.get("input", "events"))
+    """``recorded`` for a run fed by a recording, the encoder's kind for an event-driven
+    encoder (``ENCODER_KINDS``), else its input (``events``, ``frames``)."""
+    if config.get("recording"):
+        return "recorded"
+    return ENCODER_KINDS.get(config.get("encoder", "dense"), str(config.get("input", "events")))
 
 
 def name_for(config: dict) -> str:
@@ -64,9 +73,10 @@ def name_for(config: dict) -> str:
 def defaults_of(kind: str) -> dict:
     """The run configuration at the defaults of a kind (a recorded run is an events run)."""
     from ..config import TrainConfig
-    if kind not in ("events", "frames", "recorded"):
-        raise ValueError(f"unknown kind {kind!r}: events, frames or recorded")
-    return TrainConfig(input="events" if kind == "recorded" else kind).to_dict()
+    if kind not in KINDS:
+        raise ValueError(f"unknown kind {kind!r}: {', '.join(KINDS)}")
+    encoder = {k: e for e, k in ENCODER_KINDS.items()}.get(kind, "dense")
+    return TrainConfig(input="frames" if kind == "frames" else "events", encoder=encoder).to_dict()
 
 
 def departures_from_defaults(config: dict) -> list[str]:
