@@ -292,7 +292,7 @@ def cmd_firmware(args) -> int:
 def cmd_node(args) -> int:
     from .nodes import run_node
     config = TrainConfig.from_dict(json.loads(Path(args.config).read_text())) if args.config else TrainConfig()
-    changes = {name: getattr(args, name) for name in ("iterations", "seed") if getattr(args, name) is not None}
+    changes = {name: getattr(args, name) for name in ("iterations", "seed", "encoder") if getattr(args, name) is not None}
     config = dataclasses.replace(config, **changes)  # checked again
     run_node(args.command, config, listen=args.listen or (), connect=args.connect or (), clock=args.clock,
              wait_s=args.wait_s, out_dir=Path(args.out) if args.out else None,
@@ -330,6 +330,7 @@ def endpoint_arguments(connect=(), listen=(), wait_s: float = WAIT_S) -> list[st
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .event_encoder import ENCODERS
     from .messages import EYES
     from .transport import CLOCKS, NODES
     parser = argparse.ArgumentParser(prog="aec-events", description=__doc__)
@@ -449,6 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "default: the defaults")
         n.add_argument("--iterations", type=int, help="override the config's")
         n.add_argument("--seed", type=int, help="override the config's")
+        n.add_argument("--encoder", choices=ENCODERS, help="override the config's (the encoder "
+                       "node's: dense, event, firmware)")
         add_endpoint_options(n)
         n.add_argument("--clock", choices=CLOCKS, default="lockstep")
         n.add_argument("--out", metavar="DIR", help="controller: policy.pt; encoder: encoder.pt")

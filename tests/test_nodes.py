@@ -42,14 +42,14 @@ def log_of(tmp_path, name) -> str:
 def test_lockstep_nodes_learn_what_embedded_learns_and_drop_bad_payloads(tmp_path, encoder):
     config = dataclasses.replace(CONFIG, encoder=encoder)
     config_path = tmp_path / "config.json"
-    config_path.write_text(json.dumps(config.to_dict()))
+    config_path.write_text(json.dumps(CONFIG.to_dict()))   # the nodes are told the encoder (--encoder)
     endpoint = free_endpoint()
     router = open_session(listen=[endpoint], mode="router")
     processes = {}
     try:
         # the encoder and controller start first and wait for the sensor
         for name in ("encoder", "controller"):
-            processes[name] = node(name, config_path, endpoint, tmp_path)
+            processes[name] = node(name, config_path, endpoint, tmp_path, "--encoder", encoder)
         liveliness = router.liveliness()
         assert wait_for(lambda: len(list(liveliness.get("aec/alive/*"))) == 2, timeout=60)
         # bad input on every key: undecodable bytes, a message on the wrong key, NaN angles
@@ -58,7 +58,7 @@ def test_lockstep_nodes_learn_what_embedded_learns_and_drop_bad_payloads(tmp_pat
         publish(router, Reward(0, 0, -1.0), KEYS["joints"])
         publish(router, Joints(0, float("nan"), 0.0, 5.0, 0, "pre"), KEYS["joints"])
         assert wait_for(lambda: all("malformed" in log_of(tmp_path, n) for n in processes), timeout=20)
-        processes["sensor"] = node("sensor", config_path, endpoint, tmp_path)
+        processes["sensor"] = node("sensor", config_path, endpoint, tmp_path, "--encoder", encoder)
         for name, process in processes.items():
             assert process.wait(timeout=120) == 0, log_of(tmp_path, name)
     finally:
