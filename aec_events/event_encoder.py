@@ -325,47 +325,19 @@ def post_firings(params: EventEncoderParams, post_left: np.ndarray, post_right: 
                  post_torsions) -> Firings:
     """Stream the post-saccadic events of both eyes, in time order, through every sample's
     blocks; the firings."""
-    n = len(np.ravel(post_torsions[0]))
-    events = np.concatenate([post_left, post_right])
-    eye = np.repeat(np.arange(2), [len(post_left), len(post_right)])
     empty = Firings(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2 * PART)))
-    if not len(events):
+    if not len(post_left) + len(post_right):
         return empty
-    order = np.argsort(events["t"], kind="stable")  # both eyes in time order (left first on ties)
-    events, eye = events[order], eye[order]
+    events, samples = block_entries(post_left, post_right,
+                                    lambda e, x, y: block_codes(x, y, post_torsions[e], PRINCIPAL_POINT))
     t0 = int(events["t"][0])
     span = (int(events["t"][-1]) - t0) / params.decay_us
     if span > MAX_DECAYS_PER_WINDOW:
         raise ValueError(f"the post-saccadic events span {span:.0f} decay times (decay_us "
                          f"{params.decay_us:g}); at most {MAX_DECAYS_PER_WINDOW:.0f}")
     growth = np.exp((events["t"] - t0) / params.decay_us)   # undecayed weight of an event
-    # one table for both eyes' pixels (the right eye's bins after the left's): each slot one
-    # code, block << 16 | bin, so that one gather fetches both
-    tables, index = [], np.empty(len(events), np.int64)
-    offset = 0
-    for e, torsions in enumerate(post_torsions):
-        mine = eye == e
-        if not mine.any():
-            continue
-        x, y, pixel = distinct_pixels(events[mine])
-        codes = block_codes(x, y, torsions, PRINCIPAL_POINT)
-        tables.append(np.where(codes >= 0, codes + e * EYE_OFFSET, -1))
-        index[mine] = pixel + offset
-        offset += len(x)
-    codes = np.concatenate(tables, 1)                        # (n, pixels, 8)
-    # events whose pixel no sample's block contains (the region's margin) do nothing
-    useful = (codes >= 0).any(axis=(0, 2))[index]
-    kept = np.flatnonzero(useful)
-    index = index[kept]
     firings = []
-    for s in range(n):
-        flat = codes[s][index].ravel()                        # (E * 8,)
-        where = np.flatnonzero(flat >= 0)
-        code = flat[where]
-        order = np.argsort((code >> CODE_SHIFT).astype(np.int16), kind="stable")  # by block, each in time order
-        code = code[order]
-        event_of = kept[where[order] >> 3]
-        unit, inp = (code >> CODE_SHIFT).astype(np.int64), code & 0xFFFF
+    for s, (unit, inp, event_of) in enumerate(samples):
         w = SCALE_WEIGHTS[(unit >= PATCHES_PER_SCALE).astype(np.int64)]
         fired = _fire(params, unit, growth[event_of], w)
         if len(fired):
@@ -374,6 +346,47 @@ def post_firings(params: EventEncoderParams, post_left: np.ndarray, post_right: 
     if not firings:
         return empty
     return Firings(*(np.concatenate(a) for a in zip(*firings)))
+
+
+def block_entries(post_left, post_right, codes_of):
+    """Both eyes' events in time order (left first on ties) and, one torsion sample after
+    another, the entries of the blocks they reach: (events, a generator of (unit, inp,
+    event_of) per sample: the block, the bin, the entry's event), sorted by block, each block's
+    in time order. ``codes_of(eye, x, y)``: the (n, P, 8) codes (``block_codes``) of an eye's
+    pixels under its n torsions; the right eye's bins sit after the left's."""
+    events = np.concatenate([post_left, post_right])
+    eye = np.repeat(np.arange(2), [len(post_left), len(post_right)])
+    order = np.argsort(events["t"], kind="stable")
+    events, eye = events[order], eye[order]
+    return events, _sample_entries(events, eye, codes_of)
+
+
+def _sample_entries(events, eye, codes_of):
+    # one table for both eyes' pixels: each slot one code, block << 16 | bin, so that one
+    # gather fetches both
+    tables, index = [], np.empty(len(events), np.int64)
+    offset = 0
+    for e in range(2):
+        mine = eye == e
+        if not mine.any():
+            continue
+        x, y, pixel = distinct_pixels(events[mine])
+        codes = codes_of(e, x, y)
+        tables.append(np.where(codes >= 0, codes + e * EYE_OFFSET, -1))
+        index[mine] = pixel + offset
+        offset += len(x)
+    codes = np.concatenate(tables, 1)                        # (n, pixels, 8)
+    # events whose pixel no sample's block contains (the region's margin) do nothing
+    useful = (codes >= 0).any(axis=(0, 2))[index]
+    kept = np.flatnonzero(useful)
+    index = index[kept]
+    for s in range(codes.shape[0]):
+        flat = codes[s][index].ravel()                        # (E * 8,)
+        where = np.flatnonzero(flat >= 0)
+        code = flat[where]
+        order = np.argsort((code >> CODE_SHIFT).astype(np.int16), kind="stable")  # by block, each in time order
+        code = code[order]
+        yield (code >> CODE_SHIFT).astype(np.int64), code & 0xFFFF, kept[where[order] >> 3]
 
 
 def _fire(params: EventEncoderParams, unit, growth, w) -> np.ndarray:

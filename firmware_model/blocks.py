@@ -38,7 +38,7 @@ import numpy as np
 
 from aec_events.event_encoder import (BINS, BLOCKS, CODE_SHIFT, EYE_OFFSET, PART, PATCHES_PER_SCALE,
                                       PHASES, SUB_POSITIONS, EventEncoderParams, deposit_matrix,
-                                      crossings, distinct_pixels, firing_segments,
+                                      block_entries, crossings, distinct_pixels, firing_segments,
                                       window_codes)
 from aec_events.geometry import PRINCIPAL_POINT
 from aec_events.input_vectors import INPUT_DIM, PATCH_PX, WINDOW_PX
@@ -341,39 +341,15 @@ def post_firings_q(tables: BlockTables, post_left, post_right, angles_q16, count
     of the stream is counted in ``counts``, that of the firings' vectors in ``firing_counts``
     (default: ``counts`` too)."""
     firing_counts = counts if firing_counts is None else firing_counts
-    n = len(angles_q16[0])
-    events = np.concatenate([post_left, post_right])
-    eye = np.repeat(np.arange(2), [len(post_left), len(post_right)])
     empty = FirmwareFirings(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2 * PART), np.int32))
-    if not len(events):
+    if not len(post_left) + len(post_right):
         return empty
-    order = np.argsort(events["t"], kind="stable")
-    events, eye = events[order], eye[order]
+    events, samples = block_entries(post_left, post_right, lambda e, x, y: block_codes_q(
+        x, y, angles_q16[e], PRINCIPAL_POINT_Q8, counts))
     tick = events["t"].astype(np.int64) >> F.TICK_SHIFT
-    tables_codes, index = [], np.empty(len(events), np.int64)
-    offset = 0
-    for e, angles in enumerate(angles_q16):
-        mine = eye == e
-        if not mine.any():
-            continue
-        x, y, pixel = distinct_pixels(events[mine])
-        codes = block_codes_q(x, y, angles, PRINCIPAL_POINT_Q8, counts)
-        tables_codes.append(np.where(codes >= 0, codes + e * EYE_OFFSET, -1))
-        index[mine] = pixel + offset
-        offset += len(x)
-    codes = np.concatenate(tables_codes, 1)
-    useful = (codes >= 0).any(axis=(0, 2))[index]
-    kept = np.flatnonzero(useful)
-    index = index[kept]
     out = []
-    for s in range(n):
-        flat = codes[s][index].ravel()
-        where = np.flatnonzero(flat >= 0)
-        code = flat[where]
-        by_block = np.argsort((code >> CODE_SHIFT).astype(np.int16), kind="stable")
-        code = code[by_block]
-        event_of = kept[where[by_block] >> 3]
-        unit, inp = (code >> CODE_SHIFT).astype(np.int64), (code & 0xFFFF).astype(np.int64)
+    for s, (unit, inp, event_of) in enumerate(samples):
+        inp = inp.astype(np.int64)
         weight = np.asarray(F.EVENT_WEIGHT, np.int64)[(unit >= PATCHES_PER_SCALE).astype(np.int64)]
         fired = fire(tables, unit, tick[event_of], weight, counts)
         if len(fired):
