@@ -2,6 +2,7 @@
 
     python scripts/probe_event_encoder.py speed [--subspaces 900] [--fixations 8]
     python scripts/probe_event_encoder.py peak CHECKPOINT [--offset 15] [--fixations 40] [--grid -19 -11 1]
+        [--thresholds 200 100 50]
 
 ``speed``: time per fixation of each encoder (the dense one: windows and ``Encoder.score``),
 firings and events per fixation. ``peak``: under the GASSOMs of CHECKPOINT, frozen, the mean
@@ -55,9 +56,11 @@ def peak(args) -> None:
     state = read_checkpoint(args.checkpoint)
     n_subspaces = int(state["gassoms"]["fine"]["params"]["n_subspaces"])
     encoders = {"dense": FrozenEncoder.of(state), "dense, nearest": FrozenEncoder.of(state)}
-    for deposit in ("smooth", "nearest"):  # a batch never fills: the code stays frozen
-        encoders[f"event, {deposit}"] = e = EventEncoder(n_subspaces, {}, 0, EventEncoderParams(
-            batch_firings=2 ** 62, deposit=deposit))
+    variants = [("smooth", t) for t in args.thresholds] + [("nearest", args.thresholds[0])]
+    for deposit, threshold in variants:  # a batch never fills: the code stays frozen
+        name = f"event, {deposit}" + (f", threshold {threshold:g}" if len(args.thresholds) > 1 else "")
+        encoders[name] = e = EventEncoder(n_subspaces, {}, 0, EventEncoderParams(
+            batch_firings=2 ** 62, deposit=deposit, threshold=threshold))
         e.load_state_dict({"gassoms": state["gassoms"]})
     lo, hi, step = args.grid
     grid = np.round(np.arange(lo, hi + step / 2, step), 6)
@@ -80,8 +83,10 @@ def peak(args) -> None:
         j = int(np.clip(np.argmax(mean), 2, len(grid) - 3))
         a, b, _ = np.polyfit(grid[j - 2:j + 3], mean[j - 2:j + 3], 2)
         contrast = r[:, aligned] - r[:, zero]
+        fired = (f"; {encoders[name].statistics()['firings_per_sample']:.0f} firings per sample"
+                 if name.startswith("event") else "")
         print(f"{name}: peak {-b / (2 * a):+.2f} deg; reward at {grid[aligned]:+g} minus at {grid[zero]:+g}: "
-              f"{contrast.mean():.4f} +- {contrast.std():.4f} (sd over {len(r)} fixations)")
+              f"{contrast.mean():.4f} +- {contrast.std():.4f} (sd over {len(r)} fixations){fired}")
 
 
 def main() -> None:
@@ -98,6 +103,8 @@ def main() -> None:
     p.add_argument("--fixations", type=int, default=40)
     p.add_argument("--grid", type=float, nargs=3, default=(-19.0, -11.0, 1.0), metavar=("LO", "HI", "STEP"))
     p.add_argument("--seed", type=int, default=11)
+    p.add_argument("--thresholds", type=float, nargs="+", default=[200.0],
+                   help="event encoders at these firing thresholds (smooth deposit)")
     args = parser.parse_args()
     {"speed": speed, "peak": peak}[args.command](args)
 
