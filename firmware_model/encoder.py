@@ -131,7 +131,8 @@ class FirmwareEncoder(EventEncoder):
         self.last_integers = {k: v for k, v in out.items() if k not in ("x", "post")}
         self.last_firings = FirmwareFirings(out["unit"], out["tick"], out["post"])
         self.last_winners = out["winner"]
-        self.seconds["encode"] += t1 - t0
+        self.seconds["encode"] += t1 - t0            # the chip: blocks and its GASSOM
+        self.seconds["gassom"] += time.perf_counter() - t1   # the host: learning
         unit = 1.0 / (1 << F.REWARD_FRAC_BITS)   # the chip's integers leave as floats
         return [Reward(t_us, c.iteration, float(r) * unit, tuple(float(e) * unit for e in es))
                 for c, r, es in zip(commands, out["reward"], out["scale_error"])]
