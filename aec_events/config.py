@@ -184,6 +184,10 @@ class TrainConfig:
         check_gassom_overrides(self.gassom, self.n_subspaces)
         check_actor_overrides(self.actor)
         check_overrides("event_encoder", self.event_encoder, EventEncoderParams)
+        try:   # each override passed alone; then together
+            EventEncoderParams(**self.event_encoder)
+        except ValueError as exc:
+            raise ConfigError(f"event_encoder: {exc}") from None
         if self.encoder == "firmware":
             from firmware_model.blocks import BlockTables, FirmwareError
             try:

@@ -74,6 +74,7 @@ CODE_SHIFT = 16                              # a code is block << 16 | bin
 # the right eye's bins sit after the left's, per slot (4 coarse, 4 fine) of block_codes
 EYE_OFFSET = np.repeat([PART * s * s for s in SUB_POSITIONS], 4).astype(np.int32)
 DEPOSITS = ("smooth", "nearest")
+FIRINGS = ("own", "shared")
 
 
 @dataclass(frozen=True)
@@ -101,15 +102,24 @@ class EventEncoderParams:
     # within the block, so that every torsion sees the same sharpness; nearest: all at the
     # nearest pixel, whose moire of holes and doubles makes the reward prefer small torsions.
     deposit: str = "smooth"
+    # When the blocks fire. own: each sample's blocks fire on that sample's remapped events.
+    # shared: every sample's block b fires when block b of the stream at zero torsion does, and
+    # codes its own remapped events since the block's previous firing, so that all samples code
+    # the same time intervals (paired as the dense path's windows are).
+    firing: str = "own"
 
     def __post_init__(self):
         if self.deposit not in DEPOSITS:
             raise ValueError(f"deposit must be one of {', '.join(DEPOSITS)}, got {self.deposit!r}")
+        if self.firing not in FIRINGS:
+            raise ValueError(f"firing must be one of {', '.join(FIRINGS)}, got {self.firing!r}")
         for name in ("threshold", "decay_us", "stay_decay_us"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0 <= self.reset_factor < 1:  # 1 would fire at every event after the first firing
             raise ValueError(f"reset_factor must be in [0, 1), got {self.reset_factor}")
+        if self.firing == "shared" and self.reset_factor != 0:
+            raise ValueError("shared firings take the full reset (reset_factor 0)")
         if not (isinstance(self.batch_firings, int) and self.batch_firings >= 1):
             raise ValueError(f"batch_firings must be an int >= 1, got {self.batch_firings}")
 
@@ -336,9 +346,20 @@ def post_firings(params: EventEncoderParams, post_left: np.ndarray, post_right: 
         raise ValueError(f"the post-saccadic events span {span:.0f} decay times (decay_us "
                          f"{params.decay_us:g}); at most {MAX_DECAYS_PER_WINDOW:.0f}")
     growth = np.exp((events["t"] - t0) / params.decay_us)   # undecayed weight of an event
+    shared = None
+    if params.firing == "shared":   # the firings of the stream at zero torsion
+        _, zero = block_entries(post_left, post_right, lambda e, x, y: block_codes(x, y, [0.0], PRINCIPAL_POINT))
+        unit, _, event_of = next(zero)
+        fired = _fire(params, unit, growth[event_of], SCALE_WEIGHTS[(unit >= PATCHES_PER_SCALE).astype(np.int64)])
+        shared = (unit[fired], event_of[fired])
     firings = []
     for s, (unit, inp, event_of) in enumerate(samples):
         w = SCALE_WEIGHTS[(unit >= PATCHES_PER_SCALE).astype(np.int64)]
+        if shared is not None:
+            if len(shared[0]):
+                post = _shared_vectors(params, unit, event_of, inp, w, growth, *shared)
+                firings.append((s * BLOCKS + shared[0], events["t"][shared[1]], post))
+            continue
         fired = _fire(params, unit, growth[event_of], w)
         if len(fired):
             post = _post_vectors(params, unit, event_of, inp, w, growth, fired)
@@ -465,6 +486,31 @@ def firing_segments(unit: np.ndarray, fired: np.ndarray):
     fired_split = int(np.searchsorted(unit[fired], PATCHES_PER_SCALE))
     return seg, ok, ((0, slice(0, entry_split), slice(0, fired_split)),
                      (1, slice(entry_split, None), slice(fired_split, None)))
+
+
+def _shared_vectors(params, unit, event_of, inp, w, growth, fired_unit, fired_event) -> np.ndarray:
+    """(F, 200) post integrators of one sample's blocks at the shared firings (block
+    ``fired_unit`` at the time of event ``fired_event``, sorted by block then time): each entry
+    enters its block's first firing at or after it; entries after a block's last firing none.
+    The full reset: a firing codes the events since its block's previous one."""
+    order = np.lexsort((fired_event, fired_unit))
+    if not np.array_equal(order, np.arange(len(order))):
+        raise ValueError("shared firings must be sorted by block, then time")
+    span = np.int64(len(growth) + 1)                        # events are in time order: index = time
+    seg = np.searchsorted(fired_unit * span + fired_event, unit * span + event_of)
+    ok = seg < len(fired_unit)
+    ok[ok] &= fired_unit[seg[ok]] == unit[ok]
+    post = np.zeros((len(fired_unit), 2 * PART))
+    for scale in range(len(SCALES)):
+        firings = np.flatnonzero((fired_unit >= PATCHES_PER_SCALE) == bool(scale))
+        keep = ok & ((unit >= PATCHES_PER_SCALE) == bool(scale))
+        if not len(firings):
+            continue
+        local = seg[keep] - firings[0]
+        weight = w[keep] * growth[event_of[keep]] / growth[fired_event[firings]][local]
+        bins = np.bincount(local * BINS[scale] + inp[keep], weights=weight, minlength=len(firings) * BINS[scale])
+        post[firings] = block_vectors(bins.reshape(len(firings), BINS[scale]), scale, params.deposit)
+    return post
 
 
 def _rank(unit: np.ndarray) -> np.ndarray:

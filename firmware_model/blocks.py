@@ -73,6 +73,8 @@ class BlockTables:
         if params.reset_factor != 0:
             raise FirmwareError(f"the firmware model implements the full reset (reset_factor 0), "
                                 f"got reset_factor {params.reset_factor}")
+        if params.firing != "own":
+            raise FirmwareError(f"the firmware model implements each sample's own firings, got firing {params.firing!r}")
         if params.deposit != "smooth":
             raise FirmwareError(f"the firmware model implements the smooth deposit, got {params.deposit!r}")
         tau_ticks = params.decay_us / F.TICK_US

@@ -276,3 +276,24 @@ def test_the_time_aware_filter_is_the_dense_filter_at_no_delay_and_forgets_with_
     # long between firings the posterior forgets: each winner is its own emission's
     apart = np.tile(np.arange(6) * 10 ** 9, 2)
     assert torch.equal(forward_filter(g, params, energies, unit, apart), energies.argmax(-1))
+
+
+def test_shared_firings_are_the_same_for_every_sample_and_each_codes_its_own_events(fixations):
+    f = fixations[1]
+    own = build_encoder(CONFIG)
+    shared = build_encoder(dataclasses.replace(CONFIG, event_encoder={**CONFIG.event_encoder, "firing": "shared"}))
+    torsions = [(0.0, 0.0), (0.0, 0.0), (3.0, -2.0), (-4.0, 6.0)]
+    a = [r.reward for r in own.score(f, commands(torsions), 0)]
+    b = [r.reward for r in shared.score(f, commands(torsions), 0)]
+    firings = shared.last_firings
+    per_sample = [(firings.unit[firings.unit // 200 == s] % 200, firings.t_us[firings.unit // 200 == s]) for s in range(4)]
+    for unit, t in per_sample[1:]:
+        assert np.array_equal(unit, per_sample[0][0]) and np.array_equal(t, per_sample[0][1])
+    # at zero torsion a sample's own firings are the shared ones
+    zero = own.last_firings.unit < 200
+    assert np.array_equal(own.last_firings.unit[zero], firings.unit[firings.unit < 200])
+    assert a[0] == pytest.approx(b[0]) and b[0] == b[1]
+    post = firings.post.reshape(4, -1, 200)
+    assert not np.allclose(post[2], post[0])       # a torsion moves the sample's own events
+    with pytest.raises(ConfigError, match="full reset"):
+        TrainConfig(encoder="event", event_encoder={"firing": "shared", "reset_factor": 0.5})
