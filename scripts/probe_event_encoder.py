@@ -2,7 +2,7 @@
 
     python scripts/probe_event_encoder.py speed [--subspaces 900] [--fixations 8]
     python scripts/probe_event_encoder.py peak CHECKPOINT [--offset 15] [--fixations 40] [--grid -19 -11 1]
-        [--thresholds 200 100 50]
+        [--thresholds 200 100] [--firings own shared] [--nearest 0]
 
 ``speed``: time per fixation of each encoder (the dense one: windows and ``Encoder.score``),
 firings and events per fixation. ``peak``: under the GASSOMs of CHECKPOINT, frozen, the mean
@@ -56,11 +56,13 @@ def peak(args) -> None:
     state = read_checkpoint(args.checkpoint)
     n_subspaces = int(state["gassoms"]["fine"]["params"]["n_subspaces"])
     encoders = {"dense": FrozenEncoder.of(state), "dense, nearest": FrozenEncoder.of(state)}
-    variants = [("smooth", t) for t in args.thresholds] + [("nearest", args.thresholds[0])]
-    for deposit, threshold in variants:  # a batch never fills: the code stays frozen
-        name = f"event, {deposit}" + (f", threshold {threshold:g}" if len(args.thresholds) > 1 else "")
+    variants = [("smooth", t, f) for t in args.thresholds for f in args.firings] + \
+        [("nearest", args.thresholds[0], args.firings[0])] * args.nearest
+    for deposit, threshold, firing in variants:  # a batch never fills: the code stays frozen
+        name = (f"event, {deposit}" + (f", threshold {threshold:g}" if len(args.thresholds) > 1 else "")
+                + (f", {firing} firings" if len(args.firings) > 1 else ""))
         encoders[name] = e = EventEncoder(n_subspaces, {}, 0, EventEncoderParams(
-            batch_firings=2 ** 62, deposit=deposit, threshold=threshold))
+            batch_firings=2 ** 62, deposit=deposit, threshold=threshold, firing=firing))
         e.load_state_dict({"gassoms": state["gassoms"]})
     lo, hi, step = args.grid
     grid = np.round(np.arange(lo, hi + step / 2, step), 6)
@@ -105,6 +107,9 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=11)
     p.add_argument("--thresholds", type=float, nargs="+", default=[200.0],
                    help="event encoders at these firing thresholds (smooth deposit)")
+    p.add_argument("--firings", nargs="+", default=["own"], choices=("own", "shared"),
+                   help="and with these firings (EventEncoderParams.firing)")
+    p.add_argument("--nearest", type=int, default=1, help="1: an event encoder with the nearest deposit too")
     args = parser.parse_args()
     {"speed": speed, "peak": peak}[args.command](args)
 
