@@ -81,9 +81,9 @@ FIRINGS = ("own", "shared")
 class EventEncoderParams:
     """What a block does with events; each value and why in docs/event-encoder.md."""
     # Sum of a block's post integrators (both eyes, in events of a fine pixel) at which it
-    # fires: a busy block of the emulated head then fires every few tens of ms, so a
-    # fixation's firings cost the GASSOM about what the dense path's input vectors do.
-    threshold: float = 200.0
+    # fires: a sample then has a few hundred firings, enough that its reward (their mean
+    # error) is as noisy from fixation to fixation as the dense path's.
+    threshold: float = 100.0
     # Time constant of every integrator's leak (us): about half the fixational circle (100 ms),
     # so that a firing's vector holds the events of the last few tens of ms.
     decay_us: float = 50_000.0

@@ -60,7 +60,7 @@ def test_firings_grow_with_the_events(fixations):
         counts.append(len(encoder.last_firings.unit))
     assert 0 < counts[0] < counts[1] < counts[2]
     # a lower threshold fires more often on the same events
-    low = EventEncoder(16, {}, 0, EventEncoderParams(threshold=100.0))
+    low = EventEncoder(16, {}, 0, EventEncoderParams(threshold=EventEncoderParams().threshold / 2))
     low.score(f, commands(SAMPLES[:2]), 0)
     assert len(low.last_firings.unit) > counts[2]
 
