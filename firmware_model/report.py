@@ -108,9 +108,9 @@ def format_report(report: dict) -> str:
                  f"({stream['events']:,} post-saccadic events, {stream['firings']:,} firings, "
                  f"{stream['samples']} samples each)")
     kinds = list(next(iter(report["operations"].values())))
-    lines.append("  " + " " * 14 + "".join(f"{k:>13}" for k in kinds))
+    lines.append("  " + " " * 14 + "".join(f"{k:>16}" for k in kinds))
     for where, counts in report["operations"].items():
-        lines.append(f"  {where:<14}" + "".join(f"{counts[k]:>13,.1f}" for k in kinds))
+        lines.append(f"  {where:<14}" + "".join(f"{counts[k]:>16,.1f}" for k in kinds))
     lines.append("targets")
     for t in report["targets"]:
         verdict = "fits" if t["fits"] else ("fits without the event buffers" if t["fits_without_buffers"]
