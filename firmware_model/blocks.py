@@ -4,8 +4,8 @@ the firing's input vector (docs/firmware.md).
 The same model as ``aec_events.event_encoder`` (the float reference), with every quantity in a
 format of ``formats``:
 
-- **Remap.** A sample's torsion arrives as an angle in Q16 rad; cos and sin are polynomials in
-  Q14 (once per sample); addresses are rotated in Q8 px and give a window pixel and its
+- **Remap.** A sample's torsion arrives as an angle in Q24 rad; cos and sin are polynomials in
+  Q20 (once per sample); addresses are rotated in Q12 px and give a window pixel and its
   sub-position (a third of a pixel) by shifts (``window_codes``, shared with the float model).
 - **Firing sum.** Time runs in ticks of ``TICK_US``. Within an epoch of ``EPOCH_TICKS`` ticks a
   block's sum is kept undecayed: an event at in-epoch tick k adds ``w GROWTH[k]`` (GROWTH =
@@ -47,8 +47,8 @@ from . import formats as F
 
 EXACT_LIMIT = 1 << 53       # below it float64 holds every integer
 INT32_MAX = np.iinfo(np.int32).max
-HALF_WINDOW_Q8 = (WINDOW_PX - 1) << (F.ADDRESS_FRAC_BITS - 1)   # (110 - 1) / 2 px
-PRINCIPAL_POINT_Q8 = tuple(int(round(p * (1 << F.ADDRESS_FRAC_BITS))) for p in PRINCIPAL_POINT)
+HALF_WINDOW_Q = (WINDOW_PX - 1) << (F.ADDRESS_FRAC_BITS - 1)   # (110 - 1) / 2 px
+PRINCIPAL_POINT_Q = tuple(int(round(p * (1 << F.ADDRESS_FRAC_BITS))) for p in PRINCIPAL_POINT)
 EPOCH_SHIFT = int(np.log2(F.EPOCH_TICKS))
 POWERS_OF_TWO = 1 << np.arange(63, dtype=np.int64)
 CENTRED_BITS = 24      # |100 (v - mean)| < 2^24: 4 x 100 squares of it stay below 2^62
@@ -142,8 +142,8 @@ def isqrt(n: np.ndarray) -> np.ndarray:
 
 
 # --- the torsion remap ----------------------------------------------------------------------
-def torsion_q16(torsion_deg) -> np.ndarray:
-    """The interface's angle format: degrees (host, float) to int64 Q16 rad."""
+def torsion_q(torsion_deg) -> np.ndarray:
+    """The interface's angle format: degrees (host, float) to int64 Q24 rad."""
     deg = np.asarray(torsion_deg, np.float64)
     if not np.all(np.isfinite(deg)):
         raise FirmwareError("a torsion angle is not finite")
@@ -152,42 +152,42 @@ def torsion_q16(torsion_deg) -> np.ndarray:
     return np.rint(np.radians(deg) * (1 << F.ANGLE_FRAC_BITS)).astype(np.int64)
 
 
-def cos_sin_q14(angle_q16: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """cos and sin in Q14 of angles in Q16 rad (|angle| <= 45 deg), by their Taylor series to
-    the 8th order in Q30 (truncation error < 2^-17)."""
+def cos_sin_q(angle_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin in Q(TRIG_FRAC_BITS) of angles in Q24 rad (|angle| <= 45 deg), by their
+    Taylor series to the 12th order in Q30 (truncation error < 2^-30)."""
     q = 30
-    a = np.asarray(angle_q16, np.int64) << (q - F.ANGLE_FRAC_BITS)    # Q30
+    a = np.asarray(angle_q, np.int64) << (q - F.ANGLE_FRAC_BITS)    # Q30
 
     def mul(x, y):                       # Q30 x Q30 -> Q30: |x|, |y| < 2^30, the product < 2^60
         return (x * y) >> q
     a2 = mul(a, a)
     cos, sin, term_c, term_s = np.full_like(a, 1 << q), a.copy(), np.full_like(a, 1 << q), a.copy()
-    for k in range(1, 5):  # term_c: a^2k / (2k)!, term_s: a^(2k+1) / (2k+1)!
+    for k in range(1, 7):  # term_c: a^2k / (2k)!, term_s: a^(2k+1) / (2k+1)!
         term_c = -mul(term_c, a2) // ((2 * k - 1) * (2 * k))
         term_s = -mul(term_s, a2) // ((2 * k) * (2 * k + 1))
         cos, sin = cos + term_c, sin + term_s
     return round_shift(cos, q - F.TRIG_FRAC_BITS), round_shift(sin, q - F.TRIG_FRAC_BITS)
 
 
-def remap_q8(x_q8, y_q8, cos_q14, sin_q14):
-    """The torsion remap (``event_windows.remap_torsion``) in Q8 px about the principal point;
-    broadcasts like it."""
-    px, py = PRINCIPAL_POINT_Q8
-    u, v = np.asarray(x_q8, np.int64) - px, np.asarray(y_q8, np.int64) - py
-    return (px + round_shift(cos_q14 * u + sin_q14 * v, F.TRIG_FRAC_BITS),
-            py + round_shift(-sin_q14 * u + cos_q14 * v, F.TRIG_FRAC_BITS))
+def remap_q(x_q, y_q, cos_q, sin_q):
+    """The torsion remap (``event_windows.remap_torsion``) in Q(ADDRESS_FRAC_BITS) px about the
+    principal point, cos and sin in Q(TRIG_FRAC_BITS); broadcasts like it."""
+    px, py = PRINCIPAL_POINT_Q
+    u, v = np.asarray(x_q, np.int64) - px, np.asarray(y_q, np.int64) - py
+    return (px + round_shift(cos_q * u + sin_q * v, F.TRIG_FRAC_BITS),
+            py + round_shift(-sin_q * u + cos_q * v, F.TRIG_FRAC_BITS))
 
 
-def block_codes_q(x, y, angle_q16, centre_q8, counts: Counter) -> np.ndarray:
+def block_codes_q(x, y, angle_q, centre_q, counts: Counter) -> np.ndarray:
     """(n, P, 8) codes (``event_encoder.block_codes``) of sensor pixels (P,) under n torsions
-    (Q16 rad), for a window centred at ``centre_q8`` (Q8 px) before torsion."""
-    cos, sin = cos_sin_q14(np.asarray(angle_q16, np.int64).reshape(-1, 1))
+    (Q24 rad), for a window centred at ``centre_q`` (Q12 px) before torsion."""
+    cos, sin = cos_sin_q(np.asarray(angle_q, np.int64).reshape(-1, 1))
     shift = F.ADDRESS_FRAC_BITS
-    xr, yr = remap_q8(np.asarray(x, np.int64) << shift, np.asarray(y, np.int64) << shift, cos, sin)
-    cx, cy = remap_q8(int(centre_q8[0]), int(centre_q8[1]), cos, sin)
+    xr, yr = remap_q(np.asarray(x, np.int64) << shift, np.asarray(y, np.int64) << shift, cos, sin)
+    cx, cy = remap_q(int(centre_q[0]), int(centre_q[1]), cos, sin)
     axes = []
     for address, centre in ((xr, cx), (yr, cy)):
-        exact = address - (centre - HALF_WINDOW_Q8)
+        exact = address - (centre - HALF_WINDOW_Q)
         pixel = round_shift(exact, shift)
         phase = ((exact - (pixel << shift) + (1 << (shift - 1))) * PHASES) >> shift
         axes.append((pixel.astype(np.int32), phase.astype(np.int32)))
@@ -198,8 +198,8 @@ def block_codes_q(x, y, angle_q16, centre_q8, counts: Counter) -> np.ndarray:
     return window_codes(col, col_phase, row, row_phase)
 
 
-def centre_q8(centre_px) -> tuple[int, int]:
-    """The interface's window centre format: px (host) to Q8."""
+def centre_q(centre_px) -> tuple[int, int]:
+    """The interface's window centre format: px (host) to Q(ADDRESS_FRAC_BITS)."""
     return tuple(int(round(c * (1 << F.ADDRESS_FRAC_BITS))) for c in centre_px)
 
 
@@ -336,10 +336,10 @@ class FirmwareFirings:
     post: np.ndarray
 
 
-def post_firings_q(tables: BlockTables, post_left, post_right, angles_q16, counts: Counter,
+def post_firings_q(tables: BlockTables, post_left, post_right, angles_q, counts: Counter,
                    firing_counts: Counter | None = None) -> FirmwareFirings:
     """Stream the post-saccadic events of both eyes, in time order, through every sample's
-    blocks (``angles_q16``: per eye the n samples' torsions, Q16 rad); the firings. The work
+    blocks (``angles_q``: per eye the n samples' torsions, Q24 rad); the firings. The work
     of the stream is counted in ``counts``, that of the firings' vectors in ``firing_counts``
     (default: ``counts`` too)."""
     firing_counts = counts if firing_counts is None else firing_counts
@@ -347,7 +347,7 @@ def post_firings_q(tables: BlockTables, post_left, post_right, angles_q16, count
     if not len(post_left) + len(post_right):
         return empty
     events, samples = block_entries(post_left, post_right, lambda e, x, y: block_codes_q(
-        x, y, angles_q16[e], PRINCIPAL_POINT_Q8, counts))
+        x, y, angles_q[e], PRINCIPAL_POINT_Q, counts))
     tick = events["t"].astype(np.int64) >> F.TICK_SHIFT
     out = []
     for s, (unit, inp, event_of) in enumerate(samples):
@@ -362,14 +362,14 @@ def post_firings_q(tables: BlockTables, post_left, post_right, angles_q16, count
     return FirmwareFirings(*(np.concatenate(a) for a in zip(*out)))
 
 
-def pre_halves_q(tables: BlockTables, pre_left, pre_right, targets_q8, angles_q16, n: int,
+def pre_halves_q(tables: BlockTables, pre_left, pre_right, targets_q, angles_q, n: int,
                  counts: Counter) -> np.ndarray:
     """(n * 200, 200) int32 pre halves [L_pre; R_pre] of every sample's blocks, frozen at the
     end of the pre buffers (the saccade's onset): each event decayed by its age then."""
     ends = [int(e["t"].max()) for e in (pre_left, pre_right) if len(e)]
     end_tick = max(ends) >> F.TICK_SHIFT if ends else 0
     slots = []
-    for eye, (events, target, angles) in enumerate(zip((pre_left, pre_right), targets_q8, angles_q16)):
+    for eye, (events, target, angles) in enumerate(zip((pre_left, pre_right), targets_q, angles_q)):
         if len(events):
             x, y, index = distinct_pixels(events)
             age = end_tick - (events["t"].astype(np.int64) >> F.TICK_SHIFT)

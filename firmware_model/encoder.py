@@ -25,8 +25,8 @@ from aec_events.messages import Reward
 
 from . import formats as F
 from . import gassom as qgassom
-from .blocks import (BlockTables, FirmwareError, FirmwareFirings, centre_q8, input_vectors_q, post_firings_q,
-                     pre_halves_q, torsion_q16)
+from .blocks import (BlockTables, FirmwareError, FirmwareFirings, centre_q, input_vectors_q, post_firings_q,
+                     pre_halves_q, torsion_q)
 
 # Fixations between two re-quantizations of the host's GASSOMs into the chip: one scene (its
 # saccades see the same texture), a 1.4 MB transfer per scene instead of per fixation.
@@ -51,16 +51,16 @@ def sample_rewards_q(errors: np.ndarray, sample: np.ndarray, scale: np.ndarray, 
 
 
 def encode_fixation(tables: BlockTables, quantized: dict, pre_left, pre_right, post_left, post_right,
-                    targets_q8, pre_angles_q16, post_angles_q16, ops: dict) -> dict:
+                    targets_q, pre_angles_q, post_angles_q, ops: dict) -> dict:
     """One fixation through the chip: the events of its four buffers (valid: on the sensor, in
-    time order), the plan's targets (Q8 px, per eye) and each sample's torsions (Q16 rad, per
+    time order), the plan's targets (Q12 px, per eye) and each sample's torsions (Q24 rad, per
     eye, before and after the saccade) in; the integers out: per firing (ordered by unit =
     (sample, scale, block), then time) ``unit``, ``tick``, ``post`` halves, input vector ``x``,
     ``winner`` and reconstruction ``error`` (Q24); per sample ``reward`` and ``scale_error``
     (Q24). ``ops``: the counters of each part of the work (``WORK``)."""
-    n = len(post_angles_q16[0])
-    firings = post_firings_q(tables, post_left, post_right, post_angles_q16, ops["stream"], ops["firing"])
-    pre = pre_halves_q(tables, pre_left, pre_right, targets_q8, pre_angles_q16, n, ops["fixation"])
+    n = len(post_angles_q[0])
+    firings = post_firings_q(tables, post_left, post_right, post_angles_q, ops["stream"], ops["firing"])
+    pre = pre_halves_q(tables, pre_left, pre_right, targets_q, pre_angles_q, n, ops["fixation"])
     x = input_vectors_q(pre[firings.unit], firings.post, ops["firing"])
     sample, scale = firings.unit // BLOCKS, (firings.unit % BLOCKS) // PATCHES_PER_SCALE
     errors = np.zeros(len(x), np.int64)
@@ -113,8 +113,8 @@ class FirmwareEncoder(EventEncoder):
         streams = [valid_events(e, dropped) for e in
                    (fixation.pre_left, fixation.pre_right, fixation.post_left, fixation.post_right)]
         out = encode_fixation(self.tables, self.quantized, *streams,
-                              (centre_q8(fixation.target_left_px), centre_q8(fixation.target_right_px)),
-                              tuple(map(torsion_q16, (pre_l, pre_r))), tuple(map(torsion_q16, (post_l, post_r))),
+                              (centre_q(fixation.target_left_px), centre_q(fixation.target_right_px)),
+                              tuple(map(torsion_q, (pre_l, pre_r))), tuple(map(torsion_q, (post_l, post_r))),
                               self.ops)
         t1 = time.perf_counter()
         # the host learns from the chip's firings: their vectors and winners, in time order

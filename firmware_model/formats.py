@@ -32,13 +32,16 @@ DECAY_FRAC_BITS = 15            # AGE_DECAY, GROWTH: Q15 (int32)
 EPOCH_DECAY_FRAC_BITS = 16      # the decay over one epoch: Q16
 
 # --- addresses -------------------------------------------------------------------------------
-# Remapped addresses and window centres: int32 in 1/256 px (Q8), so that a third of a pixel
-# (the sub-positions of a block) is resolved to 1/256 px.
-ADDRESS_FRAC_BITS = 8
-# Torsion angles arrive as int32 in 1/2^16 rad (Q16); cos and sin are computed once per sample
-# by polynomials (error < 2^-17 for |angle| <= 45 deg) in Q14.
-ANGLE_FRAC_BITS = 16
-TRIG_FRAC_BITS = 14
+# Remapped addresses and window centres: int32 in 1/4096 px (Q12), cos and sin in Q20, their
+# products int64 (a 32 x 32 -> 64 bit multiply). An event near the edge of a sub-position (a
+# third of a pixel) lands on the other side for any error in its address, and its firing's
+# vector changes: with Q8 addresses and Q14 cos and sin the winners agreed with the float
+# encoder's on 98.1% of firings, with Q12 and Q20 on 99.1% (tests/test_firmware_encoder.py).
+ADDRESS_FRAC_BITS = 12
+# Torsion angles arrive as int32 in 1/2^24 rad (Q24); cos and sin are computed once per sample
+# by their Taylor series (error < 2^-30 for |angle| <= 45 deg).
+ANGLE_FRAC_BITS = 24
+TRIG_FRAC_BITS = 20
 MAX_TORSION_DEG = 45.0
 
 # --- block integrators -----------------------------------------------------------------------

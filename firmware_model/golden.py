@@ -23,7 +23,7 @@ from aec_events.event_encoder import EventEncoderParams
 from aec_events.gassom import Gassom, GassomParams
 from aec_events.input_vectors import INPUT_DIM, SCALES
 
-from .blocks import BlockTables, centre_q8, torsion_q16
+from .blocks import BlockTables, centre_q, torsion_q
 from .encoder import WORK, encode_fixation
 from .gassom import QuantizedGassom, quantize_gassom
 
@@ -41,7 +41,7 @@ QUANTIZED_INTS = ("n_subspaces", "side", "dim", "bits", "basis_shift", "emission
 
 def golden_inputs(fixation) -> dict:
     """The integer inputs of a recorded fixation (FixationEvents) cut to GOLDEN_EVENTS per
-    buffer, with the samples' torsions (Q16 rad per eye) and the chip's GASSOMs and tables."""
+    buffer, with the samples' torsions (Q24 rad per eye) and the chip's GASSOMs and tables."""
     from aec_events.geometry import eye_torsions
     out = {}
     for name in BUFFERS:
@@ -49,10 +49,10 @@ def golden_inputs(fixation) -> dict:
         for field in ("t", "x", "y"):
             out[f"{name}_{field}"] = events[field].astype(np.int64)
         out[f"{name}_p"] = events["p"].astype(np.int64)
-    out["targets_q8"] = np.array([centre_q8(fixation.target_left_px), centre_q8(fixation.target_right_px)], np.int64)
+    out["targets_q"] = np.array([centre_q(fixation.target_left_px), centre_q(fixation.target_right_px)], np.int64)
     cs, cg = np.array(TORSIONS_DEG).T
     left, right = eye_torsions(cs, cg)
-    out["angles_q16"] = np.stack([torsion_q16(left), torsion_q16(right)])     # (eye, sample)
+    out["angles_q"] = np.stack([torsion_q(left), torsion_q(right)])     # (eye, sample)
     params = EventEncoderParams(threshold=THRESHOLD)
     tables = BlockTables.of(params)
     for f in dataclasses.fields(tables):
@@ -89,10 +89,10 @@ def run_golden(inputs: dict) -> dict:
         arrays = {name: inputs[f"{scale}_{name}"].astype(np.int32) for name in QUANTIZED_ARRAYS}
         arrays["bases"] = inputs[f"{scale}_bases"].astype(np.int16 if bits == 16 else np.int8)
         quantized[scale] = QuantizedGassom(**{n: int(inputs[f"{scale}_{n}"]) for n in QUANTIZED_INTS}, **arrays)
-    angles = inputs["angles_q16"]
+    angles = inputs["angles_q"]
     ops = {part: Counter() for part in WORK}
     out = encode_fixation(tables, quantized, *(_events(inputs, b) for b in BUFFERS),
-                          tuple(map(tuple, inputs["targets_q8"])), (angles[0], angles[1]), (angles[0], angles[1]), ops)
+                          tuple(map(tuple, inputs["targets_q"])), (angles[0], angles[1]), (angles[0], angles[1]), ops)
     return {name: np.asarray(out[name], np.int64) for name in OUTPUTS}
 
 

@@ -67,17 +67,18 @@ def test_the_vectorized_firings_are_the_per_event_integer_model():
 
 def test_cos_sin_and_the_remap_are_the_float_ones_to_their_resolution():
     deg = np.linspace(-F.MAX_TORSION_DEG, F.MAX_TORSION_DEG, 2001)
-    cos, sin = fb.cos_sin_q14(fb.torsion_q16(deg))
+    cos, sin = fb.cos_sin_q(fb.torsion_q(deg))
     assert cos.dtype == np.int64
     one = 1 << F.TRIG_FRAC_BITS
     assert np.abs(cos / one - np.cos(np.radians(deg))).max() < 1.5 / one
     assert np.abs(sin / one - np.sin(np.radians(deg))).max() < 1.5 / one
     x, y = np.meshgrid(np.arange(0, 346, 7), np.arange(0, 260, 7))
-    angle = fb.torsion_q16([-20.0])[:, None]
-    c, s = fb.cos_sin_q14(angle)
-    xq, yq = fb.remap_q8(x.ravel() << 8, y.ravel() << 8, c, s)
+    angle = fb.torsion_q([-20.0])[:, None]
+    c, s = fb.cos_sin_q(angle)
+    shift = F.ADDRESS_FRAC_BITS
+    xq, yq = fb.remap_q(x.ravel() << shift, y.ravel() << shift, c, s)
     xf, yf = remap_torsion(x.ravel(), y.ravel(), np.array([[-20.0]]))
-    assert np.abs(xq / 256 - xf).max() < 0.05 and np.abs(yq / 256 - yf).max() < 0.05
+    assert np.abs(xq / (1 << shift) - xf).max() < 1e-3 and np.abs(yq / (1 << shift) - yf).max() < 1e-3
 
 
 def test_the_firings_and_vectors_are_the_float_encoders(fixation):
@@ -86,7 +87,7 @@ def test_the_firings_and_vectors_are_the_float_encoders(fixation):
     counts = Counter()
     floats = ee.post_firings(PARAMS, fixation.post_left, fixation.post_right, tuple(torsions))
     ints = fb.post_firings_q(TABLES, fixation.post_left, fixation.post_right,
-                             tuple(fb.torsion_q16(t) for t in torsions), counts)
+                             tuple(fb.torsion_q(t) for t in torsions), counts)
     assert ints.post.dtype == np.int32 and ints.unit.dtype == np.int64
     assert len(floats.unit) > 1000
     key = lambda unit: unit * 100_000 + ee._rank(unit)   # a block's k-th firing
@@ -99,8 +100,8 @@ def test_the_firings_and_vectors_are_the_float_encoders(fixation):
 
     targets = (fixation.target_left_px, fixation.target_right_px)
     pre_f = ee.pre_integrators(PARAMS, fixation.pre_left, fixation.pre_right, targets, tuple(torsions), 10)
-    pre_q = fb.pre_halves_q(TABLES, fixation.pre_left, fixation.pre_right, tuple(map(fb.centre_q8, targets)),
-                            tuple(fb.torsion_q16(t) for t in torsions), 10, counts)
+    pre_q = fb.pre_halves_q(TABLES, fixation.pre_left, fixation.pre_right, tuple(map(fb.centre_q, targets)),
+                            tuple(fb.torsion_q(t) for t in torsions), 10, counts)
     x_f = ee.firing_vectors(pre_f, floats)[i]
     x_q = fb.input_vectors_q(pre_q[ints.unit], ints.post, counts)[j]
     assert x_q.dtype == np.int16
@@ -112,7 +113,7 @@ def test_the_firings_and_vectors_are_the_float_encoders(fixation):
 
 def test_a_quiet_fixation_fires_nothing():
     none = np.zeros(0, EVENT_DTYPE)
-    firings = fb.post_firings_q(TABLES, none, none, (fb.torsion_q16([0.0]), fb.torsion_q16([0.0])), Counter())
+    firings = fb.post_firings_q(TABLES, none, none, (fb.torsion_q([0.0]), fb.torsion_q([0.0])), Counter())
     assert len(firings.unit) == 0 and firings.post.shape == (0, 200)
 
 
@@ -124,9 +125,9 @@ def test_what_the_model_cannot_run_is_named_and_saturation_is_counted():
     with pytest.raises(fb.FirmwareError, match="too large"):
         fb.BlockTables.of(ee.EventEncoderParams(threshold=1e6))
     with pytest.raises(fb.FirmwareError, match="not finite"):
-        fb.torsion_q16([0.0, np.nan])
+        fb.torsion_q([0.0, np.nan])
     with pytest.raises(fb.FirmwareError, match="beyond"):
-        fb.torsion_q16([50.0])
+        fb.torsion_q([50.0])
     with pytest.raises(fb.FirmwareError, match="younger"):
         fb.age_weights(TABLES, np.array([-1]), Counter())
     counts = Counter()

@@ -41,7 +41,7 @@ def test_the_integer_rewards_and_winners_are_the_float_encoders(fixations):
         firings += max(len(fl.unit), len(fq.unit))
     r = np.corrcoef(np.array(rewards).T)[0, 1]
     assert r > 0.99, r
-    assert agree / firings > 0.98, agree / firings
+    assert agree / firings > 0.985, agree / firings      # 99.15% measured
     assert ints.statistics()["saturated"] == 0
     assert ints.last_integers["reward"].dtype == np.int64
 
