@@ -10,6 +10,7 @@ embedded runner) and, for events, runs all of it ahead of the learner in a threa
 from __future__ import annotations
 
 import dataclasses
+import os
 import queue
 import threading
 import time
@@ -85,10 +86,22 @@ class EmulatedHead:
             self.sensor.load_state_dict(state["sensor"])
 
 
+class _UntilParentGone:
+    """A stop event that is also set once the process that started this one is gone: a learner
+    killed (SIGKILL, SIGTERM) cannot set it, and its worker must not outlive it."""
+
+    def __init__(self, stop):
+        self.stop, self.parent = stop, os.getppid()
+
+    def is_set(self) -> bool:
+        return self.stop.is_set() or os.getppid() != self.parent
+
+
 def _produce_in_process(eyes, address_filter, keep_messages, items, stop) -> None:
     """A fixation source's loop in a process of its own: deliveries (and the stage times they
     took) go to ``items`` until ``stop`` is set."""
     cv2.setNumThreads(1)
+    stop = _UntilParentGone(stop)
     seconds: dict = {}
     source = FixationSource(eyes, address_filter, 0, seconds, keep_messages)
     source._queue, source._stop = items, stop      # its hand-over, across processes

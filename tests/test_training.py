@@ -173,3 +173,46 @@ def test_check_reproduces_says_whether_a_policy_file_is_this_checkouts_run(tmp_p
     run = subprocess.run([sys.executable, str(script), str(tmp_path / "other.pt"), "30"],
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 1 and "DIFFERENT" in run.stdout
+
+
+KILLED_LEARNER = """
+import time
+from aec_events.build import build_address_filter, build_eyes, build_source
+from aec_events.config import TrainConfig
+
+if __name__ == "__main__":
+    config = TrainConfig(n_subspaces=16, threads=1, seed=0)
+    _, eyes = build_eyes(config)
+    source = build_source(config, eyes, build_address_filter(config), worker="process")
+    source.next()
+    print(source._runner.pid, flush=True)
+    time.sleep(120)
+"""
+
+
+def test_a_sensor_process_does_not_outlive_its_killed_learner(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    from helpers import wait_for
+    (tmp_path / "learner.py").write_text(KILLED_LEARNER)
+    learner = subprocess.Popen([sys.executable, str(tmp_path / "learner.py")], stdout=subprocess.PIPE, text=True)
+    try:
+        worker = int(learner.stdout.readline())
+        learner.send_signal(signal.SIGKILL)            # it cannot tell its worker to stop
+        learner.wait(timeout=10)
+
+        def gone():
+            try:
+                return "State:\tZ" in open(f"/proc/{worker}/status").read()
+            except FileNotFoundError:
+                return True
+        assert wait_for(gone, timeout=20), f"worker {worker} outlived its learner"
+    finally:
+        if learner.poll() is None:
+            learner.kill()
+        try:
+            os.kill(worker, signal.SIGKILL)
+        except (ProcessLookupError, UnboundLocalError):
+            pass
