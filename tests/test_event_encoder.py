@@ -140,8 +140,9 @@ def test_the_config_says_what_the_event_encoder_cannot_do():
 @pytest.mark.parametrize("encoder", STREAMING)
 def test_a_short_training_improves_the_reward(encoder):
     from aec_events.embedded import EmbeddedTrainer
+    # threshold 200: half the firings of the default, a faster test of the same learning
     trainer = EmbeddedTrainer(TrainConfig(iterations=200, n_subspaces=16, threads=1, seed=3, snapshots=10,
-                                          offset_deg=5.0, encoder=encoder))
+                                          offset_deg=5.0, encoder=encoder, event_encoder={"threshold": 200.0}))
     trainer.train(progress=False)
     r = np.array(trainer.fixation_rewards)
     assert len(r) == 20 and np.all(np.isfinite(r))
