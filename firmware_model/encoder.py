@@ -29,7 +29,7 @@ from .blocks import (BlockTables, FirmwareError, FirmwareFirings, centre_q, inpu
                      pre_halves_q, torsion_q)
 
 # Fixations between two re-quantizations of the host's GASSOMs into the chip: one scene (its
-# saccades see the same texture), a 1.4 MB transfer per scene instead of per fixation.
+# saccades see the same texture): at N = 900 a 2.9 MB transfer per scene instead of per fixation.
 REQUANTIZE_EVERY = 10
 # the parts of the work, as the resource report counts them
 WORK = ("stream", "firing", "fixation")
