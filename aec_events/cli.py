@@ -79,6 +79,8 @@ def add_run_options(parser: argparse.ArgumentParser, exclude=()) -> None:
 def config_from_args(args) -> TrainConfig:
     """The run configuration of a run's options, every override checked (by the config)."""
     values = {f.name: getattr(args, f.name) for f in run_options() if hasattr(args, f.name)}
+    if values.get("iterations", 0) is None:          # train's --iterations unset: the default
+        del values["iterations"]
     for name in ("gassom", "actor", "event_encoder"):
         values[name] = parse_overrides(values[name], name)
     values["sensor"] = sensor_overrides(values["sensor"], args.dvs)
@@ -340,9 +342,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_options(t)
     t.add_argument("--record", metavar="MCAP", help="record the run's messages")
     t.add_argument("--out", default="runs/train")
-    t.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from its checkpoint.pt")
+    t.add_argument("--resume", metavar="CHECKPOINT", help="continue a run from its checkpoint.pt "
+                   "(to its own iterations, or to --iterations)")
     t.add_argument("--no-progress", action="store_true", help="a line per checkpoint, no bar")
-    t.set_defaults(func=cmd_train)
+    # unset, so that --resume can tell a run's own length from one asked for
+    t.set_defaults(func=cmd_train, iterations=None)
 
     e = sub.add_parser("eval", help="the evaluation of a policy or checkpoint: RMSE against "
                        "Listing's law on the gaze grid, the fitted Listing's plane (docs/evaluation.md)")

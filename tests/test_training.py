@@ -216,3 +216,12 @@ def test_a_sensor_process_does_not_outlive_its_killed_learner(tmp_path):
             os.kill(worker, signal.SIGKILL)
         except (ProcessLookupError, UnboundLocalError):
             pass
+
+
+def test_resume_keeps_the_runs_own_length_unless_told(tmp_path):
+    from aec_events.cli import build_parser
+    parser = build_parser()
+    assert parser.parse_args(["train", "--resume", "x.pt"]).iterations is None
+    assert parser.parse_args(["train", "--resume", "x.pt", "--iterations", "7"]).iterations == 7
+    from aec_events.cli import config_from_args
+    assert config_from_args(parser.parse_args(["train"])).iterations == TrainConfig().iterations
