@@ -210,8 +210,12 @@ def transition(qg: QuantizedGassom, posterior_q: np.ndarray, stay_q: np.ndarray,
     k = qg.kernel.astype(np.int64)
     # each product sums to at most max(P) x (a kernel row's sum) <= 2^15 x 1.12 x 2^15 < 2^31, and
     # the second to 2^15 1.12^2 2^15; quantize_gassom checks the row sums (< sqrt 2)
-    y = _round_shift(_clamp(np.einsum("ar,brc->bac", k, p), INT32_MIN, INT32_MAX, counts), F.KERNEL_FRAC_BITS)
-    q = _round_shift(_clamp(np.einsum("bac,dc->bad", y, k), INT32_MIN, INT32_MAX, counts), F.KERNEL_FRAC_BITS)
+    # (float64 products of these integers are exact: each sum < side 2^30 < 2^53)
+    kf = k.astype(np.float64)
+    y = _round_shift(_clamp(np.matmul(kf, p.astype(np.float64)).astype(np.int64), INT32_MIN, INT32_MAX, counts),
+                     F.KERNEL_FRAC_BITS)
+    q = _round_shift(_clamp(np.matmul(y.astype(np.float64), kf.T).astype(np.int64), INT32_MIN, INT32_MAX, counts),
+                     F.KERNEL_FRAC_BITS)
     stay = stay_q.astype(np.int64)[:, None]
     one = 1 << F.STAY_FRAC_BITS
     mean = p.reshape(rows, n).sum(1, keepdims=True) // n       # sum(P) <= N 2^15 < 2^31; mean <= 2^15
