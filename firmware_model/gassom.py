@@ -151,7 +151,7 @@ def energies(qg: QuantizedGassom, x_q: np.ndarray, counts=None) -> np.ndarray:
     x = check_vectors(x_q, qg.dim)
     n, frames = qg.n_subspaces, len(x)
     b = qg.bases.reshape(qg.dim, 2 * n)
-    c = _projections(x, b, counts)                              # Q(12 + basis_shift)
+    c = _projections(x, b, counts)                              # Q(X_FRAC_BITS + basis_shift)
     # Q14: |c| <= ||x|| ||b_k|| ~ 2^14 for a unit x and unit basis vectors, so the clamp at
     # 2^15 - 1 acts only on inputs of norm > 2; then c0^2 + c1^2 <= 2 (2^15 - 1)^2 < 2^31.
     c = _round_shift(c, F.X_FRAC_BITS + qg.basis_shift - F.PROJECTION_FRAC_BITS)
@@ -335,8 +335,9 @@ def _projections(x: np.ndarray, b: np.ndarray, counts) -> np.ndarray:
 
 def _round_shift(a: np.ndarray, k: int) -> np.ndarray:
     """a 2^-k rounded half up (k > 0), or a 2^-k exactly (k <= 0); in int64."""
-    a = np.asarray(a).astype(np.int64)
+    a = np.asarray(a)
     _assert_integer(a)
+    a = a.astype(np.int64, copy=False)
     if k > 0:
         return (a + (np.int64(1) << (k - 1))) >> k
     return a << -k
