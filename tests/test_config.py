@@ -48,6 +48,8 @@ def test_the_run_options_are_the_config_fields(command):
             assert action.default is None and action.nargs == "*"
         elif f.name == "offset_deg":  # not given: 0, or a recording's own
             assert action.default is None
+        elif f.name == "iterations" and command == "train":  # not given: the default, or a resumed run's own
+            assert action.default is None
         else:
             assert action.default == getattr(defaults, f.name)
     argv = {"train": ["train"], "up": ["up"], "record": ["record", "x.mcap"]}[command]
