@@ -456,10 +456,11 @@ def _difference(after: dict, before: dict) -> dict:
     return {k: v - before.get(k, 0) for k, v in after.items()}
 
 
-def deliveries(config: TrainConfig, fixations: int):
-    """(delivery, commands, overflow) of ``fixations`` emulated fixations, delivered on demand
-    (no prefetching: the emulation never runs beside the timed work), the commands drawn by the
-    run's controller, fresh (it does not learn: the commands only have to be the same for all);
+def deliveries(config: TrainConfig, fixations: int, controller=None):
+    """(delivery, commands, overflow) of ``fixations`` fixations of the run's source, delivered
+    on demand (no prefetching: the emulation never runs beside the timed work), the commands
+    drawn by ``controller`` (default: the run's, fresh; it does not learn: the commands only have
+    to be the same for all);
     ``overflow``: the fixation's events the address filter's full buffers dropped."""
     from .build import build_address_filter, build_controller, build_eyes, build_source
     config = dataclasses.replace(config, prefetch_fixations=0)
@@ -467,7 +468,7 @@ def deliveries(config: TrainConfig, fixations: int):
     address_filter = build_address_filter(config)
     buffers = [*address_filter.pre.values(), *address_filter.post.values()]
     source = build_source(config, eyes, address_filter, worker="thread")
-    controller = build_controller(config)
+    controller = controller or build_controller(config)
     try:
         for _ in range(fixations):
             before = sum(b.overflow for b in buffers)

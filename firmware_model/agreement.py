@@ -9,11 +9,10 @@ the fixation; a firing without its match counts as a disagreement.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
-from aec_events.build import build_address_filter, build_controller, build_eyes, build_source
+from aec_events.bench import deliveries
+from aec_events.build import build_controller
 from aec_events.config import TrainConfig
 from aec_events.event_encoder import BLOCKS, EventEncoder, EventEncoderParams, _rank
 from aec_events.metrics import evaluation_grid
@@ -21,19 +20,6 @@ from aec_events.metrics import evaluation_grid
 from .encoder import FirmwareEncoder
 
 FROZEN = 2 ** 62   # batch_firings that never fill: the code stays as it is
-
-
-def deliveries(config: TrainConfig, fixations: int, controller=None):
-    """(delivery, commands) of ``fixations`` fixations of the run's source (the emulator or
-    its recording), the commands drawn by ``controller`` (default: the run's, fresh)."""
-    _, eyes = build_eyes(config)
-    source = build_source(config, eyes, build_address_filter(config), worker="thread")
-    controller = controller or build_controller(config)
-    for _ in range(fixations):
-        delivery = source.next()
-        commands = controller.commands(delivery.joints_pre, delivery.joints_post)
-        yield delivery, commands
-        controller.forget(commands[0].fixation + 1)   # no reward comes: the policies stay as they are
 
 
 def frozen_pair(config: TrainConfig, gassoms: dict | None):
@@ -60,7 +46,7 @@ def encoder_agreement(config: TrainConfig, fixations: int, gassoms: dict | None 
     """Winner agreement, reward correlation and differences over ``fixations`` fixations."""
     floats, ints = frozen_pair(config, gassoms)
     rewards, firings, agree, unmatched, per_scale = [], 0, 0, 0, {0: [0, 0], 1: [0, 0]}
-    for k, (delivery, commands) in enumerate(deliveries(config, fixations, controller)):
+    for k, (delivery, commands, _) in enumerate(deliveries(config, fixations, controller)):
         a = floats.score(delivery.events, commands, 0)
         b = ints.score(delivery.events, commands, 0)
         rewards += [(x.reward, y.reward) for x, y in zip(a, b)]
@@ -91,11 +77,6 @@ def policy_agreement(policy, grid_points: int = 100) -> dict:
     """|fixed-point - float| torsion (deg) of both nets over the evaluation grid."""
     from .policy import agreement
     return agreement(policy, evaluation_grid(grid_points))
-
-
-def source_config(config: TrainConfig, recording: str | None) -> TrainConfig:
-    """The config with its source replaced by a recording (or kept)."""
-    return dataclasses.replace(config, recording=recording) if recording else config
 
 
 def from_checkpoint(path) -> tuple[TrainConfig, dict, object]:

@@ -44,6 +44,7 @@ from aec_events.geometry import PRINCIPAL_POINT
 from aec_events.input_vectors import INPUT_DIM, PATCH_PX, WINDOW_PX
 
 from . import formats as F
+from .gassom import clamp, round_shift
 
 EXACT_LIMIT = 1 << 53       # below it float64 holds every integer
 INT32_MAX = np.iinfo(np.int32).max
@@ -113,20 +114,6 @@ def exact_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     if bound >= EXACT_LIMIT:
         raise FirmwareError("an integer product could exceed 2^53")
     return np.matmul(a.astype(np.float64), b.astype(np.float64)).astype(np.int64)
-
-
-def round_shift(x: np.ndarray, bits: int) -> np.ndarray:
-    """x / 2^bits rounded to nearest (ties up), as a shift."""
-    return (x + (1 << (bits - 1))) >> bits if bits > 0 else x
-
-
-def saturate(x: np.ndarray, counts: Counter, limit: int = INT32_MAX) -> np.ndarray:
-    """x clamped to +-limit; the clamped values counted as ``saturated``."""
-    over = np.abs(x) > limit
-    if over.any():
-        counts["saturated"] += int(over.sum())
-        x = np.clip(x, -limit, limit)
-    return x
 
 
 def isqrt(n: np.ndarray) -> np.ndarray:
@@ -273,13 +260,13 @@ def pixel_values(tables: BlockTables, bins: np.ndarray, scale: int, counts: Coun
     bins shifted by BIN_SHIFT, then the Q8 deposit on each axis."""
     a = tables.deposit[scale].astype(np.int64)
     side = PATCH_PX * SUB_POSITIONS[scale]
-    grid = saturate(round_shift(bins, F.BIN_SHIFT), counts).reshape(-1, side, side)
+    grid = clamp(round_shift(bins, F.BIN_SHIFT), -INT32_MAX, INT32_MAX, counts).reshape(-1, side, side)
     # each product accumulates in int32 (saturation counted)
-    rows = round_shift(saturate(exact_matmul(a, grid), counts), F.DEPOSIT_FRAC_BITS)  # (., 10, side)
-    pixels = round_shift(saturate(exact_matmul(rows, a.T), counts), F.DEPOSIT_FRAC_BITS)
+    rows = round_shift(clamp(exact_matmul(a, grid), -INT32_MAX, INT32_MAX, counts), F.DEPOSIT_FRAC_BITS)  # (., 10, side)
+    pixels = round_shift(clamp(exact_matmul(rows, a.T), -INT32_MAX, INT32_MAX, counts), F.DEPOSIT_FRAC_BITS)
     counts["mac"] += grid.shape[0] * (PATCH_PX * side * side + PATCH_PX * PATCH_PX * side)
     counts["shift"] += grid.size + grid.shape[0] * PATCH_PX * (side + PATCH_PX)
-    return saturate(pixels, counts).reshape(len(bins), 2 * PART).astype(np.int32)
+    return clamp(pixels, -INT32_MAX, INT32_MAX, counts).reshape(len(bins), 2 * PART).astype(np.int32)
 
 
 def post_vectors(tables, unit, tick, inp, weight, fired, counts: Counter) -> np.ndarray:

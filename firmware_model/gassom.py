@@ -154,10 +154,10 @@ def energies(qg: QuantizedGassom, x_q: np.ndarray, counts=None) -> np.ndarray:
     c = _projections(x, b, counts)                              # Q(X_FRAC_BITS + basis_shift)
     # Q14: |c| <= ||x|| ||b_k|| ~ 2^14 for a unit x and unit basis vectors, so the clamp at
     # 2^15 - 1 acts only on inputs of norm > 2; then c0^2 + c1^2 <= 2 (2^15 - 1)^2 < 2^31.
-    c = _round_shift(c, F.X_FRAC_BITS + qg.basis_shift - F.PROJECTION_FRAC_BITS)
-    c = _clamp(c, -INT16_MAX, INT16_MAX, counts).astype(np.int32).reshape(frames, 2, n)
+    c = round_shift(c, F.X_FRAC_BITS + qg.basis_shift - F.PROJECTION_FRAC_BITS)
+    c = clamp(c, -INT16_MAX, INT16_MAX, counts).astype(np.int32).reshape(frames, 2, n)
     square = c * c
-    energy = _round_shift(square[:, 0] + square[:, 1], 2 * F.PROJECTION_FRAC_BITS - F.ENERGY_FRAC_BITS)
+    energy = round_shift(square[:, 0] + square[:, 1], 2 * F.PROJECTION_FRAC_BITS - F.ENERGY_FRAC_BITS)
     _add(counts, mac=frames * qg.dim * 2 * n, shift=frames * 3 * n, add=frames * 4 * n,
          mul=frames * 2 * n)
     return _int32(energy)
@@ -170,8 +170,8 @@ def reconstruction_errors(x_q: np.ndarray, energies_q: np.ndarray, counts=None) 
     e = check_energies(energies_q, frames=len(x))
     x64 = x.astype(np.int64)
     # ||x||^2 <= 2^24 (1 + rounding) for a unit x; an input of norm >= 8 saturates
-    norm2 = _round_shift(np.einsum("fi,fi->f", x64, x64), 2 * F.X_FRAC_BITS - F.ENERGY_FRAC_BITS)
-    norm2 = _int32(_clamp(norm2, 0, INT32_MAX, counts))
+    norm2 = round_shift(np.einsum("fi,fi->f", x64, x64), 2 * F.X_FRAC_BITS - F.ENERGY_FRAC_BITS)
+    norm2 = _int32(clamp(norm2, 0, INT32_MAX, counts))
     best = e.max(1) if e.shape[1] else np.zeros(len(e), np.int32)
     _add(counts, mac=x.size, compare=len(e) * max(e.shape[1] - 1, 0), add=len(e))
     return _int32(norm2.astype(np.int64) - best)    # both in [0, 2^31): the difference fits
@@ -181,14 +181,14 @@ def emissions(qg: QuantizedGassom, energies_q: np.ndarray, counts=None) -> np.nd
     """exp(gain (P_k - max P)) of energies (F, N) int32 Q24, by table: (F, N) int32 Q15."""
     e = check_energies(energies_q, qg.n_subspaces)
     d = e.max(1, keepdims=True).astype(np.int64) - e          # >= 0
-    index = _round_shift(d, qg.emission_shift)
+    index = round_shift(d, qg.emission_shift)
     size = len(qg.emission_low)                                 # a power of two
     high = np.minimum(index >> (size.bit_length() - 1), len(qg.emission_high) - 1)
     product = qg.emission_high[high].astype(np.int64) * qg.emission_low[index & (size - 1)]  # <= 2^30
     rows, n = e.shape
     _add(counts, compare=rows * (n - 1) + rows * n, add=3 * rows * n, shift=3 * rows * n, mul=rows * n,
          table_read=2 * rows * n)
-    return _int32(_round_shift(product, F.EMISSION_FRAC_BITS))
+    return _int32(round_shift(product, F.EMISSION_FRAC_BITS))
 
 
 def stay_weights(qg: QuantizedGassom, dt_ticks: np.ndarray, counts=None) -> np.ndarray:
@@ -212,18 +212,18 @@ def transition(qg: QuantizedGassom, posterior_q: np.ndarray, stay_q: np.ndarray,
     # the second to 2^15 1.12^2 2^15; quantize_gassom checks the row sums (< sqrt 2)
     # (float64 products of these integers are exact: each sum < side 2^30 < 2^53)
     kf = k.astype(np.float64)
-    y = _round_shift(_clamp(np.matmul(kf, p.astype(np.float64)).astype(np.int64), INT32_MIN, INT32_MAX, counts),
+    y = round_shift(clamp(np.matmul(kf, p.astype(np.float64)).astype(np.int64), INT32_MIN, INT32_MAX, counts),
                      F.KERNEL_FRAC_BITS)
-    q = _round_shift(_clamp(np.matmul(y.astype(np.float64), kf.T).astype(np.int64), INT32_MIN, INT32_MAX, counts),
+    q = round_shift(clamp(np.matmul(y.astype(np.float64), kf.T).astype(np.int64), INT32_MIN, INT32_MAX, counts),
                      F.KERNEL_FRAC_BITS)
     stay = stay_q.astype(np.int64)[:, None]
     one = 1 << F.STAY_FRAC_BITS
     mean = p.reshape(rows, n).sum(1, keepdims=True) // n       # sum(P) <= N 2^15 < 2^31; mean <= 2^15
-    prior = _round_shift(stay * q.reshape(rows, n) + (one - stay) * mean, F.STAY_FRAC_BITS)  # Q30 sum <= 2^31
+    prior = round_shift(stay * q.reshape(rows, n) + (one - stay) * mean, F.STAY_FRAC_BITS)  # Q30 sum <= 2^31
     # adds: the mean's sum (n - 1), 1 - stay, three roundings and the two terms' sum (4 n)
     _add(counts, mac=2 * rows * side ** 3, add=rows * 5 * n, shift=rows * 3 * n, mul=rows * (n + 1),
          divide=rows)
-    return _int32(_clamp(prior, 0, INT32_MAX, counts))
+    return _int32(clamp(prior, 0, INT32_MAX, counts))
 
 
 def normalize(v: np.ndarray, counts=None) -> np.ndarray:
@@ -246,7 +246,7 @@ def normalize(v: np.ndarray, counts=None) -> np.ndarray:
     scaled = (v >> shift[:, None]) * reciprocal[:, None]      # <= 2^RECIPROCAL_BITS
     rows, n = v.shape
     _add(counts, compare=rows * (n - 1), add=rows * n, shift=rows * (2 * n + 2), divide=rows, mul=rows * n)
-    return _int32(_round_shift(scaled, F.RECIPROCAL_BITS - F.POSTERIOR_FRAC_BITS))
+    return _int32(round_shift(scaled, F.RECIPROCAL_BITS - F.POSTERIOR_FRAC_BITS))
 
 
 def forward_filter(qg: QuantizedGassom, energies_q: np.ndarray, unit: np.ndarray, t_ticks: np.ndarray,
@@ -271,7 +271,7 @@ def forward_filter(qg: QuantizedGassom, energies_q: np.ndarray, unit: np.ndarray
         stay = stay_weights(qg, t[i] - t[i - 1], counts)
         prior = transition(qg, posterior[i - 1], stay, counts)
         # prior <= 1.12^2 2^15 (the kernel's row sums), emission <= 2^15: the products fit int32
-        v = _clamp(prior.astype(np.int64) * emission[i], 0, INT32_MAX, counts)
+        v = clamp(prior.astype(np.int64) * emission[i], 0, INT32_MAX, counts)
         empty = v.max(1) == 0                  # only with transition_a = 0: restart from the emission
         v[empty] = emission[i[empty]]
         winners[i] = v.argmax(1)
@@ -330,10 +330,10 @@ def _projections(x: np.ndarray, b: np.ndarray, counts) -> np.ndarray:
     if b.shape[0] * (INT16_MAX + 1) ** 2 >= 2 ** 53:
         raise ValueError(f"dim {b.shape[0]} is too large for exact products")
     c = np.matmul(x.astype(np.float64), b.astype(np.float64)).astype(np.int64)
-    return _clamp(c, INT32_MIN, INT32_MAX, counts)
+    return clamp(c, INT32_MIN, INT32_MAX, counts)
 
 
-def _round_shift(a: np.ndarray, k: int) -> np.ndarray:
+def round_shift(a: np.ndarray, k: int) -> np.ndarray:
     """a 2^-k rounded half up (k > 0), or a 2^-k exactly (k <= 0); in int64."""
     a = np.asarray(a)
     _assert_integer(a)
@@ -343,7 +343,7 @@ def _round_shift(a: np.ndarray, k: int) -> np.ndarray:
     return a << -k
 
 
-def _clamp(a: np.ndarray, low: int, high: int, counts) -> np.ndarray:
+def clamp(a: np.ndarray, low: int, high: int, counts) -> np.ndarray:
     """a clamped to [low, high]; the values it changed are counted as ``saturated``."""
     _assert_integer(a)
     outside = (a < low) | (a > high)

@@ -11,14 +11,17 @@ from __future__ import annotations
 
 from collections import Counter
 
-from aec_events.event_encoder import BINS, BLOCKS, PART
+from aec_events.bench import deliveries
+from aec_events.build import build_address_filter
+from aec_events.event_encoder import BINS, BLOCKS, PART, EventEncoderParams
 from aec_events.input_vectors import INPUT_DIM
+from aec_events.policy import HIDDEN as POLICY_HIDDEN
 
 from . import formats as F
 from .blocks import BlockTables
+from .encoder import FirmwareEncoder
 
 EVENT_BYTES = 8      # a buffered event on the chip: x, y (2 bytes each), t (4 bytes, us), polarity in t's top bit
-from aec_events.policy import HIDDEN as POLICY_HIDDEN
 # published capacities of two real targets (docs/firmware.md gives the sources)
 TARGETS = {
     "STM32H743 (Cortex-M7 microcontroller)": {"ram": 1 << 20, "flash": 2 << 20,
@@ -124,16 +127,12 @@ def format_report(report: dict) -> str:
 def measure(config, fixations: int, gassoms: dict | None = None, controller=None, progress=None) -> dict:
     """The resource report of the firmware encoder run on ``fixations`` fixations of the
     config's source (GASSOMs learning as in training, from ``gassoms`` if given)."""
-    from aec_events.build import build_address_filter
-    from .agreement import deliveries
-    from .encoder import FirmwareEncoder
-    from aec_events.event_encoder import EventEncoderParams
     encoder = FirmwareEncoder(config.n_subspaces, config.gassom, config.seed,
                               EventEncoderParams(**config.event_encoder))
     if gassoms:
         encoder.load_state_dict({"gassoms": gassoms})
     peak = 0
-    for k, (delivery, commands) in enumerate(deliveries(config, fixations, controller)):
+    for k, (delivery, commands, _) in enumerate(deliveries(config, fixations, controller)):
         encoder.score(delivery.events, commands, 0)
         peak = max(peak, *(len(getattr(delivery.events, b)) for b in
                            ("pre_left", "pre_right", "post_left", "post_right")))
