@@ -76,15 +76,19 @@ def in_window(events: np.ndarray, centre_px, size_px: float) -> np.ndarray:
 class AddressFilter:
     def __init__(self, window_px: int = 110, margin_px: int = 16, capacity: int = 1 << 17,
                  width: int = SENSOR_WIDTH, height: int = SENSOR_HEIGHT,
-                 principal_point=PRINCIPAL_POINT):
+                 principal_point=PRINCIPAL_POINT, buffers: dict | None = None):
+        """``buffers``: {"pre": factory, "post": factory} of the buffers to hold the events
+        (another store with EventBuffer's interface, as the firmware model's rings); default
+        ``EventBuffer(capacity)``."""
         self.region_px = window_px + 2 * margin_px
         self.width, self.height = width, height
         self.principal_point = principal_point
         self.state = "idle"
         self.fixation = -1
         self.targets = {eye: (np.nan, np.nan) for eye in EYES}
-        self.pre = {eye: EventBuffer(capacity) for eye in EYES}
-        self.post = {eye: EventBuffer(capacity) for eye in EYES}
+        make = buffers or {"pre": lambda: EventBuffer(capacity), "post": lambda: EventBuffer(capacity)}
+        self.pre = {eye: make["pre"]() for eye in EYES}
+        self.post = {eye: make["post"]() for eye in EYES}
         self.last_t_us = {eye: np.iinfo(np.int64).min for eye in EYES}
         self.last_marker_us = np.iinfo(np.int64).min
         self.post_start_us = 0

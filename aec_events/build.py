@@ -72,8 +72,14 @@ def build_source(config: TrainConfig, eyes, address_filter: AddressFilter | None
 
 
 def build_address_filter(config: TrainConfig) -> AddressFilter:
+    """The address filter of the run: the firmware encoder's holds the chip's event rings."""
     sensor = config.sensor_config
-    return AddressFilter(sensor.window_px, sensor.margin_px, capacity=(1 << 17) * sensor.post_slices)
+    capacity = (1 << 17) * sensor.post_slices
+    buffers = None
+    if config.encoder == "firmware":
+        from firmware_model.buffers import ring_buffers
+        buffers = ring_buffers(capacity)
+    return AddressFilter(sensor.window_px, sensor.margin_px, capacity=capacity, buffers=buffers)
 
 
 def post_slice_us(config: TrainConfig) -> int | None:

@@ -31,6 +31,15 @@ AGE_LOW_BITS = 7
 DECAY_FRAC_BITS = 15            # AGE_DECAY, GROWTH: Q15 (int32)
 EPOCH_DECAY_FRAC_BITS = 16      # the decay over one epoch: Q16
 
+# --- event buffers ---------------------------------------------------------------------------
+# A buffered event is 8 bytes: x and y uint16, and a uint32 holding the polarity in its top bit
+# and the time in us since the buffer's base in the other 31 (35 min). The base is the first
+# event's time rounded down to a multiple of one epoch (EPOCH_TICKS ticks), so an event's tick
+# and its place in an epoch are those of its absolute time.
+BUFFER_TIME_BITS = 31
+BUFFER_POLARITY_BIT = 31
+BUFFER_EVENT_DTYPE = np.dtype([("x", "<u2"), ("y", "<u2"), ("tp", "<u4")])
+
 # --- addresses -------------------------------------------------------------------------------
 # Remapped addresses and window centres: int32 in 1/4096 px (Q12), cos and sin in Q20, their
 # products int64 (a 32 x 32 -> 64 bit multiply). An event near the edge of a sub-position (a

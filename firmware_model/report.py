@@ -21,7 +21,7 @@ from . import formats as F
 from .blocks import BlockTables
 from .encoder import FirmwareEncoder
 
-EVENT_BYTES = 8      # a buffered event on the chip: x, y (2 bytes each), t (4 bytes, us), polarity in t's top bit
+EVENT_BYTES = F.BUFFER_EVENT_DTYPE.itemsize   # a buffered event on the chip (firmware_model.buffers)
 # published capacities of two real targets (docs/firmware.md gives the sources)
 TARGETS = {
     "STM32H743 (Cortex-M7 microcontroller)": {"ram": 1 << 20, "flash": 2 << 20,
@@ -41,7 +41,7 @@ def memory_map(quantized: dict, samples: int, buffer_capacity: int, tables: Bloc
     per_scale = lambda name: sum(getattr(g, name).nbytes for g in quantized.values())
     regions = [
         ("event buffers", 4 * buffer_capacity * EVENT_BYTES, "state",
-         f"pre and post, both eyes: 4 x {buffer_capacity} events x {EVENT_BYTES} B"),
+         f"pre and post rings, both eyes: 4 x {buffer_capacity} events x {EVENT_BYTES} B"),
         ("firing sums", 2 * BLOCKS * 4, "state", f"{BLOCKS} blocks x (int32 sum + int32 first event of its segment)"),
         ("pre halves", BLOCKS * 2 * PART * 4, "state", f"one sample's {BLOCKS} blocks x {2 * PART} int32 pixels"),
         ("posteriors", BLOCKS * n * 2, "state", f"{BLOCKS} blocks x {n} Q15 (int16): each block's forward filter"),
