@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import sys
 import typing
@@ -256,6 +257,14 @@ def cmd_export(args) -> int:
     return 0
 
 
+def _fixation_progress(tty: bool, k: int, n: int) -> None:
+    """Fixations done, on stderr: one line rewritten on a terminal, else a line every 10."""
+    if tty:
+        print(f"\r{k}/{n} fixations", end="", file=sys.stderr, flush=True)
+    elif k % 10 == 0 or k == n:
+        print(f"{k}/{n} fixations", file=sys.stderr, flush=True)
+
+
 def cmd_firmware(args) -> int:
     """The firmware model: its resources, its agreement with the float encoder, its export."""
     if args.action == "export":
@@ -274,7 +283,8 @@ def cmd_firmware(args) -> int:
                                                   seed=args.seed), None, None
     config = dataclasses.replace(config, encoder="firmware", prefetch_fixations=0, threads=1,
                                  **({"recording": args.from_recording} if args.from_recording else {}))
-    progress = None if args.json else (lambda k, n: print(f"\r{k}/{n} fixations", end="", file=sys.stderr, flush=True))
+    tty = sys.stderr.isatty()
+    progress = functools.partial(_fixation_progress, tty)
     if args.action == "report":
         from firmware_model.report import format_report, measure
         result = measure(config, args.fixations, gassoms, controller, progress)
@@ -285,7 +295,7 @@ def cmd_firmware(args) -> int:
             from .policy_file import load_policy
             result["policy"] = policy_agreement(load_policy(args.checkpoint))
         text = "\n".join(f"{k}: {v}" for k, v in result.items())
-    if progress:
+    if tty:
         print(file=sys.stderr)
     print(json.dumps(result, indent=2) if args.json else text)
     return 0
