@@ -14,10 +14,11 @@ import numpy as np
 import torch
 
 from emulator import Head, Schedule, load_textures
+from emulator.head import HeadChange
 from emulator.sensor import EventSensor
 
 from .address_filter import AddressFilter
-from .config import ConfigError, TrainConfig
+from .config import CHANGES, ConfigError, TrainConfig, change_start, config_at
 from .controller import Controller
 from .encoder import Encoder
 from .event_windows import EventScoring
@@ -49,7 +50,8 @@ def build_eyes(config: TrainConfig):
         from .recording import RecordedSensor
         start_s, end_s = config.recording_window_s or (None, None)
         return None, RecordedSensor(config.recording, loop=True, start_s=start_s, end_s=end_s)
-    head = Head(config.motor_noise_deg, config.offset_deg, rng=np.random.default_rng(stage_seed(config, "head")))
+    head = Head(config.motor_noise_deg, config.offset_deg, config.baseline_mm / 1000,
+                rng=np.random.default_rng(stage_seed(config, "head")), changes=head_changes(config))
     schedule = Schedule(load_textures(config.textures), head, np.random.default_rng(stage_seed(config, "schedule")),
                         saccades_per_scene=config.saccades_per_scene, vergence_sampling=config.vergence_sampling,
                         texture_orientation=config.texture_orientation)
@@ -57,6 +59,15 @@ def build_eyes(config: TrainConfig):
     if config.input == "events":
         sensor = EventSensor(head, config.sensor_config, seed=_int_seed(config, "sensor"))
     return head, EmulatedHead(schedule, sensor)
+
+
+def head_changes(config: TrainConfig) -> tuple[HeadChange, ...]:
+    """The run's re-calibrations as the head's changes: from the fixation each starts with,
+    the geometry ``config_at`` gives there."""
+    n = config.iterations_per_fixation
+    starts = sorted({start for name in CHANGES if (start := change_start(config, name)) is not None})
+    return tuple(HeadChange(start // n, (c := config_at(config, start)).offset_deg, c.baseline_mm / 1000)
+                 for start in starts)
 
 
 def build_source(config: TrainConfig, eyes, address_filter: AddressFilter | None = None,

@@ -11,6 +11,7 @@ implements the choice.
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import json
 import os
@@ -74,7 +75,18 @@ class TrainConfig:
                              "iterations_per_fixation of them)")
     offset_deg: float = option(0.0, "the right camera's orientation offset o (deg; default 0, "
                                "or a recording's own)", flag="--offset", cli_default=None)
-    motor_noise_deg: float = option(0.0, "motor noise sd (deg)", flag="--motor-noise")
+    motor_noise_deg: float = option(0.0, "motor noise sd (deg): the eyes go to the commanded "
+                                    "version, tilt and vergence plus N(0, sd) each, drawn at every "
+                                    "saccade; the policies see the command", flag="--motor-noise")
+    baseline_mm: float = option(68.0, "the head's interocular baseline (mm; the iCub's 68)",
+                                metavar="MM")
+    # re-calibration: a pair [iteration, value], or its "ITER:VALUE" text (the command line's),
+    # which validate() parses; in force from the first fixation that starts at or after ITER
+    offset_change: list | str | None = option(None, "at iteration ITER the right camera is knocked "
+                                              "to offset DEG (re-calibration; docs/conventions.md)",
+                                              metavar="ITER:DEG")
+    baseline_change: list | str | None = option(None, "at iteration ITER the interocular baseline "
+                                                "becomes MM (re-calibration)", metavar="ITER:MM")
     seed: int = option(0, "run seed: each stage draws from a child of it")
     # the paper's protocol (the evaluation and the shipped results assume it): not an option
     iterations_per_fixation: int = option(10, "torsion samples a fixation, all scored on its "
@@ -165,6 +177,13 @@ class TrainConfig:
         for name in ("offset_deg", "motor_noise_deg"):
             if not np.isfinite(getattr(self, name)):
                 raise ConfigError(f"{name} must be finite, got {getattr(self, name)}")
+        if not np.isfinite(self.baseline_mm) or self.baseline_mm <= 0:
+            raise ConfigError(f"baseline_mm: the baseline must be a finite length > 0 mm, got {self.baseline_mm}")
+        for name in CHANGES:
+            setattr(self, name, parse_change(name, getattr(self, name)))
+            if getattr(self, name) is not None and self.recording:
+                raise ConfigError(f"{name}: a recording's head is the one it was recorded with: "
+                                  "it cannot change")
         if self.motor_noise_deg < 0:
             raise ConfigError(f"motor_noise_deg: motor noise must be >= 0 deg, got {self.motor_noise_deg}")
         if self.iterations < 0:
@@ -226,6 +245,68 @@ class TrainConfig:
         if isinstance(d.get("explore_pre"), bool):  # files of 0.1.0 development runs
             d["explore_pre"] = "both" if d["explore_pre"] else "none"
         return cls(**d)
+
+
+# the re-calibrations: change field -> (the field it changes, what ITER:VALUE's value is)
+CHANGES = {"offset_change": ("offset_deg", "DEG"), "baseline_change": ("baseline_mm", "MM")}
+
+
+def parse_change(name: str, value) -> list | None:
+    """A change field's value as [iteration, value] (None: no change), from a pair or from
+    "ITER:VALUE"; a malformed one, a negative or fractional iteration, a value that is not
+    finite or a baseline <= 0 is a ConfigError naming the field."""
+    if value is None:
+        return None
+    unit = CHANGES[name][1]
+    example = f"expected ITER:{unit}, e.g. 50000:{10 if unit == 'DEG' else 70}"
+    if isinstance(value, str):
+        iteration, sep, amount = value.partition(":")
+        try:
+            if not sep:
+                raise ValueError
+            pair = [int(iteration), float(amount)]
+        except ValueError:
+            raise ConfigError(f"{name}: {example}, got {value!r}") from None
+    elif isinstance(value, (list, tuple)) and len(value) == 2 and not isinstance(value[0], bool) \
+            and isinstance(value[0], int) and _is_a(value[1], float):
+        pair = [int(value[0]), float(value[1])]
+    else:
+        raise ConfigError(f"{name}: {example} or a pair [iteration, value], got {value!r}")
+    if pair[0] < 0:
+        raise ConfigError(f"{name}: the iteration must be >= 0, got {pair[0]}")
+    if not np.isfinite(pair[1]):
+        raise ConfigError(f"{name}: the value must be finite, got {pair[1]}")
+    if unit == "MM" and pair[1] <= 0:
+        raise ConfigError(f"{name}: the baseline must be > 0 mm, got {pair[1]:g}")
+    return pair
+
+
+def change_start(config: TrainConfig, name: str) -> int | None:
+    """The iteration at which change ``name`` takes effect: the start of the first fixation
+    that starts at or after its ITER (fixation k starts at k * iterations_per_fixation)."""
+    change = getattr(config, name)
+    if change is None:
+        return None
+    n = config.iterations_per_fixation
+    return -(-change[0] // n) * n
+
+
+def config_at(config: TrainConfig, iteration: int) -> TrainConfig:
+    """The configuration in force at ``iteration`` (for the fixation that starts there, or a
+    policy trained that far): the run's, with every change whose start is at or before it
+    applied. The one answer to "which offset, which baseline" for the emulated head, the
+    evaluations during and after training, and the re-calibration measurement."""
+    changed = {CHANGES[name][0]: getattr(config, name)[1] for name in CHANGES
+               if (start := change_start(config, name)) is not None and iteration >= start}
+    return dataclasses.replace(config, **changed) if changed else config
+
+
+def in_force_since(config: TrainConfig, iteration: int) -> int:
+    """The iteration since which the configuration in force at ``iteration`` holds: the start of
+    the latest change at or before it, 0 if none."""
+    starts = [start for name in CHANGES
+              if (start := change_start(config, name)) is not None and start <= iteration]
+    return max(starts, default=0)
 
 
 def _options(hint) -> tuple:

@@ -25,7 +25,7 @@ from emulator import render_fixation_windows
 from .build import (build_address_filter, build_controller, build_encoder, build_event_scoring,
                     build_eyes, build_source, use_threads)
 from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
-from .config import ConfigError, TrainConfig
+from .config import ConfigError, TrainConfig, config_at
 from .controller import POLICIES
 from .history import TrainingHistory
 
@@ -158,11 +158,12 @@ class EmbeddedTrainer:
             self.save(out_dir / "checkpoint.pt")
 
     def quick_rmse(self) -> dict:
-        """RMSE to L2 of the averaged policies on a coarse grid, for the progress line."""
+        """RMSE to L2 of the averaged policies on a coarse grid, for the progress line; the
+        offset to cancel is the one in force now."""
         from .metrics import coarse_rmse
         learned = self.controller.learned
         nets = [self.actors[n].averaged_net() if n in learned else None for n in POLICIES]
-        return coarse_rmse(*nets, self.config.offset_deg)
+        return coarse_rmse(*nets, config_at(self.config, self.iteration).offset_deg)
 
     # --- persistence ------------------------------------------------------------------------
     def state_dict(self) -> dict:

@@ -63,7 +63,8 @@ def evaluate(policy: Policy, n: int = 100) -> dict:
         out["visited_states"] = int(len(visited))
     out["config"] = {k: policy.config.get(k) for k in ("input", "offset_deg", "motor_noise_deg",
                                                        "seed", "iterations", "vergence_sampling",
-                                                       "texture_orientation")}
+                                                       "texture_orientation", "offset_change",
+                                                       "baseline_change")}
     if policy.train_stats:
         out["train"] = {k: policy.train_stats[k] for k in ("iterations", "wall_seconds",
                                                           "iterations_per_second")
@@ -84,22 +85,29 @@ def coarse_rmse(cs_net: TorsionNet | None, cg_net: TorsionNet | None, offset_deg
 
 def rmse_history(policy: Policy, n: int = 21) -> dict:
     """RMSE to L2 of the policy that evaluation would give had training stopped at each
-    snapshot (its last-quarter average), on a coarser grid: the curve, not the headline."""
+    snapshot (its last-quarter average since the configuration then in force began), against
+    the offset in force there, on a coarser grid: the curve, not the headline."""
+    from .config import config_at, in_force_since
+    from .controller import POLICIES
     snaps = policy.snapshots
     if not snaps or not len(snaps.get("iteration", [])):
         return {"iteration": [], "cycloversion": [], "cyclovergence": []}
     grid = evaluation_grid(n)
-    cs_l2, cg_l2 = listing_l2(*grid.T, policy.offset_deg)
+    config = policy.run_config
     iterations = list(snaps["iteration"])
+    targets = {}   # offset in force -> (Cs, Cg) of L2 on the grid
     hist = {"iteration": iterations, "cycloversion": [], "cyclovergence": []}
     anchors = policy.anchors or {"cycloversion": False, "cyclovergence": False}
-    for name, target in (("cycloversion", cs_l2), ("cyclovergence", cg_l2)):
+    for index, name in enumerate(POLICIES):
         stack = snaps[name] if isinstance(snaps[name], torch.Tensor) else torch.stack(list(snaps[name]))
-        for k in range(len(iterations)):
+        for k, iteration in enumerate(iterations):
+            offset = config_at(config, iteration).offset_deg
+            target = targets.setdefault(offset, listing_l2(*grid.T, offset))[index]
             if not policy.learned(name):  # held at zero
                 hist[name].append(rmse(0.0, target))
                 continue
-            vec = tail_average({"iteration": iterations[:k + 1], name: stack[:k + 1]}, name, stack[k])
+            vec = tail_average({"iteration": iterations[:k + 1], name: stack[:k + 1]}, name, stack[k],
+                               since=in_force_since(config, iteration))
             hist[name].append(rmse(net_means(_net(vec, anchors[name]), grid), target))
     return hist
 
@@ -114,6 +122,15 @@ def iterations_to(history: dict, threshold_deg: float = 0.5):
     return int(history["iteration"][first])
 
 
+def iterations_to_recover(history: dict, start: int, threshold_deg: float = 0.5):
+    """Iterations from ``start`` (a re-calibration's, or 0: the run's) to the first snapshot at
+    or after it from which both policies stay within ``threshold_deg`` RMSE to the end (None:
+    they do not)."""
+    keep = [k for k, it in enumerate(history["iteration"]) if it >= start]
+    first = iterations_to({key: [history[key][k] for k in keep] for key in history}, threshold_deg)
+    return None if first is None else first - start
+
+
 def format_table(result: dict) -> str:
     rows = [f"{'policy':<14} {'RMSE to L2':>10} {'zero torsion':>12} {'visited':>8}   "
             + " ".join(f"{t:>7}" for t in FIT_TERMS)]
@@ -123,7 +140,10 @@ def format_table(result: dict) -> str:
                     f"{r.get('visited_rmse_deg', float('nan')):>8.3f}   "
                     + " ".join(f"{r['fit'][t]:>7.3f}" for t in FIT_TERMS))
     cfg = result["config"]
-    head = (f"input={cfg['input']} offset={cfg['offset_deg']} deg motor_noise={cfg['motor_noise_deg']}"
+    change = cfg.get("offset_change")
+    offset = (f"offset={result['offset_deg']} deg (from {cfg['offset_deg']} at {change[0]})" if change
+              else f"offset={cfg['offset_deg']} deg")
+    head = (f"input={cfg['input']} {offset} motor_noise={cfg['motor_noise_deg']}"
             f" deg seed={cfg['seed']} iterations={cfg['iterations']}  (RMSE in deg; fit in rad, "
             f"Listing: f = -0.5 / +0.5)")
     return "\n".join([head] + rows)

@@ -22,17 +22,28 @@ TAIL_FRACTION = 0.25
 
 
 def tail_average(snapshots: dict, name: str, fallback: torch.Tensor,
-                 fraction: float = TAIL_FRACTION) -> torch.Tensor:
+                 fraction: float = TAIL_FRACTION, since: int = 0) -> torch.Tensor:
     """Mean parameters of policy ``name`` over the snapshots of the last ``fraction`` of
-    training; ``fallback`` (the running average) when the run kept no snapshots."""
+    training since iteration ``since`` (where the configuration in force began: a policy
+    learned before a re-calibration is not averaged in); ``fallback`` (the running average)
+    when the run kept no snapshots."""
     stack = snapshots.get(name) if snapshots else None
     iterations = list(snapshots.get("iteration", [])) if snapshots else []
     if stack is None or len(stack) == 0:
         return fallback
     stack = torch.stack(list(stack)) if not isinstance(stack, torch.Tensor) else stack
     last = iterations[-1] if iterations else len(stack)
-    tail = [k for k, it in enumerate(iterations) if it >= (1 - fraction) * last] or [len(stack) - 1]
+    first = since + (1 - fraction) * (last - since)
+    tail = [k for k, it in enumerate(iterations) if it >= first] or [len(stack) - 1]
     return stack[tail].mean(0)
+
+
+def run_tail_average(state: dict, name: str) -> torch.Tensor:
+    """``tail_average`` of a checkpoint's (or a node's) state: its snapshots since the
+    configuration in force at its last iteration began."""
+    from .config import TrainConfig, in_force_since
+    since = in_force_since(TrainConfig.from_dict(state["config"]), int(state["iteration"]))
+    return tail_average(state.get("snapshots", {}), name, state["actors"][name]["average"], since=since)
 
 
 def net_means(net: TorsionNet, states_deg: np.ndarray) -> np.ndarray:
@@ -50,6 +61,7 @@ class Policy:
     snapshots: dict = field(default_factory=dict)
     train_stats: dict = field(default_factory=dict)
     anchors: dict = field(default_factory=dict)
+    iteration: int | None = None   # iterations trained (None: the run's configured length)
 
     @staticmethod
     def _states(P, T, V) -> np.ndarray:
@@ -76,8 +88,24 @@ class Policy:
         return net_means(net, states.reshape(-1, 3)).reshape(states.shape[:-1])
 
     @property
+    def run_config(self):
+        """The run's configuration (``config.TrainConfig``), as it started."""
+        from .config import TrainConfig
+        return TrainConfig.from_dict(self.config)
+
+    def config_at(self, iteration: int | None = None):
+        """The run's configuration in force at ``iteration`` (default: where the policy was
+        taken), ``config.config_at``."""
+        from .config import config_at
+        config = self.run_config
+        if iteration is None:
+            iteration = config.iterations if self.iteration is None else self.iteration
+        return config_at(config, iteration)
+
+    @property
     def offset_deg(self) -> float:
-        return float(self.config.get("offset_deg", 0.0))
+        """The offset the policy must cancel: the one in force where it was taken."""
+        return self.config_at().offset_deg
 
 
 def _net(vector: torch.Tensor, anchor_primary: bool = False) -> TorsionNet:
@@ -94,6 +122,12 @@ def _anchors(state: dict) -> dict[str, bool]:
     if "actors" in state:
         return {n: bool(a["params"].get("anchor_primary", False)) for n, a in state["actors"].items()}
     raise KeyError("actor_params")
+
+
+def _trained_iterations(state: dict) -> int | None:
+    """Iterations a checkpoint or policy file was trained for (None where it does not say)."""
+    iterations = state.get("iteration", state.get("train_stats", {}).get("iterations"))
+    return None if iterations is None else int(iterations)
 
 
 def policy_path(path_or_name) -> Path:
@@ -120,15 +154,15 @@ def load_policy(path_or_name) -> Policy:
         if fmt == POLICY_FORMAT:
             averages = state["policies"]
         elif fmt == "aec-events-checkpoint/1":
-            averages = {name: tail_average(state.get("snapshots", {}), name, a["average"])
-                        for name, a in state["actors"].items()}
+            averages = {name: run_tail_average(state, name) for name in state["actors"]}
         else:
             raise CheckpointError(f"{path}: unknown format {fmt!r}")
         anchors = _anchors(state)
         return Policy(_net(averages["cycloversion"], anchors["cycloversion"]),
                       _net(averages["cyclovergence"], anchors["cyclovergence"]),
                       dict(state["config"]), state.get("visited_states", torch.zeros(0, 3)).numpy(),
-                      state.get("snapshots", {}), dict(state.get("train_stats", {})), anchors)
+                      state.get("snapshots", {}), dict(state.get("train_stats", {})), anchors,
+                      _trained_iterations(state))
     except (KeyError, RuntimeError, TypeError) as exc:
         raise CheckpointError(f"{path}: damaged policy ({type(exc).__name__}: {exc})") from None
 
@@ -139,8 +173,7 @@ def policy_state(trainer) -> dict:
     iterations, wall = int(state["iteration"]), float(state["wall_seconds"])
     rewards = state["fixation_rewards"].numpy()
     return {"format": POLICY_FORMAT, "config": state["config"],
-            "policies": {n: tail_average(state["snapshots"], n, a["average"])
-                         for n, a in state["actors"].items()},
+            "policies": {n: run_tail_average(state, n) for n in state["actors"]},
             "actor_params": {n: a["params"] for n, a in state["actors"].items()},
             "visited_states": state["visited_states"].float(),
             "snapshots": state["snapshots"],

@@ -3,8 +3,11 @@ fixations.
 
 A new scene (texture, depth) every ``saccades_per_scene`` saccades; each saccade goes to a
 salient point of the plane whose gaze stays within +-``gaze_limit_deg`` and whose pre-saccadic
-image lies far enough inside both sensors for a full window; vergence fixates the target. The
-schedule owns its random stream and is serializable (``state_dict``) so training can resume.
+image lies far enough inside both sensors for a full window; vergence fixates the target with
+the head's baseline. Each fixation starts by putting the head in its geometry
+(``Head.at_fixation``), so a re-calibration takes effect at its fixation wherever the schedule
+runs. The schedule owns its random stream and is serializable (``state_dict``) so training can
+resume.
 """
 
 from __future__ import annotations
@@ -76,7 +79,7 @@ class Schedule:
         if self.vergence_sampling == "uniform":
             # vergence straight ahead uniform over the evaluation grid's 3-15 deg, so training
             # covers what evaluation measures (docs/departures.md)
-            return float(depth_for_vergence(self.rng.uniform(3.0, 15.0)))
+            return float(depth_for_vergence(self.rng.uniform(3.0, 15.0), self.head.baseline_m))
         return float(self.rng.uniform(*DEPTH_RANGE_M))
 
     def _build_scene(self, params):
@@ -95,9 +98,18 @@ class Schedule:
         u, v = np.meshgrid(centre, centre)
         rays = np.stack([u / f, v / f, np.ones_like(u)], -1).reshape(-1, 3)
         self._candidates = rays * depth
-        P, T, V = fixation_angles(self._candidates)
+        self._aimed_baseline_m = None
+        self._aim()
+
+    def _aim(self) -> None:
+        """The gaze that fixates each candidate target with the head's baseline (again only if
+        the baseline changed since)."""
+        if self._aimed_baseline_m == self.head.baseline_m:
+            return
+        P, T, V = fixation_angles(self._candidates, self.head.baseline_m)
         self._candidate_gaze = np.stack([P, T, V], -1)
         self._in_range = (np.abs(P) <= self.gaze_limit_deg) & (np.abs(T) <= self.gaze_limit_deg)
+        self._aimed_baseline_m = self.head.baseline_m
 
     def _new_scene(self):
         index = int(self.rng.integers(len(self.textures)))
@@ -111,12 +123,13 @@ class Schedule:
         P, T = self.gaze_commanded.version, self.gaze_commanded.tilt
         direction = np.array([np.tan(np.radians(P)) / np.cos(np.radians(T)), -np.tan(np.radians(T)), 1.0])
         point = direction * self._scene.depth_m
-        self.gaze_commanded = Gaze(*map(float, fixation_angles(point)))
+        self.gaze_commanded = Gaze(*map(float, fixation_angles(point, self.head.baseline_m)))
         self.gaze_actual = self.head.actual(self.gaze_commanded)
 
     # --- saccades -------------------------------------------------------------------------
     def _valid_targets(self, gaze: Gaze) -> np.ndarray:
-        uv_l, uv_r = project(self._candidates, gaze.version, gaze.tilt, gaze.vergence)
+        uv_l, uv_r = project(self._candidates, gaze.version, gaze.tilt, gaze.vergence,
+                             baseline_m=self.head.baseline_m)
         m = self.window_margin_px
         inside = np.ones(len(self._candidates), bool)
         for uv in (uv_l, uv_r):
@@ -128,9 +141,11 @@ class Schedule:
         return self._in_range & inside & (amplitude >= 1.0)
 
     def next_fixation(self) -> Fixation:
+        self.head.at_fixation(self.saccade_index)  # a re-calibration starts with its fixation
         scene_changed = self.saccade_index % self.saccades_per_scene == 0
         if scene_changed:
             self._new_scene()
+        self._aim()
         pre_commanded, pre_actual = self.gaze_commanded, self.gaze_actual
         valid = self._valid_targets(pre_actual)
         if not valid.any():  # cannot happen inside +-25 deg; fall back to the plane's centre
