@@ -18,7 +18,7 @@ from emulator.head import HeadChange
 from emulator.sensor import EventSensor
 
 from .address_filter import AddressFilter
-from .config import CHANGES, ConfigError, TrainConfig, change_start, config_at
+from .config import ConfigError, TrainConfig, change_starts, config_at
 from .controller import Controller
 from .encoder import Encoder
 from .event_windows import EventScoring
@@ -65,7 +65,7 @@ def head_changes(config: TrainConfig) -> tuple[HeadChange, ...]:
     """The run's re-calibrations as the head's changes: from the fixation each starts with,
     the geometry ``config_at`` gives there."""
     n = config.iterations_per_fixation
-    starts = sorted({start for name in CHANGES if (start := change_start(config, name)) is not None})
+    starts = sorted(set(change_starts(config).values()))
     return tuple(HeadChange(start // n, (c := config_at(config, start)).offset_deg, c.baseline_mm / 1000)
                  for start in starts)
 

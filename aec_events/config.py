@@ -78,15 +78,16 @@ class TrainConfig:
     motor_noise_deg: float = option(0.0, "motor noise sd (deg): the eyes go to the commanded "
                                     "version, tilt and vergence plus N(0, sd) each, drawn at every "
                                     "saccade; the policies see the command", flag="--motor-noise")
-    baseline_mm: float = option(68.0, "the head's interocular baseline (mm; the iCub's 68)",
-                                metavar="MM")
+    baseline_mm: float = option(68.0, "the head's interocular baseline (mm; the iCub's)", metavar="MM")
     # re-calibration: a pair [iteration, value], or its "ITER:VALUE" text (the command line's),
     # which validate() parses; in force from the first fixation that starts at or after ITER
-    offset_change: list | str | None = option(None, "at iteration ITER the right camera is knocked "
-                                              "to offset DEG (re-calibration; docs/conventions.md)",
+    offset_change: list | str | None = option(None, "re-calibration: the right camera knocked to "
+                                              "offset DEG from the first fixation that starts at or "
+                                              "after iteration ITER (docs/conventions.md)",
                                               metavar="ITER:DEG")
-    baseline_change: list | str | None = option(None, "at iteration ITER the interocular baseline "
-                                                "becomes MM (re-calibration)", metavar="ITER:MM")
+    baseline_change: list | str | None = option(None, "re-calibration: the interocular baseline MM "
+                                                "from the first fixation that starts at or after "
+                                                "iteration ITER", metavar="ITER:MM")
     seed: int = option(0, "run seed: each stage draws from a child of it")
     # the paper's protocol (the evaluation and the shipped results assume it): not an option
     iterations_per_fixation: int = option(10, "torsion samples a fixation, all scored on its "
@@ -291,22 +292,25 @@ def change_start(config: TrainConfig, name: str) -> int | None:
     return -(-change[0] // n) * n
 
 
+def change_starts(config: TrainConfig) -> dict[str, int]:
+    """Where each of the run's changes takes effect (``change_start``), by change field."""
+    return {name: change_start(config, name) for name in CHANGES if getattr(config, name) is not None}
+
+
 def config_at(config: TrainConfig, iteration: int) -> TrainConfig:
     """The configuration in force at ``iteration`` (for the fixation that starts there, or a
     policy trained that far): the run's, with every change whose start is at or before it
     applied. The one answer to "which offset, which baseline" for the emulated head, the
     evaluations during and after training, and the re-calibration measurement."""
-    changed = {CHANGES[name][0]: getattr(config, name)[1] for name in CHANGES
-               if (start := change_start(config, name)) is not None and iteration >= start}
+    changed = {CHANGES[name][0]: getattr(config, name)[1]
+               for name, start in change_starts(config).items() if iteration >= start}
     return dataclasses.replace(config, **changed) if changed else config
 
 
 def in_force_since(config: TrainConfig, iteration: int) -> int:
     """The iteration since which the configuration in force at ``iteration`` holds: the start of
     the latest change at or before it, 0 if none."""
-    starts = [start for name in CHANGES
-              if (start := change_start(config, name)) is not None and start <= iteration]
-    return max(starts, default=0)
+    return max((start for start in change_starts(config).values() if start <= iteration), default=0)
 
 
 def _options(hint) -> tuple:

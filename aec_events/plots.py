@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .config import change_starts
 from .geometry import listing_l2
 from .metrics import PAN_RANGE, TILT_RANGE, VERGENCE_RANGE, rmse_history
 from .policy_file import Policy
@@ -53,7 +54,9 @@ def policies_figure(policy: Policy, n: int = 41, title: str | None = None):
     fig, axes = plt.subplots(2, 3, figsize=(15, 9.5), layout="constrained")
     cfg = policy.config
     source = "events from a recording" if cfg.get("recording") else cfg.get("input", "?")
-    setting = (f"{source}, offset {o:+g} deg, seed {cfg.get('seed', '?')}, "
+    starts = change_starts(policy.run_config)
+    knocked = f" (from {cfg.get('offset_deg', 0.0):+g} at {starts['offset_change']})" if "offset_change" in starts else ""
+    setting = (f"{source}, offset {o:+g} deg{knocked}, seed {cfg.get('seed', '?')}, "
                f"{cfg.get('iterations', '?')} iterations")
     fig.suptitle(f"{title}: {setting}" if title else setting, fontsize=13)
     # Cycloversion over pan x tilt, mean and spread over vergence.
@@ -76,6 +79,8 @@ def policies_figure(policy: Policy, n: int = 41, title: str | None = None):
         ax.plot(hist["iteration"], hist["cyclovergence"], label="cyclovergence")
         ax.set_yscale("log")
         ax.axhline(0.5, color="k", ls=":", lw=0.8)
+        for name, start in starts.items():
+            ax.axvline(start, color="tab:red", lw=0.8, label=f"{name.replace('_', ' ')} at {start}")
         ax.legend()
         ax.xaxis.set_major_locator(MaxNLocator(5))
         ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x else "0"))

@@ -16,12 +16,10 @@ import json
 import sys
 from pathlib import Path
 
-from aec_events.config import CHANGES, change_start
+from aec_events.config import change_starts
 from aec_events.controller import POLICIES
 from aec_events.metrics import iterations_to_recover, rmse_history
 from aec_events.policy_file import load_policy
-
-
 
 
 def run_policy(path):
@@ -40,7 +38,7 @@ def measure(changed, fresh, threshold_deg: float = 0.5) -> dict:
     with both runs' RMSE histories. ``changed``, ``fresh``: what ``run_policy`` reads."""
     changed_policy, fresh_policy = run_policy(changed), run_policy(fresh)
     config = changed_policy.run_config
-    starts = {name: change_start(config, name) for name in CHANGES if getattr(config, name) is not None}
+    starts = change_starts(config)
     if not starts:
         raise ValueError(f"{changed}: its run has no offset_change nor baseline_change")
     start = max(starts.values())  # the latest change: recovery from the last knock

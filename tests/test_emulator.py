@@ -100,6 +100,53 @@ def test_motor_noise_moves_actual_not_commanded():
     assert np.allclose(actual.std(0), 2.0, atol=0.15)
 
 
+def test_a_runs_motor_noise_moves_the_eyes_off_the_command_once_a_saccade():
+    # paper §4.3: the actual pan (version), tilt and vergence drawn from independent Gaussians
+    # about the commanded ones, equal sd; the policies' input is the command; torsion exact
+    from aec_events.build import build_eyes
+    from aec_events.config import TrainConfig
+    from aec_events.messages import SaccadeMarker, TorsionCommand
+
+    def deliveries(n=60, **kw):
+        head, eyes = build_eyes(TrainConfig(**{"input": "frames", "motor_noise_deg": 2.0, "seed": 1, **kw}))
+        return head, [eyes.deliver() for _ in range(n)]
+    head, delivered = deliveries()
+    commanded = np.array([d.fixation.post_commanded.as_array() for d in delivered])
+    actual = np.array([d.fixation.post_actual.as_array() for d in delivered])
+    targets = np.array([d.fixation.target_m for d in delivered])
+    assert np.allclose(np.stack(fixation_angles(targets), -1), commanded)           # the command fixates
+    assert np.array_equal(np.array([d.joints_post.as_array() for d in delivered]), commanded)  # seen
+    noise = actual - commanded
+    assert np.all(np.abs(noise.mean(0)) < 0.8) and np.allclose(noise.std(0), 2.0, atol=0.5), noise.std(0)
+    assert np.abs(np.corrcoef(noise.T) - np.eye(3)).max() < 0.4                      # independent
+    for before, after in zip(delivered, delivered[1:]):   # no new draw until the next saccade
+        if not after.fixation.scene_changed:
+            assert after.fixation.pre_actual == before.fixation.post_actual
+    # frames: every torsion sample of a fixation seen from the one actual gaze, with its own torsion
+    fixation = delivered[1].fixation
+    commands = [TorsionCommand(0, 10 + i, 1.0, 2.0, 0.5, -0.5, 1) for i in range(2)]
+    windows = emulator.render_fixation_windows(head, fixation, commands)
+    assert np.array_equal(windows[:, 0], windows[:, 1])
+    for gaze, same in ((fixation.post_actual, True), (fixation.post_commanded, False)):
+        _, (R_r, c_r) = head.poses(gaze, 1.0, 2.0)
+        right = emulator.render_window(fixation.scene, R_r, c_r, PRINCIPAL_POINT, 110)
+        assert (np.abs(right - windows[3, 0]).max() < 1e-6) == same
+    # events: the sensor renders the actual gaze (the plan's target pixel), the joints say the command
+    _, eyes = build_eyes(TrainConfig(motor_noise_deg=2.0, seed=1))
+    delivery = eyes.deliver()
+    plan = next(m for m in delivery.messages if isinstance(m, SaccadeMarker) and m.kind == "plan")
+    fixation = delivery.fixation
+    at = {which: emulator.project(fixation.target_m, *gaze.as_array())[0]
+          for which, gaze in (("actual", fixation.pre_actual), ("commanded", fixation.pre_commanded))}
+    assert np.allclose(plan.target_left_px, at["actual"]) and not np.allclose(plan.target_left_px, at["commanded"])
+    assert np.array_equal(delivery.joints_pre.as_array(), fixation.pre_commanded.as_array())
+    # seeded: the run's seed draws it; no noise, no offset
+    assert np.array_equal(actual[:5], [d.fixation.post_actual.as_array() for d in deliveries(5)[1]])
+    assert not np.array_equal(actual[:5], [d.fixation.post_actual.as_array() for d in deliveries(5, seed=2)[1]])
+    quiet = deliveries(5, motor_noise_deg=0.0)[1]
+    assert all(d.fixation.post_actual == d.fixation.post_commanded for d in quiet)
+
+
 def test_a_turned_texture_renders_as_the_turned_image():
     # --texture-orientation random turns each scene's texture on the plane about the gaze
     # straight ahead; by a quarter turn the image is the aligned one turned (y down: clockwise)

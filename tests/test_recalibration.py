@@ -195,6 +195,12 @@ def test_the_evaluations_target_the_offset_in_force(frames_run):
     before = [r for it, r in zip(hist["iteration"], hist["cyclovergence"]) if it < 30]
     after = [r for it, r in zip(hist["iteration"], hist["cyclovergence"]) if it >= 30]
     assert before and after and max(before) < 4.0 and min(after) > 8.0
+    from aec_events.plots import policies_figure
+    figure = policies_figure(policy, n=9)
+    assert "offset +10 deg (from +0 at 30)" in figure._suptitle.get_text()
+    assert "offset change at 30" in [t.get_text() for t in figure.axes[2].get_legend().get_texts()]
+    import matplotlib.pyplot as plt
+    plt.close(figure)
     # the evaluated policy averages the snapshots of the configuration in force only
     state = policy_state(trainer)
     snapshots = state["snapshots"]
@@ -243,3 +249,23 @@ def test_the_recalibration_script_measures_both_runs_and_plots(tmp_path, frames_
     spec.loader.exec_module(recalibration)
     with pytest.raises(ValueError, match="no offset_change nor baseline_change"):
         recalibration.measure(fresh, changed)
+
+
+def test_the_distributed_sensor_node_applies_the_change_as_the_embedded_runner(tmp_path):
+    # the nodes learn what the embedded runner learns with the change (the same seed without
+    # it learns otherwise: test_same_seed_same_result_with_and_without_the_worker)
+    from helpers import free_endpoint
+    out = tmp_path / "up"
+    changes = dict(offset_change=[5, 10.0], baseline_change=[5, 80.0])
+    argv = ["--iterations", "20", "--subspaces", "16", "--threads", "1", "--seed", "5",
+            "--offset-change", "5:10", "--baseline-change", "5:80"]
+    assert main(["up", *argv, "--out", str(out), "--listen", free_endpoint(), "--wait-s", "60"]) == 0
+    assert json.loads((out / "config.json").read_text())["offset_change"] == [5, 10.0]
+    distributed = load_policy(out / "policy.pt")
+    assert distributed.offset_deg == 10.0
+    embedded = EmbeddedTrainer(TrainConfig(iterations=20, n_subspaces=16, threads=1, seed=5, **changes))
+    embedded.train(progress=False)
+    expected = policy_state(embedded)["policies"]
+    shipped = torch.load(out / "policy.pt", weights_only=True)["policies"]
+    for name in ("cycloversion", "cyclovergence"):
+        assert torch.allclose(shipped[name], expected[name], atol=1e-6), name
