@@ -55,7 +55,8 @@ def policies_figure(policy: Policy, n: int = 41, title: str | None = None):
     cfg = policy.config
     source = "events from a recording" if cfg.get("recording") else cfg.get("input", "?")
     starts = change_starts(policy.run_config)
-    knocked = f" (from {cfg.get('offset_deg', 0.0):+g} at {starts['offset_change']})" if "offset_change" in starts else ""
+    knocked = (f" (from {cfg.get('offset_deg', 0.0):+g} at {starts['offset_change']})"
+               if "offset_change" in starts else "")
     setting = (f"{source}, offset {o:+g} deg{knocked}, seed {cfg.get('seed', '?')}, "
                f"{cfg.get('iterations', '?')} iterations")
     fig.suptitle(f"{title}: {setting}" if title else setting, fontsize=13)
