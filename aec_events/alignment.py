@@ -90,19 +90,28 @@ def plot_anaglyphs(policy, recording, path, fixations: int = 3, interpolation: s
                                                           (cs - cg / 2, cs + cg / 2, "learned torsion"))):
             lw = count_windows(buffers.post_left, PRINCIPAL_POINT, [left_deg], interpolation=interpolation)[0]
             rw = count_windows(buffers.post_right, PRINCIPAL_POINT, [right_deg], interpolation=interpolation)[0]
-            scale = max(np.percentile(lw, 99), np.percentile(rw, 99), 1e-9)
-            lw, rw = np.clip(lw / scale, 0, 1), np.clip(rw / scale, 0, 1)
-            axes[i, 2 * j].imshow(np.stack([lw, rw, rw], -1))
-            axes[i, 2 * j + 1].imshow(np.abs(lw - rw), cmap="gray", vmin=0, vmax=1)
             offset = residual_offset_deg(buffers, left_deg, right_deg, interpolation)
-            axes[i, 2 * j].set_title(f"{label}\nresidual offset {offset:+.2f} deg", fontsize=8)
-            axes[i, 2 * j + 1].set_title("|left - right|", fontsize=8)
+            draw_anaglyph(axes[i, 2 * j], axes[i, 2 * j + 1], lw, rw,
+                          f"{label}\nresidual offset {offset:+.2f} deg")
         axes[1, 2 * j].set_xlabel(f"P {state[0]:.1f}, T {state[1]:.1f}, V {state[2]:.1f} deg; "
                                   f"Cg {cg:+.2f}", fontsize=8)
-    for ax in axes.ravel():
-        ax.set_xticks([])
-        ax.set_yticks([])
     fig.suptitle(f"post-saccadic event counts ({WINDOW_PX} px window), red = left, cyan = right")
     fig.tight_layout()
     fig.savefig(Path(path), dpi=110)
     plt.close(fig)
+
+
+def draw_anaglyph(ax_anaglyph, ax_difference, left: np.ndarray, right: np.ndarray, title: str) -> float:
+    """Red = left, cyan = right (both scaled by their 99th percentile) on one axes, |left - right|
+    on the other; the mean of |left - right| at that scale."""
+    scale = max(np.percentile(left, 99), np.percentile(right, 99), 1e-9)
+    left, right = np.clip(left / scale, 0, 1), np.clip(right / scale, 0, 1)
+    difference = np.abs(left - right)
+    ax_anaglyph.imshow(np.stack([left, right, right], -1))
+    ax_difference.imshow(difference, cmap="gray", vmin=0, vmax=1)
+    ax_anaglyph.set_title(title, fontsize=8)
+    ax_difference.set_title("|left - right|", fontsize=8)
+    for ax in (ax_anaglyph, ax_difference):
+        ax.set_xticks([])
+        ax.set_yticks([])
+    return float(difference.mean())
