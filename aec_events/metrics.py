@@ -84,14 +84,16 @@ def coarse_rmse(cs_net: TorsionNet | None, cg_net: TorsionNet | None, offset_deg
 
 def rmse_history(policy: Policy, n: int = 21) -> dict:
     """RMSE to L2 of the policy that evaluation would give had training stopped at each
-    snapshot (its last-quarter average), on a coarser grid: the curve, not the headline."""
+    snapshot (its last-quarter average), on a coarser grid: the curve, not the headline; with
+    the zero-torsion RMSE on that grid (``zero_torsion_rmse_deg``)."""
     snaps = policy.snapshots
-    if not snaps or not len(snaps.get("iteration", [])):
-        return {"iteration": [], "cycloversion": [], "cyclovergence": []}
     grid = evaluation_grid(n)
     cs_l2, cg_l2 = listing_l2(*grid.T, policy.offset_deg)
+    zero = {"cycloversion": rmse(0.0, cs_l2), "cyclovergence": rmse(0.0, cg_l2)}
+    if not snaps or not len(snaps.get("iteration", [])):
+        return {"iteration": [], "cycloversion": [], "cyclovergence": [], "zero_torsion_rmse_deg": zero}
     iterations = list(snaps["iteration"])
-    hist = {"iteration": iterations, "cycloversion": [], "cyclovergence": []}
+    hist = {"iteration": iterations, "cycloversion": [], "cyclovergence": [], "zero_torsion_rmse_deg": zero}
     anchors = policy.anchors or {"cycloversion": False, "cyclovergence": False}
     for name, target in (("cycloversion", cs_l2), ("cyclovergence", cg_l2)):
         stack = snaps[name] if isinstance(snaps[name], torch.Tensor) else torch.stack(list(snaps[name]))
