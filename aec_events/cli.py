@@ -150,6 +150,14 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from .build import use_threads
+    from .report import write_report
+    use_threads(1)  # small products: one core beats many that contend
+    print(write_report(args.source, Path(args.out) if args.out else None, grid=args.grid))
+    return 0
+
+
 def cmd_bench(args) -> int:
     from .bench import bench_emulator, bench_encoders, bench_latency, bench_recording, bench_train
     sensor = sensor_overrides(args.sensor)
@@ -355,6 +363,17 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--grid", type=int, default=100, help="points per grid axis (paper: 100)")
     e.add_argument("--plot", metavar="PNG", help="also draw the policies against Listing's law")
     e.set_defaults(func=cmd_eval)
+
+    rp = sub.add_parser("report", help="the paper's figures that apply to a run or a sweep (bases, "
+                        "their orientations, policies, RMSE over training, torsion commanded, anaglyphs; "
+                        "RMSE and fit against motor noise) as PNGs and one self-contained HTML page "
+                        "(docs/report.md)")
+    rp.add_argument("source", metavar="RUN_DIR|SWEEP_DIR", help="a run dir (checkpoint.pt and/or "
+                    "policy.pt), a sweep dir (run dirs in it), or a policy file or shipped name")
+    rp.add_argument("--out", metavar="DIR", help="where (default: SOURCE/report; ./report-NAME for a file)")
+    rp.add_argument("--grid", type=int, default=100, help="points per grid axis where a run has no "
+                    "eval.json (paper: 100)")
+    rp.set_defaults(func=cmd_report)
 
     b = sub.add_parser("bench", help="train: iterations per second of the embedded loop, per "
                        "stage; emulator: the event camera's speed; latency: per fixation, "
