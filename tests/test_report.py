@@ -181,14 +181,14 @@ def browser():
     return next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None)
 
 
-def test_the_page_renders_in_a_browser(run_report, tmp_path):
+def test_the_page_renders_in_a_browser(request, tmp_path):
     # a person looks at this page: a real browser renders it, offline, and its picture is not blank
     exe = browser()
     if exe is None:
         if os.environ.get("CI") == "true":
             pytest.fail("chromium is not installed (.ci/run installs it)")
         pytest.skip("no chromium on this machine (apt-get install chromium)")
-    _, out = run_report
+    _, out = request.getfixturevalue("run_report")  # only once there is a browser
     shot = tmp_path / "page.png"
     done = subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
                            f"--user-data-dir={tmp_path / 'profile'}", "--host-resolver-rules=MAP * ~NOTFOUND",
