@@ -86,17 +86,20 @@ def coarse_rmse(cs_net: TorsionNet | None, cg_net: TorsionNet | None, offset_deg
 def rmse_history(policy: Policy, n: int = 21) -> dict:
     """RMSE to L2 of the policy that evaluation would give had training stopped at each
     snapshot (its last-quarter average since the configuration then in force began), against
-    the offset in force there, on a coarser grid: the curve, not the headline."""
+    the offset in force there, on a coarser grid: the curve, not the headline; with the
+    zero-torsion RMSE on that grid at the policy's offset (``zero_torsion_rmse_deg``)."""
     from .config import config_at, in_force_since
     from .controller import POLICIES
     snaps = policy.snapshots
-    if not snaps or not len(snaps.get("iteration", [])):
-        return {"iteration": [], "cycloversion": [], "cyclovergence": []}
     grid = evaluation_grid(n)
+    cs_l2, cg_l2 = listing_l2(*grid.T, policy.offset_deg)
+    zero = {"cycloversion": rmse(0.0, cs_l2), "cyclovergence": rmse(0.0, cg_l2)}
+    if not snaps or not len(snaps.get("iteration", [])):
+        return {"iteration": [], "cycloversion": [], "cyclovergence": [], "zero_torsion_rmse_deg": zero}
     config = policy.run_config
     iterations = list(snaps["iteration"])
     targets = {}   # offset in force -> (Cs, Cg) of L2 on the grid
-    hist = {"iteration": iterations, "cycloversion": [], "cyclovergence": []}
+    hist = {"iteration": iterations, "cycloversion": [], "cyclovergence": [], "zero_torsion_rmse_deg": zero}
     anchors = policy.anchors or {"cycloversion": False, "cyclovergence": False}
     for index, name in enumerate(POLICIES):
         stack = snaps[name] if isinstance(snaps[name], torch.Tensor) else torch.stack(list(snaps[name]))
@@ -127,7 +130,8 @@ def iterations_to_recover(history: dict, start: int, threshold_deg: float = 0.5)
     or after it from which both policies stay within ``threshold_deg`` RMSE to the end (None:
     they do not)."""
     keep = [k for k, it in enumerate(history["iteration"]) if it >= start]
-    first = iterations_to({key: [history[key][k] for k in keep] for key in history}, threshold_deg)
+    first = iterations_to({key: [history[key][k] for k in keep] for key in ("iteration", "cycloversion", "cyclovergence")},
+                          threshold_deg)
     return None if first is None else first - start
 
 
