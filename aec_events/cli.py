@@ -1,5 +1,5 @@
 """Command line: ``aec-events train | eval | bench | up | sensor | encoder | controller | record |
-replay | import | export | firmware``."""
+replay | import | export | firmware | sweep``."""
 
 from __future__ import annotations
 
@@ -302,6 +302,26 @@ def cmd_node(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    """A grid of train runs on Ray (docs/sweeps.md); exit status 1 if any failed."""
+    from .sweep import SPEC_FILE, Spec, parse_grid, run_sweep
+    out = Path(args.out)
+    if args.spec:
+        spec = Spec.read(Path(args.spec))
+    elif (out / SPEC_FILE).is_file():      # resume the sweep recorded there
+        spec = Spec.read(out / SPEC_FILE)
+    else:
+        spec = Spec()
+    fixed = {f.name: getattr(args, f.name) for f in run_options() if getattr(args, f.name) is not None}
+    for name in ("gassom", "actor", "event_encoder"):
+        if name in fixed:
+            fixed[name] = parse_overrides(fixed[name], name)
+    if args.sensor or args.dvs:
+        fixed["sensor"] = sensor_overrides(args.sensor, args.dvs)
+    failed = run_sweep(spec.merged(fixed, parse_grid(args.grid)), out, args.workers, args.address)
+    return 1 if failed else 0
+
+
 def add_endpoint_options(parser: argparse.ArgumentParser, router: bool = False) -> None:
     """Where a command's zenoh session meets the others (the endpoint options of zenoh-python's
     examples). A node, ``record`` and ``replay`` connect to a router (``--connect``, default
@@ -461,6 +481,22 @@ def build_parser() -> argparse.ArgumentParser:
         n.add_argument("--out", metavar="DIR", help="controller: policy.pt; encoder: encoder.pt")
         n.add_argument("--stats", metavar="JSON", help="write counts and per-fixation timings here")
         n.set_defaults(func=cmd_node)
+
+    w = sub.add_parser("sweep", help="a grid of train runs in parallel on Ray, each a run dir under "
+                       "--out; resumable; results.csv and results.md (docs/sweeps.md)")
+    w.add_argument("spec", nargs="?", metavar="SPEC.toml", help="[base] and [grid] tables (default: "
+                   "--out's sweep.json, the sweep recorded there)")
+    w.add_argument("--grid", nargs="+", action="extend", metavar="KEY=V1,V2",
+                   help="a grid axis, over the spec's (KEY: a run option, e.g. offset=-15,0,15)")
+    w.add_argument("--out", default="runs/sweep", metavar="SWEEP_DIR")
+    w.add_argument("--workers", type=int, help="CPUs for the runs, a run taking its threads "
+                   "(default: this machine's CPUs; with --address the cluster's)")
+    w.add_argument("--address", metavar="RAY_ADDRESS", help="join this running Ray cluster "
+                   "(host:port of `ray start --head`) instead of starting a local instance")
+    for f in run_options():   # fixed for every run, over the spec's [base]; unset by default
+        add_config_option(w, f.name, default=None)
+    w.add_argument("--dvs", nargs="*", action="extend", metavar="KEY=VALUE", help="DVS pixel overrides")
+    w.set_defaults(func=cmd_sweep)
     return parser
 
 
