@@ -1,7 +1,8 @@
 """Sweeps: a 2 x 2 grid of short frame runs on a local Ray instance with 2 workers, two of them
-failing at run time (their texture folder is not there yet) and retried once it is, a finished
-run skipped untouched, a run cut after its checkpoint resumed, the table against `aec-events
-eval`; Ctrl-C ends the sweep and its Ray instance; the spec's rules without Ray."""
+failing at run time (their texture folder is not there yet) and retried once it is, the
+finished runs skipped untouched, the table against `aec-events eval`; Ctrl-C ends the sweep and
+its Ray instance; without Ray: the spec's rules, the names, a run dir started, resumed to the
+spec's length, skipped or refused."""
 
 import csv
 import importlib.util
@@ -71,20 +72,15 @@ seed = [1, 2]
     if importlib.util.find_spec("aec_events.report") is None:
         assert "report: skipped (aec_events.report is not installed)" in printed
 
-    # the folder appears; one finished run loses its final files, as if killed after its checkpoint
+    # the folder appears: the failed runs are retried, the finished ones left as they are
     shutil.copytree(good, late)
-    kept = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in (out / names[0]).iterdir()}
-    before = json.loads((out / names[1] / "eval.json").read_text())
-    (out / names[1] / "policy.pt").unlink()
-    (out / names[1] / "eval.json").unlink()
+    kept = {p: (p.stat().st_mtime_ns, p.read_bytes()) for name in names[:2] for p in (out / name).iterdir()}
     assert main(["sweep", "--out", str(out), "--workers", "2"]) == 0   # the sweep recorded in --out
     printed = capsys.readouterr().out
-    assert "1 finished already" in printed and "4/4 done (1 skipped), 0 running, 0 failed" in printed
-    assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in (out / names[0]).iterdir()} == kept
-    assert f"resume {names[1]}" in printed and f"start {names[2]}" in printed
-    assert "resumed" in (out / names[1] / "train.log").read_text()
-    after = json.loads((out / names[1] / "eval.json").read_text())
-    assert after["cyclovergence"] == before["cyclovergence"] and after["cycloversion"] == before["cycloversion"]
+    assert "2 finished already" in printed and "4/4 done (2 skipped), 0 running, 0 failed" in printed
+    assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for name in names[:2] for p in (out / name).iterdir()} == kept
+    assert f"start {names[2]}" in printed and f"start {names[3]}" in printed and names[0] not in printed
+    assert (out / names[2] / "train.log").read_text().count(": aec-events train --input") == 2   # both attempts
     rows = read_rows(out)
     assert all(rows[n]["status"] == "done" for n in names)
     assert not any((out / n / "error.txt").exists() for n in names)
