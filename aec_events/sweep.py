@@ -222,7 +222,7 @@ def differences(recorded: TrainConfig, wanted: TrainConfig) -> list[str]:
 def plan(run: Run) -> tuple[str, list[str] | None]:
     """What the sweep does with ``run``: ("skip", None) for a finished run, ("resume", argv)
     for one with a checkpoint, ("start", argv) otherwise. A run dir holding another run (its
-    config.json differs from the spec but for a shorter length) is a SweepError."""
+    config.json differs from the spec other than by a shorter length) is a SweepError."""
     d = run.directory
     recorded = None
     if (d / "config.json").is_file():
@@ -230,10 +230,11 @@ def plan(run: Run) -> tuple[str, list[str] | None]:
             recorded = TrainConfig.from_dict(json.loads((d / "config.json").read_text()))
         except (json.JSONDecodeError, ConfigError) as exc:
             raise SweepError(f"{d}/config.json: not a run's config ({exc})") from None
-        length = dataclasses.replace(recorded, iterations=run.config.iterations)
-        wrong = differences(length, run.config)
-        if wrong or recorded.iterations > run.config.iterations:
-            wrong += differences(recorded, run.config) if not wrong else []
+        # a shorter run of the same config is continued to the spec's length
+        wrong = differences(dataclasses.replace(recorded, iterations=run.config.iterations), run.config)
+        if recorded.iterations > run.config.iterations:
+            wrong.append(f"iterations {recorded.iterations} (the spec: {run.config.iterations})")
+        if wrong:
             raise SweepError(f"{d} holds another run: its config.json differs from the spec in "
                              f"{'; '.join(wrong)}. Use another SWEEP_DIR, or move that run away")
         if recorded.iterations == run.config.iterations and finished(d, run.config.iterations):
@@ -313,6 +314,8 @@ def import_ray():
 def start_ray(ray, workers: int | None, address: str | None) -> int:
     """Join the cluster at ``address``, or start a local instance with ``workers`` CPUs; the
     workers import this tree's packages (shipped). Returns the runs to keep going at once."""
+    if workers is not None and workers < 1:
+        raise SweepError(f"--workers must be >= 1, got {workers}")
     packages = [str(Path(importlib.util.find_spec(p).origin).parent) for p in PACKAGES]
     runtime_env = {"py_modules": packages, "excludes": ["__pycache__", "*.pyc"]}
     common = dict(runtime_env=runtime_env, log_to_driver=False, logging_level="WARNING")
