@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
+import importlib
 import importlib.util
 import itertools
 import json
@@ -472,12 +473,15 @@ def write_results(rows: list[dict], grid: list[str], out: Path) -> None:
 
 
 def call_report(out: Path, log=print) -> None:
-    """``aec-events report SWEEP_DIR`` where this installation has it."""
-    if importlib.util.find_spec("aec_events.report") is None:
-        log("report: skipped (aec_events.report is not installed)")
+    """``aec-events report SWEEP_DIR`` where this installation has it (aec_events.report)."""
+    try:
+        importlib.import_module("aec_events.report")   # its command is cli's
+    except ImportError as exc:
+        log(f"report: skipped (no aec_events.report here: {exc})")
         return
     from .cli import main
-    main(["report", str(out)])
+    if main(["report", str(out)]) != 0:
+        log("report: failed (above); the results are written")
 
 
 def run_sweep(spec: Spec, out: Path, workers: int | None = None, address: str | None = None,
