@@ -168,6 +168,8 @@ def name_part(key: str, value) -> str:
         text = str(value)
     elif isinstance(value, dict):
         text = f"{key}." + ",".join(f"{k}={json.dumps(v)}" for k, v in value.items())
+    elif isinstance(value, list):
+        text = f"{key}=" + ":".join(map(str, value))
     elif key in PATH_FIELDS and value is not None:
         text = f"{key}={Path(value).name}"
     else:
@@ -199,6 +201,8 @@ def train_arguments(config: TrainConfig) -> list[str]:
         flag = f.metadata["flag"] or "--" + name.replace("_", "-")
         if isinstance(value, dict):
             words += [flag, *(f"{k}={json.dumps(v)}" for k, v in value.items())]
+        elif isinstance(value, list):   # a pair's command-line text: ITER:VALUE
+            words += [flag, ":".join(map(str, value))]
         else:
             words += [flag, str(value)]
     return words
