@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
-import importlib
 import importlib.util
 import itertools
 import json
@@ -32,6 +31,7 @@ import tomllib
 import traceback
 from pathlib import Path
 
+from .checkpoint import CheckpointError
 from .config import ConfigError, TrainConfig
 
 SPEC_FILE = "sweep.json"
@@ -477,15 +477,12 @@ def write_results(rows: list[dict], grid: list[str], out: Path) -> None:
 
 
 def call_report(out: Path, log=print) -> None:
-    """``aec-events report SWEEP_DIR`` where this installation has it (aec_events.report)."""
+    """The sweep's report (``aec_events.report``: its figures and page) under out/report."""
+    from .report import ReportError, write_report
     try:
-        importlib.import_module("aec_events.report")   # its command is cli's
-    except ImportError as exc:
-        log(f"report: skipped (no aec_events.report here: {exc})")
-        return
-    from .cli import main
-    if main(["report", str(out)]) != 0:
-        log("report: failed (above); the results are written")
+        log(f"report: {write_report(out)}")
+    except (ReportError, CheckpointError) as exc:
+        log(f"report: failed ({exc}); the results are written")
 
 
 def run_sweep(spec: Spec, out: Path, workers: int | None = None, address: str | None = None,

@@ -5,7 +5,6 @@ its Ray instance; without Ray: the spec's rules, the names, a run dir started, r
 spec's length, skipped or refused."""
 
 import csv
-import importlib
 import json
 import os
 import shutil
@@ -69,11 +68,7 @@ seed = [1, 2]
         assert config == TrainConfig(input="frames", iterations=30, n_subspaces=16, threads=1,
                                      textures=str(good), seed=seed)
     assert json.loads((out / "sweep.json").read_text())["runs"] == names
-    try:
-        importlib.import_module("aec_events.report")
-        assert (out / "report" / "index.html").is_file()   # the sweep's report, by `aec-events report`
-    except ImportError:
-        assert "report: skipped (no aec_events.report here" in printed
+    assert (out / "report" / "index.html").is_file()   # the sweep's report
 
     # the folder appears: the failed runs are retried, the finished ones left as they are
     shutil.copytree(good, late)
