@@ -210,3 +210,13 @@ def test_progress_says_what_changed_with_an_eta():
     progress.show(running=2, queued=1)
     assert lines == ["sweep: 1/5 done (1 skipped), 2 running, 0 failed, 2 queued",
                      "sweep: 2/5 done (1 skipped), 2 running, 0 failed, 1 queued, ETA 0:03:00"]
+
+
+def test_the_shipped_sweep_specs_read_and_name_their_runs(tmp_path):
+    specs = sorted((Path(__file__).resolve().parents[1] / "sweeps").glob("*.toml"))
+    assert {p.stem for p in specs} >= {"seeds-events", "seeds-frames", "motor-noise"}
+    for path in specs:
+        runs = Spec.read(path).runs(tmp_path)
+        assert len({r.name for r in runs}) == len(runs) > 1, path
+    noise = Spec.read(specs[[p.stem for p in specs].index("motor-noise")]).runs(tmp_path)
+    assert len(noise) == 21 and {r.config.motor_noise_deg for r in noise} == {0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0}
