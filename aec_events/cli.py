@@ -248,9 +248,10 @@ def cmd_replay(args) -> int:
 
 def cmd_import(args) -> int:
     from .importers import import_recording
-    summary = import_recording(args.out, args.left, args.right, args.side, args.packet_us)
+    summary = import_recording(args.out, args.left, args.right, args.side, args.packet_us, args.format,
+                               args.stereo, args.left_stream, args.right_stream, args.sensor_size)
     for eye, camera in summary["cameras"].items():
-        print(f"{eye}: {camera['file']}: {camera['events']} events, {camera['width']} x {camera['height']}, "
+        print(f"{eye}: {camera['file']}{' ' + camera['stream'] if 'stream' in camera else ''}: {camera['events']} events, {camera['width']} x {camera['height']}, "
               f"{(camera['t_last_us'] - camera['t_first_us']) / 1e6:.3f} s")
     if summary["absent"]:
         print(f"absent (marked in the metadata): {', '.join(summary['absent'])}")
@@ -462,10 +463,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replay a truncated file up to its last whole chunk")
     p.set_defaults(func=cmd_replay)
 
-    i = sub.add_parser("import", help="camera files (AEDAT4, .npz) and a side file into our MCAP")
+    i = sub.add_parser("import", help="camera files (AEDAT4, Prophesee .raw/.dat/HDF5, ROS bags, .npz) and "
+                       "a side file into our MCAP (docs/recordings.md)")
     i.add_argument("out", metavar="OUT.mcap")
-    i.add_argument("--left", metavar="FILE", help="the left eye's AEDAT4 or .npz (a single camera: left)")
+    i.add_argument("--left", metavar="FILE", help="the left eye's camera file (a single camera: left)")
     i.add_argument("--right", metavar="FILE", help="the right eye's")
+    i.add_argument("--stereo", metavar="FILE", help="one file with two event streams (AEDAT4, ROS bag): "
+                   "both eyes, by --left-stream/--right-stream, else by names saying left/right, else in order")
+    i.add_argument("--left-stream", metavar="NAME", help="the left eye's stream of a file of several: an "
+                   "AEDAT4 track id, output or camera name; a bag topic")
+    i.add_argument("--right-stream", metavar="NAME", help="the right eye's")
+    i.add_argument("--format", choices=("aedat4", "raw", "dat", "hdf5", "rosbag", "npz"),
+                   help="the camera files' format (default: by extension)")
+    i.add_argument("--sensor-size", type=int, nargs=2, metavar=("W", "H"),
+                   help="for files that do not say it (a .raw or .dat header without one, HDF5, .npz)")
     i.add_argument("--side", metavar="JSON", help="joints, saccade markers, offset (see aec_events.importers)")
     i.add_argument("--packet-us", type=int, default=10_000, help="event packet length")
     i.set_defaults(func=cmd_import)

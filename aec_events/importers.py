@@ -1,12 +1,30 @@
 """Real recordings into our MCAP, and events back out for DV users.
 
-- AEDAT4 (iniVation DV: DAVIS346 and other DV cameras), read by the ``aedat`` package: the
-  events stream of the file, one eye;
-- ``.npz``: event arrays, either one structured array ``events`` (fields t, x, y, p) or four
-  arrays ``t``, ``x``, ``y``, ``p``;
-- a side file (JSON) may add what a camera file cannot hold: the commanded gaze and the
-  saccade markers, and the camera offset. Without it those channels are marked
-  absent in the metadata, and training from the file says they are missing.
+Camera files, one reader per format, each giving the events of one camera stream
+(``aec_events.events``) and the sensor size (width, height); ``read_camera`` picks the reader by
+the file's extension or by ``fmt``:
+
+- ``aedat4``: AEDAT4 (iniVation DV), read by faery; a file may hold several event streams (a
+  stereo recording), each named by its track id, its output name and its camera;
+- ``raw``: Prophesee EVT 2.0, 2.1 and 3.0, read by faery (the header names version and size);
+- ``dat``: Prophesee DAT (CD events), read by faery;
+- ``hdf5``: HDF5, read by h5py: Prophesee's layout (``CD/events``, fields x, y, p, t) or the flat
+  one of DSEC and others (``events/x``, ``y``, ``t``, ``p``). Prophesee compresses with its ECF
+  codec, an HDF5 filter plugin that must be on ``HDF5_PLUGIN_PATH``;
+- ``rosbag``: ROS 1 ``.bag``, ROS 2 ``.db3`` and ``.mcap`` (or a bag folder), read by rosbags:
+  topics of ``event_camera_msgs/EventPacket`` (and of its predecessor
+  ``event_array_msgs/EventArray``) in ``evt3`` encoding, and of ``dvs_msgs/EventArray`` (and
+  ``prophesee_event_msgs/EventArray``); each topic is one stream;
+- ``npz``: event arrays, either one structured array ``events`` (fields t, x, y, p) or four
+  arrays ``t``, ``x``, ``y``, ``p``.
+
+A stereo file (two event streams) gives both eyes (``read_stereo``): the streams asked for, else
+the ones whose names say left and right, else the first two in the file's order (AEDAT4 track
+ids, bag topics sorted by name) as left and right.
+
+A side file (JSON) may add what a camera file cannot hold: the commanded gaze and the saccade
+markers, and the camera offset. Without it those channels are marked absent in the metadata,
+and training from the file says they are missing.
 
 Events become ``EventPacket`` messages of ``packet_us`` each, merged in time with the side
 file's messages. Times stay those of the file (microseconds). Export writes one eye's events
@@ -21,45 +39,323 @@ Side file::
 
 from __future__ import annotations
 
+import importlib
 import json
+import re
+from contextlib import contextmanager
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
-from .events import EVENT_DTYPE
-from .messages import EventPacket, Joints, SaccadeMarker
+from .codec import MSG_DIR, TYPES, decode_evt3, msg_definition, typestore
+from .events import EVENT_DTYPE, make_events
+from .messages import EYES, EventPacket, Joints, SaccadeMarker
 from .recording import RecordingError, RecordingReader, RecordingWriter
 from .transport import KEYS
 
+FORMATS = {".aedat4": "aedat4", ".raw": "raw", ".dat": "dat", ".h5": "hdf5", ".hdf5": "hdf5",
+           ".bag": "rosbag", ".db3": "rosbag", ".mcap": "rosbag", ".npz": "npz"}
+ECF_FILTER = 0x8ECF   # Prophesee's HDF5 filter id
+PACKET_TYPES = ("event_camera_msgs/msg/EventPacket", "event_array_msgs/msg/EventArray")
+ARRAY_TYPES = ("dvs_msgs/msg/EventArray", "prophesee_event_msgs/msg/EventArray")
 
-def read_aedat4(path) -> tuple[np.ndarray, tuple[int, int]]:
-    """(events, (width, height)) of the events stream of an AEDAT4 file."""
-    import aedat
-    path = Path(path)
-    if not path.is_file():
-        raise RecordingError(f"{path}: no such file")
+
+@contextmanager
+def _reading(path, what: str):
+    """The reader library's own error, named with the file (a Rust panic is a BaseException)."""
     try:
-        decoder = aedat.Decoder(str(path))
-        streams = decoder.id_to_stream()
-        ids = [i for i, s in streams.items() if s.get("type") == "events"]
-        if not ids:
-            raise RecordingError(f"{path}: no events stream (streams: "
-                                 f"{', '.join(s.get('type', '?') for s in streams.values()) or 'none'})")
-        size = (int(streams[ids[0]]["width"]), int(streams[ids[0]]["height"]))
-        chunks = [packet["events"] for packet in decoder
-                  if "events" in packet and packet.get("stream_id", ids[0]) == ids[0]]
-    except (RecordingError, KeyboardInterrupt, SystemExit):
+        yield
+    except (RecordingError, KeyboardInterrupt, SystemExit, GeneratorExit):
         raise
-    except BaseException as exc:  # the reader's own error, named (a Rust panic is a BaseException)
-        raise RecordingError(f"{path}: not a readable AEDAT4 file ({type(exc).__name__}: "
-                             f"{str(exc).splitlines()[0][:200] if str(exc) else ''})") from None
+    except BaseException as exc:
+        text = str(exc).splitlines()[0][:200] if str(exc) else ""
+        raise RecordingError(f"{path}: not a readable {what} file ({type(exc).__name__}: {text})") from None
+
+
+def _concatenated(chunks, path, where: str) -> np.ndarray:
     if not chunks or not sum(len(c) for c in chunks):
-        raise RecordingError(f"{path}: the events stream holds no events")
-    raw = np.concatenate(chunks)
-    events = np.empty(len(raw), EVENT_DTYPE)
-    events["t"], events["x"], events["y"] = raw["t"].astype(np.int64), raw["x"], raw["y"]
-    events["p"] = raw["on"] if "on" in (raw.dtype.names or ()) else raw[raw.dtype.names[3]]
+        raise RecordingError(f"{path}: {where} holds no events")
+    return np.concatenate(chunks)
+
+
+def _pick(streams: dict, choice, path) -> str:
+    """The key of the one event stream that ``choice`` names (any of its names), or of the only one."""
+    listing = "; ".join(f"{k} ({', '.join(n)})" if n else k for k, n in streams.items()) or "none"
+    if choice is None:
+        if len(streams) == 1:
+            return next(iter(streams))
+        raise RecordingError(f"{path}: {len(streams)} event streams ({listing}): choose one "
+                             "(--left-stream / --right-stream), or import two with --stereo")
+    hits = [k for k, names in streams.items() if str(choice) == k or str(choice) in names]
+    if len(hits) != 1:
+        raise RecordingError(f"{path}: {'no' if not hits else 'more than one'} event stream named "
+                             f"{choice!r} (streams: {listing})")
+    return hits[0]
+
+
+def assign_eyes(streams: dict, left=None, right=None, path="") -> dict[str, str]:
+    """{eye: stream key} of a stereo file: the streams asked for; else those whose names say
+    left and right; else the first two in the file's order as left and right."""
+    eyes = {eye: _pick(streams, choice, path) for eye, choice in zip(EYES, (left, right)) if choice is not None}
+    rest = [k for k in streams if k not in eyes.values()]
+    for eye in EYES:
+        named = [k for k in rest if any(eye in n.lower() for n in (k, *streams[k]))]
+        if eye not in eyes and len(named) == 1:
+            eyes[eye] = named[0]
+            rest.remove(named[0])
+    for eye in EYES:
+        if eye not in eyes and rest:
+            eyes[eye] = rest.pop(0)
+    if len(eyes) < 2 or eyes["left"] == eyes["right"]:
+        raise RecordingError(f"{path}: a stereo import needs two event streams; "
+                             f"found {len(streams)} ({', '.join(streams) or 'none'})")
+    return {eye: eyes[eye] for eye in EYES}
+
+
+# --- AEDAT4 -----------------------------------------------------------------------------------
+def aedat4_streams(path) -> dict[str, tuple[str, ...]]:
+    """{track id: (output name, camera)} of the event streams of an AEDAT4 file."""
+    import faery
+    with _reading(path, "AEDAT4"):
+        decoder = faery.aedat.Decoder(str(path))
+        outputs = {node.name: node for top in decoder.description() if top.name == "outInfo"
+                   for node in top.nodes}
+        streams = {}
+        for track in (t for t in decoder.tracks() if t.data_type == "events"):
+            node = outputs.get(str(track.id))
+            output = {} if node is None else node.attributes
+            info = next((n.attributes for n in (node.nodes if node else []) if n.name == "info"), {})
+            streams[str(track.id)] = tuple(str(attributes[k].value) for attributes, k in
+                                           ((output, "originalOutputName"), (info, "source")) if k in attributes)
+    return streams
+
+
+def read_aedat4(path, stream=None, sensor_size=None) -> tuple[np.ndarray, tuple[int, int]]:
+    """(events, (width, height)) of one event stream of an AEDAT4 file (its only one, or ``stream``)."""
+    import faery
+    key = _pick(aedat4_streams(path), stream, path)
+    with _reading(path, "AEDAT4"):
+        decoder = faery.aedat.Decoder(str(path))
+        size = next(t.dimensions for t in decoder.tracks() if str(t.id) == key)
+        chunks = [packet for track, packet in decoder if str(track.id) == key]
+    raw = _concatenated(chunks, path, "the events stream" + (f" {key}" if stream is not None else ""))
+    return make_events(raw["t"].astype(np.int64), raw["x"], raw["y"], raw["on"]), (int(size[0]), int(size[1]))
+
+
+# --- Prophesee .raw and .dat (faery) -----------------------------------------------------------
+def _no_size(path):
+    return RecordingError(f"{path}: the header holds no sensor size: give it (--sensor-size W H)")
+
+
+def raw_header(path) -> tuple[dict[str, str], int]:
+    """({field: value}, data offset) of a Prophesee .raw header: its leading ``% field value`` lines."""
+    fields, offset = {}, 0
+    with open(path, "rb") as f:
+        for line in iter(f.readline, b""):
+            if not line.startswith(b"%"):
+                break
+            offset += len(line)
+            key, _, value = line[1:].decode("ascii", "replace").strip().partition(" ")
+            fields[key] = value.strip()
+            if key == "end":
+                break
+    return fields, offset
+
+
+def _evt21_size(fields: dict) -> tuple[int, int] | None:
+    found = dict(re.findall(r"(width|height)=(\d+)", fields.get("format", "")))
+    geometry = re.fullmatch(r"(\d+)x(\d+)", fields.get("geometry", ""))
+    if len(found) == 2:
+        return int(found["width"]), int(found["height"])
+    return (int(geometry[1]), int(geometry[2])) if geometry else None
+
+
+def decode_evt21(words: np.ndarray) -> np.ndarray:
+    """Events of EVT 2.1 words (uint64), as Prophesee's decoder (openeb) reads them: a 4-bit type;
+    TIME_HIGH (0x8) sets time bits 6-33, each CD word (0x0 OFF, 0x1 ON) adds 6 bits of time and
+    holds 32 pixels from x; words before the first TIME_HIGH are dropped; a TIME_HIGH falling by
+    the full range starts a new 2^34 us loop."""
+    kind = (words >> np.uint64(60)).astype(np.uint8)
+    high_at = np.flatnonzero(kind == 0x8)
+    high = ((words[high_at] >> np.uint64(32)) & np.uint64((1 << 28) - 1)).astype(np.int64) << 6
+    loops = np.r_[0, np.cumsum(high[:-1] - high[1:] >= ((1 << 28) - 1) << 6)]
+    last_high = np.searchsorted(high_at, np.arange(len(words)), side="right") - 1
+    cd = np.flatnonzero((kind <= 1) & (last_high >= 0))
+    word, base = words[cd], (high + (loops << 34))[last_high[cd]]
+    t = base + ((word >> np.uint64(54)) & np.uint64(0x3F)).astype(np.int64)
+    x = ((word >> np.uint64(43)) & np.uint64(0x7FF)).astype(np.int64)
+    y = ((word >> np.uint64(32)) & np.uint64(0x7FF)).astype(np.int64)
+    mask = (word & np.uint64(0xFFFFFFFF)).astype(np.uint32)
+    row, offset = np.nonzero((mask[:, None] >> np.arange(32, dtype=np.uint32)) & 1)   # ascending x per word
+    return make_events(t[row], x[row] + offset, y[row], kind[cd][row] == 1)
+
+
+def read_raw(path, stream=None, sensor_size=None) -> tuple[np.ndarray, tuple[int, int]]:
+    """(events, (width, height)) of a Prophesee .raw file, EVT 2.0, 2.1 or 3.0 as its header says;
+    ``sensor_size`` where the header has none. faery decodes EVT 2.0 and 3.0; EVT 2.1, which
+    faery does not decode yet, is ``decode_evt21``'s."""
+    import faery
+    with _reading(path, "Prophesee .raw (EVT 2.0 / 2.1 / 3.0)"):
+        fields, offset = raw_header(path)
+        if not offset:
+            raise RecordingError(f"{path}: not a Prophesee .raw file (no '% ...' header)")
+        if fields.get("evt") == "2.1" or fields.get("format", "").split(";")[0] in ("EVT21", "EVT2.1"):
+            size = sensor_size or _evt21_size(fields)
+            if size is None:
+                raise _no_size(path)
+            data = Path(path).read_bytes()[offset:]
+            words = np.frombuffer(data[:len(data) // 8 * 8], "<u8")
+            if "legacy" in (fields.get("endianness", ""), *re.findall(r"endianness=(\w+)", fields.get("format", ""))):
+                words = (words << np.uint64(32)) | (words >> np.uint64(32))   # the 32-bit halves swapped
+            events = decode_evt21(words)
+            if not len(events):
+                raise RecordingError(f"{path}: the file holds no events")
+            return events, (int(size[0]), int(size[1]))
+        try:
+            decoder = faery.evt.Decoder(str(path), None if sensor_size is None else tuple(sensor_size), None)
+        except RuntimeError as exc:
+            if "no size" in str(exc):
+                raise _no_size(path) from None
+            raise
+        size = decoder.dimensions
+        chunks = [packet["events"] for packet in decoder if "events" in packet]
+    raw = _concatenated(chunks, path, "the file")
+    return make_events(raw["t"].astype(np.int64), raw["x"], raw["y"], raw["on"]), (int(size[0]), int(size[1]))
+
+
+def read_dat(path, stream=None, sensor_size=None) -> tuple[np.ndarray, tuple[int, int]]:
+    """(events, (width, height)) of a Prophesee .dat file of CD events."""
+    import faery
+    with _reading(path, "Prophesee .dat"):
+        decoder = faery.dat.Decoder(str(path), None if sensor_size is None else tuple(sensor_size), None)
+        if decoder.event_type not in ("cd", "2d"):
+            raise RecordingError(f"{path}: a .dat file of {decoder.event_type} events, not of CD events")
+        size = decoder.dimensions
+        if size is None:
+            raise _no_size(path)
+        chunks = list(decoder)
+    raw = _concatenated(chunks, path, "the file")
+    # a CD event's payload is its polarity
+    return make_events(raw["t"].astype(np.int64), raw["x"], raw["y"], raw["payload"] > 0), (int(size[0]), int(size[1]))
+
+
+# --- HDF5 (h5py) ------------------------------------------------------------------------------
+def _readable(dataset, path):
+    """Raise if ``dataset`` needs an HDF5 filter this HDF5 library does not have (ECF: Prophesee's)."""
+    import h5py
+    plist = dataset.id.get_create_plist()
+    for i in range(plist.get_nfilters()):
+        code, _, _, name = plist.get_filter(i)
+        if not h5py.h5z.filter_avail(code):
+            hint = (": Prophesee's ECF codec, whose HDF5 plugin (hdf5_ecf) must be on HDF5_PLUGIN_PATH"
+                    if code == ECF_FILTER else " (pip install hdf5plugin may have it)")
+            raise RecordingError(f"{path}: {dataset.name} is compressed with HDF5 filter {code} "
+                                 f"({name.decode(errors='replace') if isinstance(name, bytes) else name}), "
+                                 f"not available here{hint}")
+
+
+def read_hdf5(path, stream=None, sensor_size=None) -> tuple[np.ndarray, tuple[int, int]]:
+    """(events, (width, height)) of an HDF5 file in Prophesee's layout (``CD/events``, size from its
+    ``geometry`` attribute "WxH") or the flat one (``events/x, y, t, p``, times plus a ``t_offset``
+    where there is one); ``sensor_size`` where the file has none."""
+    import h5py
+    try:  # registers blosc, zstd, ... with h5py where it is installed
+        importlib.import_module("hdf5plugin")
+    except ImportError:
+        pass
+    with _reading(path, "HDF5"), h5py.File(path, "r") as f:
+        if isinstance(f.get("CD/events"), h5py.Dataset):
+            dataset = f["CD/events"]
+            _readable(dataset, path)
+            raw = dataset[()]
+            columns = [raw[k] for k in "txyp"]
+        elif isinstance(f.get("events"), h5py.Group) and {"t", "x", "y", "p"} <= set(f["events"]):
+            for k in "txyp":
+                _readable(f["events"][k], path)
+            columns = [f["events"][k][()] for k in "txyp"]
+            if isinstance(f.get("t_offset"), h5py.Dataset):
+                columns[0] = columns[0].astype(np.int64) + int(f["t_offset"][()])
+        else:
+            raise RecordingError(f"{path}: no events (expected CD/events, or events/x, y, t, p; found "
+                                 f"{', '.join(f) or 'nothing'})")
+        geometry = re.fullmatch(r"\s*(\d+)\s*x\s*(\d+)\s*", str(f.attrs.get("geometry", "")))
+    if sensor_size is not None:
+        size = tuple(sensor_size)
+    elif geometry:
+        size = (int(geometry[1]), int(geometry[2]))
+    else:
+        raise RecordingError(f"{path}: no sensor size (a 'geometry' attribute \"WxH\"): give it (--sensor-size W H)")
+    if len({len(c) for c in columns}) != 1 or not len(columns[0]):
+        raise RecordingError(f"{path}: the event arrays are empty or of different lengths")
+    return make_events(columns[0].astype(np.int64), *columns[1:3], columns[3] > 0), (int(size[0]), int(size[1]))
+
+
+# --- ROS bags (rosbags) -----------------------------------------------------------------------
+@lru_cache(maxsize=1)
+def bag_typestore():
+    """The codec's typestore with the other event messages of bags (ROS 2 bags need not carry
+    their definitions): event_array_msgs/EventArray (EventPacket's fields) and dvs_msgs."""
+    from rosbags.typesys import get_types_from_msg
+    store = typestore()
+    definitions = get_types_from_msg(msg_definition(TYPES[EventPacket]), PACKET_TYPES[1])
+    for typename in ("dvs_msgs/msg/Event", "dvs_msgs/msg/EventArray"):
+        package, _, name = typename.split("/")
+        definitions.update(get_types_from_msg((MSG_DIR / f"{package}.{name}.msg").read_text(), typename))
+    store.register({k: v for k, v in definitions.items() if k not in store.types})
+    return store
+
+
+def rosbag_streams(path) -> dict[str, tuple[str, ...]]:
+    """{topic: (message type,)} of the event topics of a bag, sorted by topic."""
+    from rosbags.highlevel import AnyReader
+    with _reading(path, "ROS bag"), AnyReader([Path(path)], default_typestore=bag_typestore()) as reader:
+        return {c.topic: (c.msgtype,) for c in sorted(reader.connections, key=lambda c: c.topic)
+                if c.msgtype in PACKET_TYPES + ARRAY_TYPES}
+
+
+def decode_evt3_stream(payloads, width: int, height: int) -> np.ndarray:
+    """Events of one topic's evt3 packets, by the codec's decoder, as one stream: the words hold
+    the sensor times themselves (the packets' ``time_base`` is not used)."""
+    return decode_evt3(b"".join(bytes(p) for p in payloads), 0, width, height)
+
+
+def _array_events(messages) -> np.ndarray:
+    """Events of dvs_msgs-style arrays: rosbags gives each event as an object, read in one pass."""
+    rows = np.array([(e.ts.sec * 1_000_000 + e.ts.nanosec // 1000, e.x, e.y, e.polarity)
+                     for m in messages for e in m.events], np.int64).reshape(-1, 4)
+    return make_events(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3] > 0)
+
+
+def read_rosbag(path, stream=None, sensor_size=None) -> tuple[np.ndarray, tuple[int, int]]:
+    """(events, (width, height)) of one event topic of a ROS bag (its only one, or ``stream``)."""
+    from rosbags.highlevel import AnyReader
+    topic = _pick(rosbag_streams(path), stream, path)
+    with _reading(path, "ROS bag"), AnyReader([Path(path)], default_typestore=bag_typestore()) as reader:
+        connections = [c for c in reader.connections if c.topic == topic]
+        messages = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=connections)]
+    if not messages:
+        raise RecordingError(f"{path}: topic {topic} holds no messages")
+    size = (int(messages[0].width), int(messages[0].height))
+    if connections[0].msgtype in ARRAY_TYPES:
+        events = _array_events(messages)
+    else:
+        other = sorted({m.encoding for m in messages} - {"evt3"})
+        if other:
+            raise RecordingError(f"{path}: topic {topic}: events in {', '.join(map(repr, other))} encoding, "
+                                 "which is not decoded here (only evt3 is)")
+        events = decode_evt3_stream([m.events for m in messages], *size)
+    if not len(events):
+        raise RecordingError(f"{path}: topic {topic} holds no events")
+    if size[0] == 0 or size[1] == 0:
+        if sensor_size is None:
+            raise RecordingError(f"{path}: topic {topic} gives no sensor size: give it (--sensor-size W H)")
+        size = tuple(sensor_size)
     return events, size
+
+
+READERS = {"aedat4": read_aedat4, "raw": read_raw, "dat": read_dat, "hdf5": read_hdf5, "rosbag": read_rosbag}
+STREAMS = {"aedat4": aedat4_streams, "rosbag": rosbag_streams}
 
 
 def read_npz(path) -> np.ndarray:
@@ -123,22 +419,66 @@ def packets(events: np.ndarray, eye: str, packet_us: int, size) -> list[EventPac
             zip(edges[:-1], edges[1:], cuts[:-1], cuts[1:])]
 
 
-def import_recording(out, left=None, right=None, side=None, packet_us: int = 10_000) -> dict:
-    """Write our MCAP from camera files (AEDAT4 or .npz) per eye and an optional side file."""
+def _format(path: Path, fmt) -> str:
+    fmt = fmt or ("rosbag" if path.is_dir() else FORMATS.get(path.suffix.lower()))
+    if fmt not in READERS and fmt != "npz":
+        raise RecordingError(f"{path}: {'format ' + repr(fmt) if fmt else 'unknown extension ' + repr(path.suffix)}: "
+                             f"name one of {', '.join([*READERS, 'npz'])} (--format)")
+    return fmt
+
+
+def read_camera(path, fmt=None, stream=None, sensor_size=None) -> tuple[np.ndarray, tuple[int, int]]:
+    """(events, (width, height)) of one camera stream of a file, checked (``check_events``); the
+    reader by ``fmt`` or by the file's extension; ``stream`` names one of several (AEDAT4, bags)."""
     from .geometry import SENSOR_HEIGHT, SENSOR_WIDTH
-    if left is None and right is None:
-        raise RecordingError("import needs --left and/or --right")
+    path = Path(path)
+    if not path.exists():
+        raise RecordingError(f"{path}: no such file")
+    fmt = _format(path, fmt)
+    if stream is not None and fmt not in STREAMS:
+        raise RecordingError(f"{path}: a {fmt} file holds one event stream: a stream name applies "
+                             f"to {' and '.join(STREAMS)} files")
+    if fmt == "npz":
+        events, size = read_npz(path), tuple(sensor_size or (SENSOR_WIDTH, SENSOR_HEIGHT))
+    else:
+        events, size = READERS[fmt](path, stream, sensor_size)
+    return check_events(events, size, path), size
+
+
+def read_stereo(path, fmt=None, left_stream=None, right_stream=None, sensor_size=None) -> dict[str, tuple]:
+    """{eye: (stream, events, (width, height))} of a file with two event streams (``assign_eyes``)."""
+    path = Path(path)
+    if not path.exists():
+        raise RecordingError(f"{path}: no such file")
+    fmt = _format(path, fmt)
+    if fmt not in STREAMS:
+        raise RecordingError(f"{path}: a {fmt} file holds one camera; a stereo file is AEDAT4 or a ROS bag")
+    eyes = assign_eyes(STREAMS[fmt](path), left_stream, right_stream, path)
+    return {eye: (key, *read_camera(path, fmt, key, sensor_size)) for eye, key in eyes.items()}
+
+
+def import_recording(out, left=None, right=None, side=None, packet_us: int = 10_000, fmt=None,
+                     stereo=None, left_stream=None, right_stream=None, sensor_size=None) -> dict:
+    """Write our MCAP from camera files per eye (``left``, ``right``: any format of ``read_camera``)
+    or from one stereo file (``stereo``), and an optional side file."""
+    if stereo is not None and (left is not None or right is not None):
+        raise RecordingError("import takes --stereo FILE or --left/--right files, not both")
+    if stereo is None and left is None and right is None:
+        raise RecordingError("import needs --left and/or --right, or --stereo")
+    if stereo is not None:
+        cameras = {eye: (stereo, *camera) for eye, camera in read_stereo(stereo, fmt, left_stream, right_stream,
+                                                                     sensor_size).items()}
+    else:
+        cameras = {eye: (path, stream, *read_camera(path, fmt, stream, sensor_size))
+                   for eye, path, stream in (("left", left, left_stream), ("right", right, right_stream))
+                   if path is not None}
     messages, info, sources = [], {"source": "import"}, {}
-    for eye, path in (("left", left), ("right", right)):
-        if path is None:
-            continue
-        if Path(path).suffix.lower() == ".npz":
-            events, size = read_npz(path), (SENSOR_WIDTH, SENSOR_HEIGHT)
-        else:
-            events, size = read_aedat4(path)
-        check_events(events, size, path)
-        sources[eye] = {"file": str(path), "events": int(len(events)), "width": size[0], "height": size[1],
+    for eye, (path, stream, events, size) in cameras.items():
+        sources[eye] = {"file": str(path), "format": _format(Path(path), fmt), "events": int(len(events)),
+                        "width": size[0], "height": size[1],
                         "t_first_us": int(events["t"][0]), "t_last_us": int(events["t"][-1])}
+        if stream is not None:
+            sources[eye]["stream"] = stream
         messages += packets(events, eye, packet_us, size)
     if side is not None:
         extra, side_info = read_side(side)
