@@ -251,7 +251,8 @@ def cmd_import(args) -> int:
     summary = import_recording(args.out, args.left, args.right, args.side, args.packet_us, args.format,
                                args.stereo, args.left_stream, args.right_stream, args.sensor_size)
     for eye, camera in summary["cameras"].items():
-        print(f"{eye}: {camera['file']}{' ' + camera['stream'] if 'stream' in camera else ''}: {camera['events']} events, {camera['width']} x {camera['height']}, "
+        stream = f" stream {camera['stream']}" if "stream" in camera else ""
+        print(f"{eye}: {camera['file']}{stream}: {camera['events']} events, {camera['width']} x {camera['height']}, "
               f"{(camera['t_last_us'] - camera['t_first_us']) / 1e6:.3f} s")
     if summary["absent"]:
         print(f"absent (marked in the metadata): {', '.join(summary['absent'])}")

@@ -79,9 +79,13 @@ def _concatenated(chunks, path, where: str) -> np.ndarray:
     return np.concatenate(chunks)
 
 
+def _listing(streams: dict) -> str:
+    return "; ".join(f"{k} ({', '.join(n)})" if n else k for k, n in streams.items()) or "none"
+
+
 def _pick(streams: dict, choice, path) -> str:
     """The key of the one event stream that ``choice`` names (any of its names), or of the only one."""
-    listing = "; ".join(f"{k} ({', '.join(n)})" if n else k for k, n in streams.items()) or "none"
+    listing = _listing(streams)
     if choice is None:
         if len(streams) == 1:
             return next(iter(streams))
@@ -109,7 +113,7 @@ def assign_eyes(streams: dict, left=None, right=None, path="") -> dict[str, str]
             eyes[eye] = rest.pop(0)
     if len(eyes) < 2 or eyes["left"] == eyes["right"]:
         raise RecordingError(f"{path}: a stereo import needs two event streams; "
-                             f"found {len(streams)} ({', '.join(streams) or 'none'})")
+                             f"found {len(streams)}: {_listing(streams)}")
     return {eye: eyes[eye] for eye in EYES}
 
 

@@ -99,6 +99,12 @@ def test_evt21_decodes_as_openebs_own_decoder_test_expects(tmp_path):
     for name in ("cam.raw", "legacy.raw"):
         events, size = read_camera(tmp_path / name)
         assert size == (1280, 720) and [int(t) for t in events["t"]] == [t for *_, t in cases[3][1]]
+    (tmp_path / "nosize.raw").write_bytes(b"% evt 2.1\n" + words.tobytes())
+    with pytest.raises(RecordingError, match="nosize.raw: the header holds no sensor size"):
+        read_camera(tmp_path / "nosize.raw")
+    (tmp_path / "none.raw").write_bytes(header + words[1:2].tobytes())   # no TIME_HIGH: nothing to time
+    with pytest.raises(RecordingError, match="none.raw: the file holds no events"):
+        read_camera(tmp_path / "none.raw")
 
 
 # --- HDF5 -------------------------------------------------------------------------------------
@@ -286,6 +292,21 @@ def test_dvs_msgs_bags_read_as_rosbags_sees_them_and_two_topics_are_a_stereo_pai
     assert np.array_equal(eyes["left"][1]["x"], real["x"]) and np.array_equal(eyes["left"][1]["p"], real["on"])
     with pytest.raises(RecordingError, match="dvs.bag: 2 event streams"):
         read_camera(tmp_path / "dvs.bag")
+
+    # ROS 2: the same messages in CDR, a bag folder written by rosbags.rosbag2.Writer
+    from rosbags.rosbag2 import Writer
+    from aec_events.importers import bag_typestore
+    store = bag_typestore()
+    Event, Header, Time = (store.types[k] for k in ("dvs_msgs/msg/Event", "std_msgs/msg/Header", "builtin_interfaces/msg/Time"))
+    with Writer(tmp_path / "dvs2", version=8) as writer:
+        connection = writer.add_connection("/dvs/events", "dvs_msgs/msg/EventArray", typestore=store)
+        for m in bag_messages(tmp_path / "dvs.bag", "/b_left/events"):
+            events = [Event(x=e.x, y=e.y, ts=Time(sec=e.ts.sec, nanosec=e.ts.nanosec), polarity=e.polarity) for e in m.events]
+            msg = store.types["dvs_msgs/msg/EventArray"](header=Header(stamp=m.header.stamp, frame_id="left"),
+                                                       height=m.height, width=m.width, events=events)
+            writer.write(connection, 0, store.serialize_cdr(msg, "dvs_msgs/msg/EventArray"))
+    events, size = read_camera(tmp_path / "dvs2")
+    assert size == (346, 260) and np.array_equal(events, eyes["left"][1])
 
 
 # --- the command ------------------------------------------------------------------------------
