@@ -6,7 +6,8 @@ the file's extension or by ``fmt``:
 
 - ``aedat4``: AEDAT4 (iniVation DV), read by faery; a file may hold several event streams (a
   stereo recording), each named by its track id, its output name and its camera;
-- ``raw``: Prophesee EVT 2.0, 2.1 and 3.0, read by faery (the header names version and size);
+- ``raw``: Prophesee EVT 2.0 and 3.0, read by faery, and EVT 2.1, which faery does not decode
+  yet, by ``decode_evt21`` (the header names version and size);
 - ``dat``: Prophesee DAT (CD events), read by faery;
 - ``hdf5``: HDF5, read by h5py: Prophesee's layout (``CD/events``, fields x, y, p, t) or the flat
   one of DSEC and others (``events/x``, ``y``, ``t``, ``p``). Prophesee compresses with its ECF

@@ -49,6 +49,14 @@ def test_a_real_evt2_file_reads_as_faery_sees_it_and_evt3_and_dat_as_faery_write
     other = evt3.decode_file(str(tmp_path / "cam.raw"))
     assert len(other) == len(reference)
     assert int(other.timestamp[-1] - other.timestamp[0]) == int(reference["t"][-1] - reference["t"][0])
+    # EVT 3.0's 24-bit time rolls over at 16.8 s: times stretched across it, both decoders follow
+    wrapped = reference.copy()
+    wrapped["t"] = (reference["t"] - reference["t"][0]) * 100 + 16_000_000
+    faery.events_stream_from_array(wrapped, dimensions=VGA).to_file(str(tmp_path / "wrap.raw"), version="evt3",
+                                                                    zero_t0=False)
+    events, _ = read_camera(tmp_path / "wrap.raw")
+    assert np.array_equal(events["t"], wrapped["t"].astype(np.int64)) and events["t"][-1] > 1 << 24
+    assert np.array_equal(evt3.decode_file(str(tmp_path / "wrap.raw")).timestamp, wrapped["t"])
 
     with pytest.raises(RecordingError, match="evt2-cut.raw: the header holds no sensor size"):
         read_camera(EVT2)
