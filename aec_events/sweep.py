@@ -1,8 +1,8 @@
 """Sweeps: a grid of training runs, each ``aec-events train`` itself, run in parallel on Ray.
 
 A spec fixes some TrainConfig fields for every run (``base``) and lists values of others
-(``grid``); every combination is one run, named by its grid values in the grid's order
-(``events-o+15-seed1-noise0.5``) and written to SWEEP_DIR/<name> as ``train --out`` writes a run
+(``grid``); every combination is one run, named by its grid values in the grid's order (as
+events-o+15-seed1-noise0.5) and written to SWEEP_DIR/<name> as ``train --out`` writes a run
 dir. Ray runs them, on a local instance or on a cluster; each task calls the command line's
 ``main(["train", ...])`` in a worker process of its own, its output in the run's ``train.log``.
 Before anything runs every run dir is checked against the spec: a finished run is skipped, a

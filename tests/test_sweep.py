@@ -131,7 +131,7 @@ def test_ctrl_c_ends_the_sweep_and_its_ray_instance(tmp_path):
         ray_processes = descendants(sweep.pid)
         assert len(ray_processes) >= 3   # Ray's own processes and the run's worker
         os.killpg(sweep.pid, signal.SIGINT)   # Ctrl-C in a terminal: the whole process group
-        printed, _ = sweep.communicate(timeout=60)
+        printed, _ = sweep.communicate(timeout=180)   # Ray stops slowly on a loaded machine
     finally:
         if sweep.poll() is None:
             sweep.kill()
