@@ -18,12 +18,13 @@ MARKER_KINDS = ("plan", "onset", "offset")
 @dataclass(frozen=True)
 class EventPacket:
     """Events of one eye over [t_start_us, t_end_us) (sorted structured array, ``aec_events.events``), from
-    a sensor of width x height pixels (DAVIS346 unless an imported camera says otherwise)."""
+    a sensor of width x height pixels (DAVIS346 unless an imported camera says otherwise). ``seq``
+    is the packet's number on its topic as it came in (a gap is a lost packet); -1 before it is sent."""
     eye: str
     t_start_us: int
     t_end_us: int
     events: np.ndarray
-    fixation: int = -1
+    seq: int = -1
     width: int = 346
     height: int = 260
 

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .codec import MessageDecoder, MessageEncoder
 from .config import ConfigError, TrainConfig
 from .build import (build_address_filter, build_controller, build_encoder, build_event_scoring,
                     build_eyes, build_source, post_window_us, use_threads)
@@ -84,6 +85,7 @@ class Node:
         self.decode_seconds = 0.0
         self.alive: set[str] = set()
         self._seen_peers: set[str] = set()
+        self.wire_in, self.wire_out = MessageDecoder(), MessageEncoder()  # one per node: per-topic state
         # subscribers before the token: whoever sees the token finds them declared
         self._subs = [session.declare_subscriber(key, self._on_sample) for key in self.subscribes]
         liveliness = session.liveliness()
@@ -103,7 +105,7 @@ class Node:
 
     def _on_sample(self, sample) -> None:
         t0 = time.perf_counter()
-        message, reason = sample_message(sample)
+        message, reason = sample_message(sample, self.wire_in)
         self.decode_seconds += time.perf_counter() - t0
         key = str(sample.key_expr)
         if message is None:
@@ -152,7 +154,7 @@ class Node:
         key = key_for(message)
         if key not in self._publishers:
             self._publishers[key] = declare_publisher(self.session, key)
-        publish(self._publishers[key], message)
+        publish(self._publishers[key], message, encoder=self.wire_out)
 
     def stamp(self, fixation: int, what: str, value=None) -> None:
         self.timeline.setdefault(int(fixation), {})[what] = time.monotonic_ns() if value is None else value

@@ -14,6 +14,7 @@ import sys
 import threading
 import time
 
+from .codec import MessageDecoder
 from .config import TrainConfig
 from .recording import RecordingReader, RecordingWriter, message_time_ns
 from .transport import ALIVE, Pacer, declare_publisher, sample_message
@@ -22,6 +23,7 @@ from .transport import ALIVE, Pacer, declare_publisher, sample_message
 class ZenohRecorder:
     def __init__(self, session, path, info: dict | None = None, key_expr: str = "aec/**", log=None):
         self.writer = RecordingWriter(path, {"source": "zenoh", **(info or {})})
+        self._decoder = MessageDecoder()  # one EVT 3.0 decoder per key, as the samples come
         self.dropped = 0
         self.last_message = None  # monotonic time of the last sample
         self._lock = threading.Lock()
@@ -30,7 +32,7 @@ class ZenohRecorder:
         self._token = session.liveliness().declare_token(f"{ALIVE}/record")  # after the subscriber
 
     def _on_sample(self, sample) -> None:
-        message, reason = sample_message(sample)
+        message, reason = sample_message(sample, self._decoder)
         with self._lock:
             self.last_message = time.monotonic()
             if message is None:
@@ -99,12 +101,13 @@ def record_emulator(path, config: TrainConfig, fixations: int, progress: bool = 
 def replay_paced(path, session, start_s: float | None = None, end_s: float | None = None,
                  speed: float = 1.0, allow_truncated: bool = False) -> dict:
     """Publish every message of a recording at its recorded pace (``speed`` x), in file order,
-    from ``start_s`` to ``end_s`` seconds after the recording's first message."""
+    from ``start_s`` to ``end_s`` seconds after the recording's first message, in the codec's
+    current wire format (a recording of an older one is converted on the way)."""
     reader = RecordingReader(path)
     start_ns, end_ns = reader.time_window_ns(start_s, end_s, allow_truncated)
     publishers, counts, pacer = {}, {}, Pacer(speed)
     wall0 = time.monotonic_ns()
-    for record in reader.records(start_ns=start_ns, end_ns=end_ns, allow_truncated=allow_truncated):
+    for record in reader.wire_records(start_ns, end_ns, allow_truncated):
         pacer.wait(record.log_time_ns)
         if record.key not in publishers:
             publishers[record.key] = declare_publisher(session, record.key)

@@ -5,8 +5,9 @@ profile: one channel per message key of ``transport.KEYS`` (topic ``/`` + key, a
 zenoh-bridge-ros2dds names them), ``ros2msg`` schemas (each type's definition with its dependencies, from the codec's
 typestore), ``cdr`` messages (the codec's bytes: the same bytes zenoh carries), in zstd chunks.
 ``log_time`` is the sensor clock (ns), ``publish_time`` the wall clock when it was written.
-A metadata record ``aec-events`` says what made the file: the run config, seed, versions, and
-which channels an imported file lacks.
+A metadata record ``aec-events`` says what made the file: the run config, seed, versions, the
+codec's wire format (``codec.FORMAT``; a file without one holds format 1), and which channels an
+imported file lacks. Readers decode each file in its own format.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from dataclasses import dataclass
 from importlib import metadata as package_metadata
 from pathlib import Path
 
-from .codec import TYPES, CodecError, decode, encode, typestore
+from .codec import FORMAT, TYPES, CodecError, MessageDecoder, MessageEncoder, typestore
 from .messages import EventPacket, Joints
 from .transport import KEYS, key_for
 
@@ -76,10 +77,12 @@ class RecordingWriter(_ClosedOnExit):
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence = 0
+        self._encoder = MessageEncoder()
         self.counts: dict[str, int] = {}
         self.bytes_written = 0
         self._writer.add_metadata(METADATA_NAME, {k: json.dumps(v) for k, v in
-                                                  {"versions": versions(), **(info or {})}.items()})
+                                                  {"versions": versions(), "format": FORMAT,
+                                                   **(info or {})}.items()})
 
     def _channel(self, key: str, typename: str) -> int:
         from mcap.well_known import SchemaEncoding
@@ -103,7 +106,7 @@ class RecordingWriter(_ClosedOnExit):
         self.bytes_written += len(payload)
 
     def write(self, message) -> None:
-        typename, payload = encode(message)
+        typename, payload = self._encoder.encode(message)
         self.write_payload(key_for(message), typename, payload, message_time_ns(message))
 
     def close(self) -> None:
@@ -146,6 +149,11 @@ class RecordingReader(_ClosedOnExit):
             raise RecordingError(f"{self.path}: MCAP profile {header.profile!r}, expected 'ros2'")
         self.truncated = self.summary is None
         self.info = self._read_info()
+        self.format = int(self.info.get("format", 1))
+        if self.format > FORMAT:
+            self._file.close()
+            raise RecordingError(f"{self.path}: wire format {self.format}, newer than this aec-events "
+                                 f"reads ({FORMAT})")
 
     def _read_header(self):
         from mcap.records import Header
@@ -227,12 +235,28 @@ class RecordingReader(_ClosedOnExit):
                 None if end_s is None else t0 + int(end_s * 1e9))
 
     def messages(self, keys=None, start_ns=None, end_ns=None, allow_truncated=False):
-        """(key, message, log time ns) decoded by the codec."""
+        """(key, message, log time ns) decoded by the codec in the file's format, one EVT 3.0
+        decoder per channel."""
+        decoder = MessageDecoder(self.format)
         for record in self.records(keys, start_ns, end_ns, allow_truncated):
             try:
-                yield record.key, decode(record.typename, record.payload), record.log_time_ns
+                yield record.key, decoder.decode(record.typename, record.payload, record.key), record.log_time_ns
             except CodecError as exc:
                 raise RecordingError(f"{self.path}: {topic_of(record.key)} at {record.log_time_ns} ns: {exc}") from None
+
+    def wire_records(self, start_ns=None, end_ns=None, allow_truncated=False):
+        """Records with payloads in the codec's current format: as stored, or, for a file of an
+        older format, its event packets decoded and encoded again."""
+        if self.format == FORMAT:
+            yield from self.records(None, start_ns, end_ns, allow_truncated)
+            return
+        decoder, encoder = MessageDecoder(self.format), MessageEncoder()
+        for record in self.records(None, start_ns, end_ns, allow_truncated):
+            if record.typename == TYPES[EventPacket]:
+                message = decoder.decode(record.typename, record.payload, record.key)
+                record = Record(record.key, record.typename, encoder.encode(message)[1],
+                                record.log_time_ns, record.publish_time_ns)
+            yield record
 
     def close(self) -> None:
         self._file.close()
@@ -250,13 +274,14 @@ class RecordedFixation:
 
 
 def _shifted(message, shift_us: int, fixation: int):
-    """A message moved by shift_us on the sensor clock and renumbered to ``fixation``."""
+    """A message moved by shift_us on the sensor clock and (a marker or joints) renumbered to
+    ``fixation``."""
     from dataclasses import replace
     if isinstance(message, EventPacket):
         events = message.events.copy()
         events["t"] += shift_us
         return replace(message, t_start_us=message.t_start_us + shift_us,
-                       t_end_us=message.t_end_us + shift_us, events=events, fixation=fixation)
+                       t_end_us=message.t_end_us + shift_us, events=events)
     return replace(message, t_us=message.t_us + shift_us, fixation=fixation)
 
 

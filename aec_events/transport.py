@@ -6,7 +6,8 @@ node given ``--listen``: zenoh's router mode); the nodes are clients that connec
 outside session, client or peer, that connects to ``DEFAULT_ENDPOINT`` sees all ``aec/**``
 traffic. (Peers connected to one listening peer do not forward for each other, measured: hence
 a router.) Payloads are the codec's CDR bytes; the ROS type name travels as the sample's
-encoding.
+encoding. A publisher keeps one ``codec.MessageEncoder`` (each topic's packets numbered), a
+subscriber one ``codec.MessageDecoder`` (one EVT 3.0 decoder per key).
 """
 
 from __future__ import annotations
@@ -61,11 +62,12 @@ def declare_publisher(session, key: str):
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
-def publish(session_or_publisher, message, key: str | None = None) -> None:
-    """Encode a stage message with the codec and put it (on ``key`` for a session, lossless)."""
+def publish(session_or_publisher, message, key: str | None = None, encoder=None) -> None:
+    """Encode a stage message with the codec (``encoder``: the publisher's MessageEncoder, else a
+    one-off one) and put it (on ``key`` for a session, lossless)."""
     import zenoh
-    from .codec import encode
-    typename, payload = encode(message)
+    from .codec import MessageEncoder
+    typename, payload = (encoder or MessageEncoder()).encode(message)
     if key is None:
         session_or_publisher.put(payload, encoding=typename)
     else:
@@ -82,12 +84,13 @@ def key_for(message) -> str:
             Reward: KEYS["reward"]}[type(message)]
 
 
-def sample_message(sample):
-    """(message, None) from a zenoh sample, or (None, reason) for a payload that does not decode."""
-    from .codec import CodecError, decode
+def sample_message(sample, decoder=None):
+    """(message, None) from a zenoh sample, or (None, reason) for a payload that does not decode;
+    ``decoder``: the subscriber's MessageDecoder (else a one-off one)."""
+    from .codec import CodecError, MessageDecoder
     typename = str(sample.encoding)
     try:
-        return decode(typename, sample.payload.to_bytes()), None
+        return (decoder or MessageDecoder()).decode(typename, sample.payload.to_bytes(), str(sample.key_expr)), None
     except CodecError as exc:
         return None, f"{sample.key_expr}: {exc}"
 

@@ -108,7 +108,7 @@ class EventSensor:
                                   texture=log_texture)
         return stacks
 
-    def _run(self, scene, gazes, times_us, pair, fixation: int, scene_changed: bool = False):
+    def _run(self, scene, gazes, times_us, pair, scene_changed: bool = False):
         """Emit the events of a path of gazes through ``pair`` [(dvs, box), (dvs, box)]; one
         packet per eye. Poses a DVS has already seen (times up to its last) are not re-emitted;
         after a scene change a persistent DVS restarts from the new image."""
@@ -124,7 +124,7 @@ class EventSensor:
             if scene_changed:
                 dvs.reset_log(frames[0], int(times_us[0]))
             events = dvs.emit_log_many(frames[int(scene_changed):], times_us[int(scene_changed):])
-            packets.append(EventPacket(name, t_start, int(times_us[-1]), events, fixation))
+            packets.append(EventPacket(name, t_start, int(times_us[-1]), events))
         return packets
 
     def dvs_pair(self, centres=None):
@@ -162,7 +162,7 @@ class EventSensor:
         offsets = np.c_[self.circle, np.zeros(len(self.circle))]
         pre_path, post_path = pre.as_array() + offsets, post.as_array() + offsets
         times = self._slice_times()
-        messages += self._run(scene, pre_path, times, self.dvs_pair((target_l, target_r)), k,
+        messages += self._run(scene, pre_path, times, self.dvs_pair((target_l, target_r)),
                               scene_changed=fixation.scene_changed)
         self.t_us = int(times[-1])
 
@@ -172,9 +172,9 @@ class EventSensor:
                                     self.extent_px())
         dvs_post = self.dvs_pair((PRINCIPAL_POINT, PRINCIPAL_POINT))
         if cfg.saccade == "emulate" or not cfg.roi:
-            messages += self._run(scene, gazes, self.t_us + times, dvs_post, k)
+            messages += self._run(scene, gazes, self.t_us + times, dvs_post)
         else:  # "skip": the foveal pixels start settled on the saccade's last image
-            messages += self._run(scene, gazes[-1:], self.t_us + times[-1:], dvs_post, k)
+            messages += self._run(scene, gazes[-1:], self.t_us + times[-1:], dvs_post)
         self.t_us += int(times[-1])
         messages.append(SaccadeMarker("offset", self.t_us, k))
         messages.append(Joints(self.t_us, *map(float, fixation.post_commanded.as_array()), k, "post"))
@@ -183,7 +183,7 @@ class EventSensor:
         slices = cfg.post_slices
         times = self._slice_times(slices)
         path = np.concatenate([post_path[:1]] + [post_path[1:]] * slices)
-        messages += self._run(scene, path, times, dvs_post, k)
+        messages += self._run(scene, path, times, dvs_post)
         self.t_us = int(times[-1])
         return messages
 

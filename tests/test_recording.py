@@ -12,6 +12,7 @@ from aec_events.policy_file import policy_state
 from aec_events.messages import EventPacket, Reward
 from aec_events.recording import RecordedSensor, RecordingError, RecordingReader, RecordingWriter
 from aec_events.build import build_eyes
+from aec_events.codec import FORMAT
 
 CONFIG = TrainConfig(iterations=30, n_subspaces=16, threads=1, seed=2)
 
@@ -45,22 +46,24 @@ def test_a_recording_reads_with_the_mcap_packages_and_the_evt3_decoder(tmp_path,
         assert any(m.name == "aec-events" for m in reader.iter_metadata())
         decoded = [(channel.topic, msg) for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=False)]
     assert len(decoded) == len(sensor_messages)
-    event_msgs = [msg for topic, msg in decoded if topic.endswith("/events")]
+    event_msgs = [(topic, msg) for topic, msg in decoded if topic.endswith("/events")]
     assert len(event_msgs) == len(packets)
-    for msg, packet in zip(event_msgs, packets):
-        assert msg.encoding == "evt3" and msg.header.frame_id == packet.eye
-        if not len(packet.events):
-            continue
-        events = evt3.decode_bytes(bytes(msg.events), sensor_width=msg.width, sensor_height=msg.height)
+    decoders = {topic: evt3.Decoder(346, 260) for topic, _ in event_msgs}  # one per topic, as upstream
+    for (topic, msg), packet in zip(event_msgs, packets):
+        assert msg.encoding == "evt3" and msg.header.frame_id == f"{packet.eye}_camera_optical_frame"
+        assert topic == f"/aec/sensor/{packet.eye}/events" and msg.time_base == 0
+        events = decoders[topic].feed(bytes(msg.events))
         assert np.array_equal(events.x, packet.events["x"]) and np.array_equal(events.y, packet.events["y"])
-        assert np.array_equal(events.timestamp.astype(np.int64) + msg.time_base // 1000, packet.events["t"])
+        assert np.array_equal(events.timestamp.astype(np.int64), packet.events["t"])
         assert np.array_equal(events.polarity.astype(bool), packet.events["p"])
+    assert [msg.seq for topic, msg in event_msgs if topic.endswith("left/events")] == list(range(len(packets) // 2))
 
 
 def test_our_reader_gives_back_the_messages_and_names_bad_files(tmp_path, sensor_messages):
     path = write(tmp_path / "r.mcap", sensor_messages, chunk_size=1 << 16, config=CONFIG.to_dict())
     reader = RecordingReader(path)
     assert reader.info["config"]["seed"] == CONFIG.seed and not reader.truncated
+    assert reader.format == FORMAT and reader.info["format"] == FORMAT
     back = [m for _, m, _ in reader.messages()]
     for a, b in zip(back, sensor_messages):
         assert type(a) is type(b)
@@ -126,3 +129,23 @@ def test_the_sample_recordings_hold_what_their_readme_says():
     real = RecordingReader(RECORDINGS / "davis346_sample.mcap")
     assert real.info["cameras"]["left"]["events"] == 117_667
     assert sum(len(m.events) for _, m, _ in real.messages()) == 117_667
+    assert all(RecordingReader(RECORDINGS / name).format == FORMAT for name in
+               ("emulator_o10.mcap", "up_lockstep.mcap", "davis346_sample.mcap"))
+
+
+def test_a_recording_of_the_first_format_still_reads_and_replays_in_the_current_one():
+    """tests/data/davis346_sample_format1.mcap: the DAVIS346 sample as aec-events 0.1.0 wrote it
+    (event times after each packet's time_base, no format in the metadata)."""
+    from aec_events.codec import MessageDecoder
+    from aec_events.importers import read_aedat4
+    old = RecordingReader(Path(__file__).resolve().parent / "data" / "davis346_sample_format1.mcap")
+    assert old.format == 1 and "format" not in old.info
+    events = np.concatenate([m.events for _, m, _ in old.messages()])
+    assert np.array_equal(events, read_aedat4(Path(__file__).resolve().parent / "data" / "davis346-sample.aedat4")[0])
+    new = [m for _, m, _ in RecordingReader(RECORDINGS / "davis346_sample.mcap").messages()]
+    back = [m for _, m, _ in old.messages()]
+    assert [(m.t_start_us, m.t_end_us) for m in back] == [(m.t_start_us, m.t_end_us) for m in new]
+    # what a replay publishes: the packets in the current convention, at their times (~1.6e15 us)
+    decoder = MessageDecoder()
+    again = [decoder.decode(r.typename, r.payload, r.key) for r in old.wire_records()]
+    assert all(np.array_equal(a.events, b.events) for a, b in zip(again, back)) and len(again) == len(back)
