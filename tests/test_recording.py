@@ -82,6 +82,9 @@ def test_our_reader_gives_back_the_messages_and_names_bad_files(tmp_path, sensor
     (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
     with pytest.raises(RecordingError, match="junk.mcap: not an MCAP file"):
         RecordingReader(tmp_path / "junk.mcap")
+    future = write(tmp_path / "future.mcap", [Reward(1, 0, -1.0)], format=FORMAT + 1)
+    with pytest.raises(RecordingError, match=f"future.mcap: wire format {FORMAT + 1}, newer"):
+        RecordingReader(future)
     only_rewards = write(tmp_path / "rewards.mcap", [Reward(1, 0, -1.0)])
     with pytest.raises(RecordingError, match="rewards.mcap: no channel /aec/sensor/joints"):
         RecordedSensor(only_rewards)
