@@ -320,9 +320,10 @@ def rosbag_streams(path) -> dict[str, tuple[str, ...]]:
 
 
 def decode_evt3_stream(payloads, width: int, height: int) -> np.ndarray:
-    """Events of one topic's evt3 packets, by the codec's decoder, as one stream: the words hold
-    the sensor times themselves (the packets' ``time_base`` is not used)."""
-    return decode_evt3(b"".join(bytes(p) for p in payloads), 0, width, height)
+    """Events of one topic's evt3 packets, by the codec's decoder, as one stream (as upstream's
+    one stateful decoder per topic reads them): the words hold the sensor times themselves, with
+    the 24-bit clock unwrapped, counted from 0 (the packets' ``time_base`` is not used)."""
+    return decode_evt3(b"".join(bytes(p) for p in payloads), width, height)
 
 
 def _array_events(messages) -> np.ndarray:

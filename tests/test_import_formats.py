@@ -228,12 +228,12 @@ def independent_evt3(messages):
 
 def test_evt3_event_packet_bags_read_as_upstream_and_the_evt3_decoder_see_them():
     # event_camera_codecs' own test bag: its test's checksums (x, y, ON count, t in ns)
-    events, size = read_camera(DATA / "evt3-trigger.db3")
+    events, size = read_camera(DATA / "evt3_trigger_bag")
     assert size == (1280, 720)
     assert int(events["x"].astype(np.int64).sum()) == 42078718 and int(events["y"].astype(np.int64).sum()) == 31656267
     assert int(events["p"].sum()) == 41439
     assert int(events["t"].sum()) * 1000 == 1222326831810000
-    t, count = independent_evt3(bag_messages(DATA / "evt3-trigger.db3"))
+    t, count = independent_evt3(bag_messages(DATA / "evt3_trigger_bag"))
     assert len(events) == count == 82469 and span(events["t"]) == span(t)
     # ROS 1 .bag and ROS 2 .mcap, cut from event_camera_py's test bags
     for name in ("events-cut.bag", "events-cut.mcap"):
