@@ -125,7 +125,10 @@ def test_ctrl_c_ends_the_sweep_and_its_ray_instance(tmp_path):
     sweep = subprocess.Popen([sys.executable, "-m", "aec_events.cli", "sweep", "--grid", "seed=1",
                               "--input", "frames", "--iterations", "100000", "--subspaces", "16",
                               "--workers", "1", "--out", str(out)], env=env, text=True,
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
+                             # as from a terminal: a suite started in the background inherits
+                             # SIGINT ignored, and Python then never raises KeyboardInterrupt
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         assert wait_for(lambda: (out / "seed1" / "config.json").exists(), timeout=120)  # training
         ray_processes = descendants(sweep.pid)
