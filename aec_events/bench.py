@@ -9,6 +9,8 @@ milliseconds per frame for rendering and for the DVS pixel model. ``bench_latenc
 fixation from its last event packet to the policy update, embedded and over zenoh.
 ``bench_encoders`` times the dense, event and firmware encoders on the same fixations and counts
 their work, then fits their latency against the events per fixation (docs/speed.md).
+``bench_fuzz`` feeds every decoder hostile input (``aec_events.fuzz``, docs/reliability.md) and
+counts what each rejects, accepts and crashes on.
 """
 
 from __future__ import annotations
@@ -667,4 +669,42 @@ def encoders_table(result: dict) -> str:
         f"{name} a = {f['a_ms']:.1f} ms, b = {f['b_us_per_1000_events']:.1f} us per 1000 events"
         for name, f in result["fits"].items()))
     rows += [_crossing_line(name, c) for name, c in result["crossing"].items()]
+    return "\n".join(rows)
+
+
+def bench_fuzz(examples: int = 100_000, decoders=None, seed: int = 0, workdir=None) -> dict:
+    """``examples`` hostile inputs of each decoder (all, or the names in ``decoders``): per
+    decoder the rejections, acceptances and crashes, the slowest input's CPU time and the
+    peak RSS (docs/reliability.md)."""
+    import tempfile
+    from pathlib import Path
+    try:
+        from . import fuzz
+    except ImportError as exc:  # hypothesis is a test dependency
+        raise SystemExit(f"aec-events bench fuzz: needs hypothesis ({exc}): pip install 'aec-events[test]'")
+    unknown = sorted(set(decoders or ()) - set(fuzz.TARGETS))
+    if unknown:
+        from .config import ConfigError
+        raise ConfigError(f"--decoder {', '.join(unknown)}: choose from {', '.join(fuzz.TARGETS)}")
+    torch.set_num_threads(1)  # tiny inputs: more threads only contend
+    with tempfile.TemporaryDirectory(prefix="aec-fuzz-", dir=workdir) as scratch:
+        results = [fuzz.run_target(fuzz.TARGETS[name], examples, Path(scratch) / name, seed=seed, quiet=True)
+                   for name in (decoders or fuzz.TARGETS)]
+    result = {"examples_per_decoder": examples, "seed": seed, "machine": platform.processor() or platform.machine(),
+              "decoders": results, "crashes": sum(r["crashes"] for r in results)}
+    result["table"] = fuzz_table(result)
+    return result
+
+
+def fuzz_table(result: dict) -> str:
+    rows = [f"hostile input, {result['examples_per_decoder']} examples per decoder, seed {result['seed']}, "
+            f"{result['machine']}",
+            f"  {'decoder':<20}{'examples':>9}{'rejected':>9}{'accepted':>9}{'crashes':>8}{'slowest s':>10}"
+            f"{'peak RSS MB':>12}{'growth MB':>10}"]
+    for r in result["decoders"]:
+        rows.append(f"  {r['decoder']:<20}{r['examples']:>9}{r['rejected']:>9}{r['accepted']:>9}{r['crashes']:>8}"
+                    f"{r['slowest_cpu_s']:>10.3f}{r['peak_rss_mb']:>12.0f}{r['rss_growth_mb']:>10.0f}"
+                    + ("  MEMORY" if r["memory_blowup"] else ""))
+    for r in result["decoders"]:
+        rows += [f"crash in {r['decoder']}: {report}" for report in r["crash_reports"]]
     return "\n".join(rows)

@@ -27,9 +27,10 @@ def read_checkpoint(path: Path) -> dict:
         raise CheckpointError(f"{path}: no such file")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for a damaged file
+    except Exception as exc:  # torch raises many types for a damaged file, some without a message
+        first_line = (str(exc).splitlines() or ["empty or cut short"])[0]
         raise CheckpointError(f"{path}: unreadable checkpoint ({type(exc).__name__}: "
-                              f"{str(exc).splitlines()[0][:120]})") from None
+                              f"{first_line[:120]})") from None
     if not isinstance(state, dict) or "format" not in state:
         raise CheckpointError(f"{path}: not an aec-events checkpoint or policy file")
     return state

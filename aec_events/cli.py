@@ -155,6 +155,11 @@ def cmd_bench(args) -> int:
     from .bench import bench_emulator, bench_encoders, bench_latency, bench_recording, bench_train
     sensor = sensor_overrides(args.sensor)
     resolve_sensor_config(sensor, TrainConfig.iterations_per_fixation)  # checked before timing
+    if args.what == "fuzz":
+        from .bench import bench_fuzz
+        result = bench_fuzz(args.examples, args.decoder, args.seed)
+        print(json.dumps(result, indent=2) if args.json else result["table"])
+        return 1 if result["crashes"] else 0
     if args.what == "encoders":
         result = bench_encoders(fixations=args.fixations or 20, n_subspaces=args.n_subspaces,
                                 seed=args.seed, sensor=sensor, threads=args.threads)
@@ -370,9 +375,12 @@ def build_parser() -> argparse.ArgumentParser:
                        "stage; emulator: the event camera's speed; latency: per fixation, "
                        "embedded and distributed; recording: MCAP record and replay throughput; "
                        "encoders: the dense, event and firmware encoders side by side, latency and "
-                       "work against the events per fixation")
-    b.add_argument("what", nargs="?", choices=("train", "emulator", "latency", "recording", "encoders"),
+                       "work against the events per fixation; fuzz: hostile input to every decoder, counted")
+    b.add_argument("what", nargs="?", choices=("train", "emulator", "latency", "recording", "encoders", "fuzz"),
                    default="train")
+    b.add_argument("--examples", type=int, default=100_000, help="fuzz: hostile inputs per decoder")
+    b.add_argument("--decoder", action="append", help="fuzz: only this decoder (repeatable; "
+                   "default all, docs/reliability.md)")
     add_config_option(b, "input")
     add_config_option(b, "sensor")
     b.add_argument("--fixations", type=int, default=None,

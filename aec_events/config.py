@@ -213,10 +213,12 @@ class TrainConfig:
         """A config of a file (config.json, a checkpoint's, a recording's). Missing keys take
         their defaults (a file of an earlier version: the ones that version used, below); a key
         this version does not know is an error, so that a typo is not silently a default."""
+        if not isinstance(d, dict):
+            raise ConfigError(f"config: expected an object of field: value, got {type(d).__name__}")
         known = {f.name for f in fields(cls)}
-        unknown = set(d) - known - RETIRED_KEYS
+        unknown = {k for k in d if not isinstance(k, str) or k not in known | RETIRED_KEYS}
         if unknown:
-            raise ConfigError(f"config: unknown key(s) {', '.join(sorted(unknown))}; "
+            raise ConfigError(f"config: unknown key(s) {', '.join(sorted(map(repr, unknown)))}; "
                               f"known: {', '.join(f.name for f in fields(cls))}")
         d = {k: v for k, v in d.items() if k in known}
         if WRITTEN_KEYS <= set(d):  # written by to_dict, before these options: what it ran

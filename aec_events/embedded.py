@@ -189,15 +189,35 @@ class EmbeddedTrainer:
     def save(self, path: Path) -> None:
         write_checkpoint(path, self.state_dict())
 
+    def restore(self, path: Path, state: dict) -> None:
+        """``load_state_dict`` of the state of checkpoint file ``path``: a damaged one (a
+        missing entry, a value of the wrong type or shape) is a CheckpointError naming it."""
+        try:
+            self.load_state_dict(state)
+        except (KeyError, IndexError, AttributeError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"{path}: damaged checkpoint ({type(exc).__name__}: "
+                                  f"{str(exc)[:200]})") from None
+
     @classmethod
     def resume(cls, path: Path, iterations: int | None = None) -> "EmbeddedTrainer":
-        state = read_checkpoint(path)
-        if state.get("format") != "aec-events-checkpoint/1":
-            raise CheckpointError(f"{path}: not a resumable training checkpoint "
-                                  f"(format {state.get('format')!r})")
-        config = TrainConfig.from_dict(state["config"])
+        state, config = read_resumable(path)
         if iterations is not None:  # replace() validates the new value
             config = dataclasses.replace(config, iterations=iterations)
         trainer = cls(config)
-        trainer.load_state_dict(state)
+        trainer.restore(path, state)
         return trainer
+
+
+def read_resumable(path: Path) -> tuple[dict, TrainConfig]:
+    """The state and the config of a training checkpoint; a CheckpointError or ConfigError
+    naming the file if it is none."""
+    state = read_checkpoint(path)
+    if state.get("format") != "aec-events-checkpoint/1":
+        raise CheckpointError(f"{path}: not a resumable training checkpoint "
+                              f"(format {state.get('format')!r})")
+    if "config" not in state:
+        raise CheckpointError(f"{path}: damaged checkpoint (no config)")
+    try:
+        return state, TrainConfig.from_dict(state["config"])
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None

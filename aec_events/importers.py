@@ -21,15 +21,22 @@ Side file::
 
 from __future__ import annotations
 
+import io
 import json
+import math
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from .codec import EVT3_TIME_SPAN_US
 from .events import EVENT_DTYPE
-from .messages import EventPacket, Joints, SaccadeMarker
+from .messages import MARKER_KINDS, PHASES, EventPacket, Joints, SaccadeMarker
 from .recording import RecordingError, RecordingReader, RecordingWriter
 from .transport import KEYS
+
+MAX_TIME_US = (1 << 31) * 1_000_000 - EVT3_TIME_SPAN_US  # a stamp's seconds are int32, less a packet
+MAX_PACKETS = 1_000_000               # event packets an import makes (2.8 h at 10 ms)
 
 
 def read_aedat4(path) -> tuple[np.ndarray, tuple[int, int]]:
@@ -62,26 +69,63 @@ def read_aedat4(path) -> tuple[np.ndarray, tuple[int, int]]:
     return events, size
 
 
+def _npy(path, archive, member: str) -> np.ndarray:
+    """One array of an .npz, its declared shape checked against the bytes it holds before
+    anything is allocated for it (numpy would allocate what the header says)."""
+    raw = archive.read(member)  # decompressed as far as it goes, the CRC checked
+    fp = io.BytesIO(raw)
+    version = np.lib.format.read_magic(fp)
+    if version not in ((1, 0), (2, 0)):
+        raise RecordingError(f"{path}: {member}: .npy format version {version} is not read")
+    read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    shape, fortran_order, dtype = read_header(fp)
+    held = len(raw) - fp.tell()
+    if dtype.hasobject or not dtype.itemsize or math.prod(shape) * dtype.itemsize != held:
+        raise RecordingError(f"{path}: {member} declares {shape} of {dtype}, not the {held} bytes it holds")
+    array = np.frombuffer(raw, dtype, math.prod(shape), fp.tell())
+    return array.reshape(shape[::-1]).T if fortran_order else array.reshape(shape)
+
+
+# the integer range each column takes, and whether it may be bool
+NPZ_COLUMNS = {"t": (0, (1 << 63) - 1, False), "x": (0, 0xFFFF, False), "y": (0, 0xFFFF, False),
+               "p": (0, 1, True)}
+
+
+def _column(path, name: str, column: np.ndarray) -> np.ndarray:
+    low, high, boolean = NPZ_COLUMNS[name]
+    kinds = "biu" if boolean else "iu"
+    if column.ndim != 1 or column.dtype.kind not in kinds:
+        raise RecordingError(f"{path}: event column {name} is {column.dtype} of shape {column.shape}, "
+                             f"expected one dimension of {'bools or ' if boolean else ''}integers")
+    if len(column) and (column.min() < low or column.max() > high):
+        raise RecordingError(f"{path}: event column {name} holds values outside {low}..{high}")
+    return column
+
+
 def read_npz(path) -> np.ndarray:
     path = Path(path)
     try:
-        data = np.load(path)
-    except Exception as exc:
+        with zipfile.ZipFile(path) as archive:
+            members = {name.removesuffix(".npy"): name for name in archive.namelist()}
+            if "events" in members:
+                raw = _npy(path, archive, members["events"])
+                if raw.dtype.names is None or not {"t", "x", "y", "p"} <= set(raw.dtype.names):
+                    raise RecordingError(f"{path}: 'events' must be a structured array with fields t, x, y, p")
+                columns = {k: raw[k] for k in "txyp"}
+            elif {"t", "x", "y", "p"} <= set(members):
+                columns = {k: _npy(path, archive, members[k]) for k in "txyp"}
+            else:
+                raise RecordingError(f"{path}: no event arrays (expected 'events', or 't', 'x', 'y', 'p'; "
+                                     f"found {', '.join(members) or 'nothing'})")
+    except RecordingError:
+        raise
+    except Exception as exc:  # zipfile's and numpy's errors for a damaged file, named
         raise RecordingError(f"{path}: not a readable .npz file ({type(exc).__name__}: {exc})") from None
-    if "events" in data:
-        raw = data["events"]
-        if raw.dtype.names is None or not {"t", "x", "y", "p"} <= set(raw.dtype.names):
-            raise RecordingError(f"{path}: 'events' must be a structured array with fields t, x, y, p")
-        columns = [raw[k] for k in "txyp"]
-    elif {"t", "x", "y", "p"} <= set(data.files):
-        columns = [data[k] for k in "txyp"]
-    else:
-        raise RecordingError(f"{path}: no event arrays (expected 'events', or 't', 'x', 'y', 'p'; "
-                             f"found {', '.join(data.files) or 'nothing'})")
-    if len({len(c) for c in columns}) != 1 or not len(columns[0]):
+    columns = {k: _column(path, k, c) for k, c in columns.items()}
+    if len({len(c) for c in columns.values()}) != 1 or not len(columns["t"]):
         raise RecordingError(f"{path}: the event arrays are empty or of different lengths")
-    events = np.empty(len(columns[0]), EVENT_DTYPE)
-    for k, c in zip("txyp", columns):
+    events = np.empty(len(columns["t"]), EVENT_DTYPE)
+    for k, c in columns.items():
         events[k] = c
     return events
 
@@ -93,25 +137,63 @@ def check_events(events: np.ndarray, size, path) -> np.ndarray:
         raise RecordingError(f"{path}: a {width} x {height} sensor is beyond EVT 3.0's 2048 x 2048")
     if np.any(np.diff(events["t"]) < 0):
         raise RecordingError(f"{path}: event times go backwards")
+    if events["t"][0] < 0 or events["t"][-1] >= MAX_TIME_US:
+        raise RecordingError(f"{path}: event times {events['t'][0]}..{events['t'][-1]} us are outside "
+                             f"0..{MAX_TIME_US} us (a message stamp's range)")
     outside = (events["x"] >= width) | (events["y"] >= height)
     if outside.any():
         raise RecordingError(f"{path}: {int(outside.sum())} events outside the {width} x {height} sensor")
     return events
 
 
+def _side_rows(path, side: dict, key: str, length: int, make) -> list:
+    rows = side.get(key, [])
+    if not isinstance(rows, list):
+        raise RecordingError(f"{path}: {key} must be a list of rows, got {type(rows).__name__}")
+    out = []
+    for k, row in enumerate(rows):
+        if not isinstance(row, list) or len(row) != length:
+            raise RecordingError(f"{path}: {key}[{k}] must be a row of {length} values, got {row!r}"[:300])
+        try:
+            message = make(*row)
+        except (ValueError, TypeError, OverflowError) as exc:
+            raise RecordingError(f"{path}: {key}[{k}] {row!r}: {exc}"[:300]) from None
+        if not -MAX_TIME_US <= message.t_us < MAX_TIME_US or not 0 <= message.fixation < 1 << 63:
+            raise RecordingError(f"{path}: {key}[{k}]: time {message.t_us} us or fixation "
+                                 f"{message.fixation} out of range")
+        out.append(message)
+    return out
+
+
+def _joints(t, version, tilt, vergence, fixation, phase) -> Joints:
+    joints = Joints(int(t), float(version), float(tilt), float(vergence), int(fixation), phase)
+    if phase not in PHASES or not np.all(np.isfinite(joints.as_array())):
+        raise ValueError(f"want finite angles and a phase of {', '.join(PHASES)}")
+    return joints
+
+
+def _saccade(t, kind, fixation, lx, ly, rx, ry) -> SaccadeMarker:
+    if kind not in MARKER_KINDS:
+        raise ValueError(f"kind {kind!r} is none of {', '.join(MARKER_KINDS)}")
+    return SaccadeMarker(kind, int(t), int(fixation), (float(lx), float(ly)), (float(rx), float(ry)))
+
+
 def read_side(path) -> tuple[list, dict]:
-    """(messages, info) of a side file."""
+    """(messages, info) of a side file; anything else in it is a RecordingError naming the row."""
     path = Path(path)
     try:
         side = json.loads(path.read_text())
-        joints = [Joints(int(t), float(v), float(tl), float(vg), int(k), str(ph))
-                  for t, v, tl, vg, k, ph in side.get("joints", [])]
-        saccades = [SaccadeMarker(str(kind), int(t), int(k), (float(lx), float(ly)), (float(rx), float(ry)))
-                    for t, kind, k, lx, ly, rx, ry in side.get("saccades", [])]
-    except (OSError, ValueError, TypeError) as exc:
+    except (OSError, ValueError, RecursionError) as exc:
         raise RecordingError(f"{path}: not a valid side file ({type(exc).__name__}: {exc})") from None
+    if not isinstance(side, dict):
+        raise RecordingError(f"{path}: a side file is a JSON object (offset_deg, joints, saccades), "
+                             f"got {type(side).__name__}")
+    messages = _side_rows(path, side, "joints", 6, _joints) + _side_rows(path, side, "saccades", 7, _saccade)
+    offset = side.get("offset_deg", 0.0)
+    if isinstance(offset, bool) or not isinstance(offset, (int, float)) or not np.isfinite(offset):
+        raise RecordingError(f"{path}: offset_deg must be a finite number (deg), got {offset!r}")
     info = {k: side[k] for k in ("offset_deg",) if k in side}
-    return joints + saccades, info
+    return messages, info
 
 
 def packets(events: np.ndarray, eye: str, packet_us: int, size) -> list[EventPacket]:
@@ -128,6 +210,9 @@ def import_recording(out, left=None, right=None, side=None, packet_us: int = 10_
     from .geometry import SENSOR_HEIGHT, SENSOR_WIDTH
     if left is None and right is None:
         raise RecordingError("import needs --left and/or --right")
+    if not 1 <= packet_us <= EVT3_TIME_SPAN_US:
+        raise RecordingError(f"--packet-us must be 1..{EVT3_TIME_SPAN_US} (an EVT 3.0 packet's span), "
+                             f"got {packet_us}")
     messages, info, sources = [], {"source": "import"}, {}
     for eye, path in (("left", left), ("right", right)):
         if path is None:
@@ -137,6 +222,10 @@ def import_recording(out, left=None, right=None, side=None, packet_us: int = 10_
         else:
             events, size = read_aedat4(path)
         check_events(events, size, path)
+        span = int(events["t"][-1]) - int(events["t"][0])
+        if span // packet_us >= MAX_PACKETS:  # one packet a packet_us, empty ones too, all in memory
+            raise RecordingError(f"{path}: events span {span / 1e6:.0f} s, more than {MAX_PACKETS} packets "
+                                 f"of {packet_us} us (--packet-us) an import holds")
         sources[eye] = {"file": str(path), "events": int(len(events)), "width": size[0], "height": size[1],
                         "t_first_us": int(events["t"][0]), "t_last_us": int(events["t"][-1])}
         messages += packets(events, eye, packet_us, size)

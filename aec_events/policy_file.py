@@ -8,6 +8,7 @@ fluctuation averages out (docs/evaluation.md).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,7 +16,8 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointError, read_checkpoint, write_checkpoint
-from .policy import TorsionNet, load_parameters_vector
+from .controller import LEARNED, POLICIES
+from .policy import HIDDEN, TorsionNet, load_parameters_vector
 
 POLICY_FORMAT = "aec-events-policy/1"
 TAIL_FRACTION = 0.25
@@ -116,21 +118,82 @@ def load_policy(path_or_name) -> Policy:
     path = policy_path(path_or_name)
     state = read_checkpoint(path)
     fmt = state.get("format")
+    if fmt not in (POLICY_FORMAT, "aec-events-checkpoint/1"):
+        raise CheckpointError(f"{path}: unknown format {fmt!r}")
     try:
         if fmt == POLICY_FORMAT:
             averages = state["policies"]
-        elif fmt == "aec-events-checkpoint/1":
+        else:
             averages = {name: tail_average(state.get("snapshots", {}), name, a["average"])
                         for name, a in state["actors"].items()}
-        else:
-            raise CheckpointError(f"{path}: unknown format {fmt!r}")
         anchors = _anchors(state)
+        _check_entries(path, state, averages)
         return Policy(_net(averages["cycloversion"], anchors["cycloversion"]),
                       _net(averages["cyclovergence"], anchors["cyclovergence"]),
                       dict(state["config"]), state.get("visited_states", torch.zeros(0, 3)).numpy(),
                       state.get("snapshots", {}), dict(state.get("train_stats", {})), anchors)
-    except (KeyError, RuntimeError, TypeError) as exc:
-        raise CheckpointError(f"{path}: damaged policy ({type(exc).__name__}: {exc})") from None
+    except CheckpointError:
+        raise
+    except (KeyError, IndexError, AttributeError, RuntimeError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: damaged policy ({type(exc).__name__}: {str(exc)[:200]})") from None
+
+
+# a net's parameters: Linear(3, HIDDEN) and Linear(HIDDEN, 1), weights and biases
+N_PARAMETERS = 4 * HIDDEN + HIDDEN + 1
+# the entries of a policy's config and train_stats that the evaluation reports
+REPORTED_CONFIG = ("input", "offset_deg", "motor_noise_deg", "seed", "iterations", "vergence_sampling",
+                   "texture_orientation")
+REPORTED_STATS = ("iterations", "wall_seconds", "iterations_per_second")
+
+
+def _finite_tensor(value, shape) -> bool:
+    """A finite floating tensor of ``shape`` (None: any length there)."""
+    return (isinstance(value, torch.Tensor) and value.is_floating_point() and value.dim() == len(shape)
+            and all(n is None or n == m for n, m in zip(shape, value.shape)) and bool(torch.isfinite(value).all()))
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_entries(path, state: dict, averages) -> None:
+    """What a Policy and its evaluation read from a file, each checked: a CheckpointError
+    naming the file and the entry otherwise."""
+    def damaged(what: str) -> CheckpointError:
+        return CheckpointError(f"{path}: damaged policy ({what})")
+    for name in POLICIES:
+        if not _finite_tensor(averages.get(name), (N_PARAMETERS,)):
+            raise damaged(f"the {name} parameters are not {N_PARAMETERS} finite numbers")
+    config = state.get("config")
+    if not isinstance(config, dict):
+        raise damaged("config is not a dict")
+    if not _number(config.get("offset_deg", 0.0)) or config.get("learn", "both") not in LEARNED:
+        raise damaged(f"config offset_deg {config.get('offset_deg')!r} or learn {config.get('learn')!r}")
+    if not all(isinstance(config.get(k), (type(None), bool, int, float, str)) for k in REPORTED_CONFIG):
+        raise damaged(f"config entries {', '.join(REPORTED_CONFIG)} must be numbers or words")
+    if not _finite_tensor(state.get("visited_states", torch.zeros(0, 3)), (None, 3)):
+        raise damaged("visited_states is not a finite (N, 3) tensor")
+    stats = state.get("train_stats", {})
+    if not isinstance(stats, dict) or not all(_number(stats[k]) for k in REPORTED_STATS if k in stats):
+        raise damaged(f"train_stats {', '.join(REPORTED_STATS)} must be numbers")
+    snapshots = state.get("snapshots", {})
+    if not isinstance(snapshots, dict):
+        raise damaged("snapshots is not a dict")
+    if snapshots:
+        iterations = snapshots.get("iteration", [])
+        if not isinstance(iterations, (list, tuple)) or not all(
+                isinstance(i, int) and not isinstance(i, bool) for i in iterations):
+            raise damaged("snapshots iteration is not a list of iterations")
+        for name in POLICIES:
+            stack = snapshots.get(name)
+            if not iterations and (stack is None or (isinstance(stack, (list, tuple, torch.Tensor))
+                                                     and len(stack) == 0)):
+                continue  # none taken yet
+            if not (_finite_tensor(stack, (len(iterations), N_PARAMETERS))
+                    or (isinstance(stack, (list, tuple)) and len(stack) == len(iterations)
+                        and all(_finite_tensor(v, (N_PARAMETERS,)) for v in stack))):
+                raise damaged(f"snapshots {name}: not one set of {N_PARAMETERS} finite parameters "
+                              f"per snapshot iteration ({len(iterations)})")
 
 
 def policy_state(trainer) -> dict:

@@ -1,0 +1,175 @@
+"""Hostile input (docs/reliability.md): each decoder's fuzz target (aec_events.fuzz) a few hundred
+times, reproducibly (derandomized); then the crashes the fuzz found, one regression test each.
+``aec-events bench fuzz --examples N`` runs the same targets at 10^5 and more."""
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+
+from aec_events import fuzz
+from aec_events.checkpoint import CheckpointError, read_checkpoint
+from aec_events.cli import main
+from aec_events.config import ConfigError, TrainConfig
+from aec_events.embedded import read_resumable
+from aec_events.importers import import_recording, read_npz, read_side
+from aec_events.policy_file import load_policy
+from aec_events.recording import RecordingError
+
+# a few hundred each; the checkpoint (a trainer restored each time) fewer
+EXAMPLES = {name: 200 for name in fuzz.TARGETS} | {"checkpoint": 80}
+
+
+@pytest.mark.parametrize("name", list(fuzz.TARGETS))
+def test_every_hostile_input_is_rejected_clearly_or_accepted(name, tmp_path):
+    result = fuzz.run_target(fuzz.TARGETS[name], EXAMPLES[name], tmp_path, derandomize=True,
+                             raise_crashes=True)  # a crash fails here, shrunk to a minimal input
+    assert result["crashes"] == 0 and result["examples"] == EXAMPLES[name]
+    # the inputs reach both sides: one that is always rejected tests the first check alone
+    assert result["rejected"] > 0 and result["accepted"] > 0, result
+    assert not result["memory_blowup"], result
+
+
+def test_the_fuzz_counts_an_uncaught_error_and_an_unnamed_rejection_as_crashes(tmp_path):
+    def index_error(example, path):
+        return [][example]
+
+    def unnamed(example, path):
+        raise RecordingError("something is wrong")  # names no file
+
+    for run in (index_error, unnamed):
+        target = fuzz.Target("probe", "probe", lambda: fuzz.st.integers(0, 3), run, (RecordingError,))
+        result = fuzz.run_target(target, 20, tmp_path)
+        assert result["crashes"] == result["examples"] > 0
+        assert ("IndexError" if run is index_error else "does not name input") in result["crash_reports"][0]
+
+
+def test_the_bench_prints_the_counts_of_each_decoder(capsys):
+    assert main(["bench", "fuzz", "--examples", "30", "--decoder", "blob", "--decoder", "evt3"]) == 0
+    out = capsys.readouterr().out
+    assert "30 examples per decoder" in out
+    assert [line.split()[0] for line in out.splitlines()[2:]] == ["blob", "evt3"]
+    assert main(["bench", "fuzz", "--decoder", "nope"]) == 2
+    assert "--decoder nope" in capsys.readouterr().err
+
+
+# --- the crashes found, each fixed at its source ------------------------------------------------
+def test_an_empty_policy_file_is_a_clear_error_of_eval(tmp_path, capsys):
+    (tmp_path / "empty.pt").write_bytes(b"")
+    assert main(["eval", str(tmp_path / "empty.pt")]) == 2  # was an IndexError in the message
+    err = capsys.readouterr().err
+    assert "empty.pt: unreadable checkpoint" in err and "Traceback" not in err
+    with pytest.raises(CheckpointError, match="empty.pt"):
+        read_checkpoint(tmp_path / "empty.pt")
+
+
+def _policy_state():
+    return torch.load(fuzz.ROOT / "aec_events/pretrained/recorded-o+10-seed0.pt", weights_only=True)
+
+
+@pytest.mark.parametrize("change, why", [
+    (lambda s: s["policies"].update(cycloversion=torch.zeros(60)), "cycloversion parameters"),  # was accepted
+    (lambda s: s["policies"].update(cyclovergence=torch.full((51,), float("nan"))), "cyclovergence"),
+    (lambda s: s.update(config=[1, 2]), "config"),
+    (lambda s: s["config"].update(offset_deg="ten"), "offset_deg"),
+    (lambda s: s.update(visited_states=torch.zeros(4, 2)), "visited_states"),
+    (lambda s: s.update(snapshots={"iteration": [1, 2], "cycloversion": torch.zeros(2, 51)}), "snapshots"),
+    (lambda s: s.update(train_stats={"iterations": torch.ones(2)}), "train_stats"),
+    (lambda s: s.update(actor_params="x"), "AttributeError"),
+])
+def test_a_damaged_policy_is_a_checkpoint_error_naming_the_file_and_entry(tmp_path, change, why):
+    state = _policy_state()
+    change(state)
+    torch.save(state, tmp_path / "bad.pt")
+    with pytest.raises(CheckpointError, match=f"bad.pt: damaged policy.*{why}"):
+        load_policy(tmp_path / "bad.pt")
+
+
+def test_a_damaged_checkpoint_is_an_error_naming_the_file():
+    trainer, clean = fuzz.checkpoint_trainer()
+    with pytest.raises(CheckpointError, match="ckpt.pt: damaged checkpoint"):
+        trainer.restore("ckpt.pt", {**clean, "actors": {"cycloversion": {}}})  # was a KeyError
+    trainer.restore("ckpt.pt", clean)
+
+
+def test_a_checkpoint_whose_config_is_no_dict_names_the_file(tmp_path):
+    torch.save({"format": "aec-events-checkpoint/1", "config": [1]}, tmp_path / "c.pt")
+    with pytest.raises(ConfigError, match="c.pt: config: expected an object"):
+        read_resumable(tmp_path / "c.pt")
+
+
+@pytest.mark.parametrize("value", [[], None, 3, {1: 2}, {("a",): 1}])
+def test_a_config_that_is_no_dict_of_names_is_a_config_error(value):
+    with pytest.raises(ConfigError, match="config"):  # were TypeError and AttributeError
+        TrainConfig.from_dict(value)
+
+
+def _npz(path, **arrays):
+    np.savez(path, **arrays)
+    return path
+
+
+def test_an_npz_member_declaring_more_than_it_holds_is_refused_before_allocating(tmp_path):
+    header = "{'descr': '<i8', 'fortran_order': False, 'shape': (%d,), }" % 10 ** 15  # 8 PB
+    header = header.ljust(117) + "\n"
+    with zipfile.ZipFile(tmp_path / "huge.npz", "w") as z:
+        for k in "txyp":
+            z.writestr(f"{k}.npy", b"\x93NUMPY\x01\x00" + len(header).to_bytes(2, "little") + header.encode() + bytes(16))
+    with pytest.raises(RecordingError, match=r"huge.npz: t.npy declares \(1000000000000000,\)"):
+        read_npz(tmp_path / "huge.npz")  # was a MemoryError
+
+
+def test_a_damaged_npz_member_is_a_recording_error(tmp_path):
+    data = bytearray(_npz(tmp_path / "ok.npz", t=np.arange(9), x=np.arange(9), y=np.arange(9), p=np.ones(9, bool))
+                     .read_bytes())
+    data[100] ^= 0xFF  # inside t.npy: a bad CRC, found only when the member is read
+    (tmp_path / "crc.npz").write_bytes(bytes(data))
+    with pytest.raises(RecordingError, match="crc.npz: not a readable .npz file"):
+        read_npz(tmp_path / "crc.npz")  # was a zipfile.BadZipFile from the lazy load
+
+
+@pytest.mark.parametrize("column, why", [
+    (np.arange(9.0), "t is float64"), (np.zeros((9, 2), np.int64), "t is int64 of shape"),
+    (np.arange(9) - 5, "t holds values outside"), (np.array(list("abcdefghi")), "t is <U1")])
+def test_an_npz_column_of_the_wrong_kind_or_range_is_named(tmp_path, column, why):
+    _npz(tmp_path / "c.npz", t=column, x=np.arange(9), y=np.arange(9), p=np.ones(9, bool))
+    with pytest.raises(RecordingError, match=f"c.npz: event column {why}"):
+        read_npz(tmp_path / "c.npz")  # were cast silently or a ValueError/TypeError
+    _npz(tmp_path / "w.npz", t=np.arange(9), x=np.arange(9) + 65536, y=np.arange(9), p=np.ones(9, bool))
+    with pytest.raises(RecordingError, match="w.npz: event column x holds values outside 0..65535"):
+        read_npz(tmp_path / "w.npz")  # x would have wrapped to 0.. inside the sensor
+
+
+@pytest.mark.parametrize("t, why", [([0, 2 ** 62], "outside 0"), ([0, 10 ** 12], "more than 1000000 packets")])
+def test_event_times_a_message_cannot_stamp_or_packets_past_the_limit_are_refused(tmp_path, t, why):
+    path = _npz(tmp_path / "far.npz", t=np.array(t), x=np.zeros(2, int), y=np.zeros(2, int), p=np.ones(2, bool))
+    with pytest.raises(RecordingError, match=f"far.npz: .*{why}"):  # were a struct.error, a huge arange
+        import_recording(tmp_path / "out.mcap", left=path)
+    with pytest.raises(RecordingError, match="--packet-us"):
+        import_recording(tmp_path / "out.mcap", left=path, packet_us=0)
+
+
+@pytest.mark.parametrize("text, why", [
+    ("[]", "a JSON object"), ("[" * 100_000 + "]" * 100_000, "RecursionError"),
+    ('{"joints": [[1e999, 0, 0, 5, 0, "pre"]]}', r"joints\[0\]"),
+    ('{"joints": [[0, 0, 0, 5, 0, "sideways"]]}', "phase of pre, post"),
+    ('{"joints": [[0, NaN, 0, 5, 0, "pre"]]}', "finite angles"),
+    ('{"saccades": [[0, "blink", 0, 1, 1, 1, 1]]}', "kind 'blink'"),
+    ('{"saccades": [[0, "plan", 0, 1, 1]]}', r"saccades\[0\] must be a row of 7"),
+    ('{"joints": {"a": 1}}', "joints must be a list"), ('{"offset_deg": "ten"}', "offset_deg must be a finite"),
+    ('{"joints": [[0, 0, 0, 5, 99999999999999999999, "pre"]]}', "fixation"),
+])
+def test_a_bad_side_file_names_the_file_and_the_row(tmp_path, text, why):
+    (tmp_path / "side.json").write_text(text)
+    with pytest.raises(RecordingError, match=f"side.json: .*{why}"):  # were AttributeError,
+        read_side(tmp_path / "side.json")  # RecursionError, OverflowError, or accepted
+
+
+def test_a_valid_side_file_still_reads():
+    side = fuzz._side_camera().with_name("good.json")
+    side.write_text(json.dumps({"offset_deg": 10, "joints": [[0, 1, 2, 5, 0, "pre"]],
+                                "saccades": [[0, "onset", 0, float("nan"), 0, 0, 0]]}))
+    messages, info = read_side(side)
+    assert len(messages) == 2 and info == {"offset_deg": 10}
