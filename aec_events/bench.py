@@ -675,7 +675,8 @@ def encoders_table(result: dict) -> str:
 def bench_fuzz(examples: int = 100_000, decoders=None, seed: int = 0, workdir=None) -> dict:
     """``examples`` hostile inputs of each decoder (all, or the names in ``decoders``): per
     decoder the rejections, acceptances and crashes, the slowest input's CPU time and the
-    peak RSS (docs/reliability.md)."""
+    peak RSS (docs/reliability.md). Each decoder runs in a process of its own, so that one
+    that kills its process (native code aborting) is a crash counted with the input that did."""
     import tempfile
     from pathlib import Path
     try:
@@ -686,13 +687,44 @@ def bench_fuzz(examples: int = 100_000, decoders=None, seed: int = 0, workdir=No
     if unknown:
         from .config import ConfigError
         raise ConfigError(f"--decoder {', '.join(unknown)}: choose from {', '.join(fuzz.TARGETS)}")
-    torch.set_num_threads(1)  # tiny inputs: more threads only contend
     with tempfile.TemporaryDirectory(prefix="aec-fuzz-", dir=workdir) as scratch:
-        results = [fuzz.run_target(fuzz.TARGETS[name], examples, Path(scratch) / name, seed=seed, quiet=True)
-                   for name in (decoders or fuzz.TARGETS)]
+        results = [_fuzz_in_child(fuzz, name, examples, seed, Path(scratch) / name) for name in (decoders or fuzz.TARGETS)]
     result = {"examples_per_decoder": examples, "seed": seed, "machine": platform.processor() or platform.machine(),
               "decoders": results, "crashes": sum(r["crashes"] for r in results)}
     result["table"] = fuzz_table(result)
+    return result
+
+
+def _fuzz_in_child(fuzz, name: str, examples: int, seed: int, scratch) -> dict:
+    """``fuzz.run_target`` in a forked process; its death (a signal, or silence past twice
+    the hang limit) is a crash of the input its journal names."""
+    import multiprocessing
+    scratch.mkdir(parents=True)
+    journal = scratch / "journal.txt"
+    receive, send = multiprocessing.Pipe(duplex=False)
+
+    def child():
+        import faulthandler
+        faulthandler.disable()  # its death is reported by the parent, with the input
+        torch.set_num_threads(1)  # tiny inputs: more threads only contend
+        send.send(fuzz.run_target(fuzz.TARGETS[name], examples, scratch, seed=seed, quiet=True, journal=journal))
+
+    process = multiprocessing.get_context("fork").Process(target=child, daemon=True)
+    process.start()
+    while not receive.poll(1):
+        silent_s = time.time() - (journal.stat().st_mtime if journal.exists() else time.time())
+        if not process.is_alive() or silent_s > 2 * fuzz.HANG_S:
+            process.kill()
+            process.join()
+            why = f"the process died (exit {process.exitcode})" if silent_s <= 2 * fuzz.HANG_S else \
+                f"no progress for {silent_s:.0f} s"
+            last = journal.read_text() if journal.exists() else "before the first input"
+            return {"decoder": name, "what": fuzz.TARGETS[name].what, "examples": 0, "rejected": 0,
+                    "accepted": 0, "crashes": 1, "slowest_cpu_s": float("nan"), "peak_rss_mb": float("nan"),
+                    "rss_growth_mb": float("nan"), "memory_blowup": False,
+                    "crash_reports": [f"{name}: {why}; {last}"]}
+    result = receive.recv()
+    process.join()
     return result
 
 

@@ -867,11 +867,12 @@ def _stderr_silenced(quiet: bool):
 
 
 def run_target(target: Target, examples: int, workdir: Path, seed: int = 0, derandomize: bool = False,
-               raise_crashes: bool = False, keep: int = 5, quiet: bool = False) -> dict:
+               raise_crashes: bool = False, keep: int = 5, quiet: bool = False, journal: Path | None = None) -> dict:
     """Draw ``examples`` inputs of ``target`` (hypothesis, reproducible from ``seed``) and count
     them: rejected, accepted, crashes (the first ``keep`` described). With ``raise_crashes`` the
     first crash fails the run, shrunk by hypothesis to a minimal input; ``quiet``: what native
-    code writes to stderr is dropped."""
+    code writes to stderr is dropped; ``journal``: each input is described there before it
+    runs (what killed a process, if one dies)."""
     workdir.mkdir(parents=True, exist_ok=True)
     path = workdir / f"input{target.suffix}"
     counts: Counter = Counter()
@@ -885,6 +886,8 @@ def run_target(target: Target, examples: int, workdir: Path, seed: int = 0, dera
               suppress_health_check=list(HealthCheck), print_blob=False)
     @given(strategy)
     def draw(example):
+        if journal is not None:
+            journal.write_text(f"{sum(counts.values())} inputs done; then {_describe(example)}")
         before = peak_rss_mb()
         try:
             outcome, cpu = attempt(target, example, path)

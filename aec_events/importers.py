@@ -39,12 +39,43 @@ MAX_TIME_US = (1 << 31) * 1_000_000 - EVT3_TIME_SPAN_US  # a stamp's seconds are
 MAX_PACKETS = 1_000_000               # event packets an import makes (2.8 h at 10 ms)
 
 
+AEDAT4_MAGIC = b"#!AER-DAT4.0\r\n"
+
+
+def _check_aedat4_description(path: Path) -> None:
+    """The file's description (the XML string of its IOHeader flatbuffer) must be UTF-8: the
+    aedat package aborts the whole process on one that is not (a panic across its FFI)."""
+    import struct
+    with open(path, "rb") as f:
+        head = f.read(len(AEDAT4_MAGIC) + 4)
+        if len(head) < len(AEDAT4_MAGIC) + 4 or not head.startswith(AEDAT4_MAGIC):
+            return  # not AEDAT4 at all: the decoder says so
+        size = struct.unpack_from("<I", head, len(AEDAT4_MAGIC))[0]
+        buf = f.read(min(size, path.stat().st_size))  # no more than the file holds
+    try:  # root table -> its vtable -> field 2 (the description) -> the string
+        table = struct.unpack_from("<I", buf, 0)[0]
+        vtable = table - struct.unpack_from("<i", buf, table)[0]
+        if struct.unpack_from("<H", buf, vtable)[0] < 10:
+            return  # no description field
+        at = table + struct.unpack_from("<H", buf, vtable + 8)[0]
+        start = at + struct.unpack_from("<I", buf, at)[0]
+        text = buf[start + 4:start + 4 + struct.unpack_from("<I", buf, start)[0]]
+    except struct.error:
+        return  # offsets off the header: the decoder says so
+    try:
+        text.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"{path}: not a readable AEDAT4 file (its description is not UTF-8: "
+                             f"{exc})") from None
+
+
 def read_aedat4(path) -> tuple[np.ndarray, tuple[int, int]]:
     """(events, (width, height)) of the events stream of an AEDAT4 file."""
     import aedat
     path = Path(path)
     if not path.is_file():
         raise RecordingError(f"{path}: no such file")
+    _check_aedat4_description(path)
     try:
         decoder = aedat.Decoder(str(path))
         streams = decoder.id_to_stream()

@@ -177,6 +177,9 @@ class RecordingReader(_ClosedOnExit):
         if self.truncated:
             raise RecordingError(f"{self.path}: no summary (truncated?); read it with allow_truncated=True")
         counts = self.summary.statistics.channel_message_counts if self.summary.statistics else {}
+        lacking = [c.topic for c in self.summary.channels.values() if c.schema_id not in self.summary.schemas]
+        if lacking:  # a damaged summary
+            raise RecordingError(f"{self.path}: channel {', '.join(lacking)} has no schema in the summary")
         return {key_of(c.topic): (self.summary.schemas[c.schema_id].name, counts.get(cid, 0))
                 for cid, c in self.summary.channels.items()}
 

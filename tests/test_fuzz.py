@@ -173,3 +173,42 @@ def test_a_valid_side_file_still_reads():
                                 "saccades": [[0, "onset", 0, float("nan"), 0, 0, 0]]}))
     messages, info = read_side(side)
     assert len(messages) == 2 and info == {"offset_deg": 10}
+
+
+def test_a_decoder_that_kills_its_process_is_a_crash_of_the_bench_with_its_input(tmp_path):
+    import os
+    import types
+    from aec_events.bench import _fuzz_in_child
+
+    def abort(example, path):
+        if example == 3:
+            os.abort()  # as a native decoder's panic across its FFI does
+
+    target = fuzz.Target("abort", "abort", lambda: fuzz.st.integers(0, 5), abort, (RecordingError,))
+    stub = types.SimpleNamespace(TARGETS={"abort": target}, run_target=fuzz.run_target, HANG_S=fuzz.HANG_S)
+    result = _fuzz_in_child(stub, "abort", 200, 0, tmp_path / "abort")
+    assert result["crashes"] == 1 and "the process died" in result["crash_reports"][0]
+    assert result["crash_reports"][0].endswith("then 3")
+
+
+def test_an_aedat4_file_whose_description_is_not_utf8_is_refused_before_the_decoder(tmp_path):
+    from aec_events.importers import read_aedat4
+    data = bytearray((fuzz.ROOT / "tests/data/davis346-sample.aedat4").read_bytes())
+    data[71] = 0xDC  # inside the XML description: the aedat package aborted the process on it
+    (tmp_path / "bad.aedat4").write_bytes(bytes(data))
+    with pytest.raises(RecordingError, match="bad.aedat4: .*description is not UTF-8"):
+        read_aedat4(tmp_path / "bad.aedat4")
+
+
+def test_a_recording_whose_summary_lacks_a_channels_schema_is_named(tmp_path):
+    from mcap.reader import make_reader
+    from aec_events.recording import RecordingReader
+    path = fuzz.ROOT / "recordings/up_lockstep.mcap"
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    reader = RecordingReader(path)
+    summary.schemas.clear()  # as a damaged summary leaves it (was a KeyError)
+    reader.summary = summary
+    with pytest.raises(RecordingError, match="up_lockstep.mcap: channel .* has no schema"):
+        reader.channels()
+    reader.close()
