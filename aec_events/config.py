@@ -14,6 +14,7 @@ from __future__ import annotations
 import inspect
 import json
 import os
+import sys
 import types
 import typing
 from dataclasses import asdict, dataclass, field, fields
@@ -243,6 +244,8 @@ def _is_a(value, hint) -> bool:
             return True
         if isinstance(value, bool):
             continue
+        if t is float and isinstance(value, int) and abs(value) > sys.float_info.max:
+            continue  # an int no float holds
         if (t is float and isinstance(value, (int, float))) or (t is int and isinstance(value, int)):
             return True
         if t is list and isinstance(value, (list, tuple)):
@@ -286,7 +289,7 @@ def check_overrides(what: str, overrides, cls, exclude: dict | None = None,
             raise ConfigError(f"{what} {key}: value {value!r} should be {_type_name(hints[name])}")
         try:
             cls(**{name: value})
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: an int beyond a float
             raise ConfigError(f"{what} {key}: {exc}") from None
 
 
@@ -315,7 +318,7 @@ def check_dvs_overrides(dvs, what: str = "sensor.dvs") -> None:
             raise ConfigError(f"{what} {key}: value {value!r} should be a number")
         try:
             DVS(width=1, height=1, **{key: value})
-        except ValueError as exc:
+        except (ValueError, OverflowError) as exc:
             raise ConfigError(f"{what} {key}: {exc}") from None
 
 

@@ -111,7 +111,7 @@ def mutations(seeds) -> st.SearchStrategy:
 WORDS = ("", "evt3", "left", "right", "pre", "post", "plan", "onset", "offset", "mono8", "both",
          "none", "events", "frames", "dense", "event", "firmware", "fisher", "fixation")
 INT64 = st.integers(-2 ** 63, 2 ** 63 - 1)
-HUGE = st.integers(-2 ** 80, 2 ** 80)
+HUGE = st.integers(-2 ** 80, 2 ** 80) | st.sampled_from([10 ** 400, -10 ** 400])  # the last no float holds
 SCALARS = st.one_of(st.none(), st.booleans(), st.integers(-8, 8), INT64, HUGE, FLOATS,
                     st.text(max_size=12), st.sampled_from(WORDS))
 
@@ -572,7 +572,8 @@ def _run_cli(argv, path):
     except SystemExit as exc:
         if exc.code == 0:  # an abbreviation of --help
             return None
-        raise UsageError(stderr.getvalue().strip().split("\n")[-1]) from None  # argparse's error line
+        text = stderr.getvalue()
+        raise UsageError(text[text.find("error:"):].strip()) from None  # argparse's error, after its usage
     return config_from_args(args)
 
 

@@ -17,6 +17,7 @@ the batch size.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, asdict
 
 import numpy as np
@@ -41,7 +42,7 @@ class GassomParams:
     weight_floor: float = 1e-4  # neighbourhood weights below this are dropped
 
     def __post_init__(self):
-        side = int(round(np.sqrt(max(self.n_subspaces, 0))))
+        side = math.isqrt(max(self.n_subspaces, 0))  # exact for any int (np.sqrt fails past int64)
         if self.n_subspaces < 1 or side * side != self.n_subspaces:
             raise ValueError(f"n_subspaces must be a square, got {self.n_subspaces}")
         if self.dim < 1:

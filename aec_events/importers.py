@@ -221,8 +221,8 @@ def read_side(path) -> tuple[list, dict]:
                              f"got {type(side).__name__}")
     messages = _side_rows(path, side, "joints", 6, _joints) + _side_rows(path, side, "saccades", 7, _saccade)
     offset = side.get("offset_deg", 0.0)
-    if isinstance(offset, bool) or not isinstance(offset, (int, float)) or not np.isfinite(offset):
-        raise RecordingError(f"{path}: offset_deg must be a finite number (deg), got {offset!r}")
+    if isinstance(offset, bool) or not isinstance(offset, (int, float)) or not -360 <= offset <= 360:
+        raise RecordingError(f"{path}: offset_deg must be a number of degrees (-360..360), got {offset!r}"[:300])
     info = {k: side[k] for k in ("offset_deg",) if k in side}
     return messages, info
 

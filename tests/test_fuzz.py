@@ -106,6 +106,14 @@ def test_a_config_that_is_no_dict_of_names_is_a_config_error(value):
         TrainConfig.from_dict(value)
 
 
+@pytest.mark.parametrize("value, why", [({"motor_noise_deg": 10 ** 400}, "motor_noise_deg: value 10+ should be a float"),
+                                        ({"n_subspaces": 10 ** 400 + 1}, "must be a square"),
+                                        ({"gassom": {"tau": 10 ** 400}}, "gassom tau: value 10+ should be a float")])
+def test_an_integer_no_float_holds_is_a_config_error(value, why):
+    with pytest.raises(ConfigError, match=why):  # were OverflowError, a TypeError of np.sqrt, accepted
+        TrainConfig.from_dict(value)
+
+
 def _npz(path, **arrays):
     np.savez(path, **arrays)
     return path
@@ -158,7 +166,8 @@ def test_event_times_a_message_cannot_stamp_or_packets_past_the_limit_are_refuse
     ('{"joints": [[0, NaN, 0, 5, 0, "pre"]]}', "finite angles"),
     ('{"saccades": [[0, "blink", 0, 1, 1, 1, 1]]}', "kind 'blink'"),
     ('{"saccades": [[0, "plan", 0, 1, 1]]}', r"saccades\[0\] must be a row of 7"),
-    ('{"joints": {"a": 1}}', "joints must be a list"), ('{"offset_deg": "ten"}', "offset_deg must be a finite"),
+    ('{"joints": {"a": 1}}', "joints must be a list"), ('{"offset_deg": "ten"}', "offset_deg must be a number"),
+    ('{"offset_deg": 1' + "0" * 30 + "}", "offset_deg"),  # was a TypeError of np.isfinite
     ('{"joints": [[0, 0, 0, 5, 99999999999999999999, "pre"]]}', "fixation"),
 ])
 def test_a_bad_side_file_names_the_file_and_the_row(tmp_path, text, why):
