@@ -194,7 +194,7 @@ class EmbeddedTrainer:
         missing entry, a value of the wrong type or shape) is a CheckpointError naming it."""
         try:
             self.load_state_dict(state)
-        except (KeyError, IndexError, AttributeError, TypeError, ValueError, RuntimeError) as exc:
+        except (KeyError, IndexError, AttributeError, TypeError, ValueError, RuntimeError, OverflowError) as exc:
             raise CheckpointError(f"{path}: damaged checkpoint ({type(exc).__name__}: "
                                   f"{str(exc)[:200]})") from None
 

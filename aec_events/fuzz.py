@@ -125,7 +125,8 @@ def json_values(keys=()) -> st.SearchStrategy:
 
 
 def nested_json() -> st.SearchStrategy:
-    """JSON text nested deeper than any parser's recursion limit."""
+    """JSON text nested up to 10^5 deep (past the json module's recursion limit), brackets
+    matched or not."""
     return st.builds(lambda n, open_, close: open_ * n + close * n, st.integers(1, 100_000),
                      st.sampled_from("[{"), st.sampled_from("]}")).map(
         lambda text: text.replace("{", '{"a":').replace('{"a":}', "{}"))
@@ -253,6 +254,7 @@ def sample_payloads(typename: str) -> tuple[bytes, ...]:
 
 
 def cdr_payloads(typename: str) -> st.SearchStrategy:
+    """CDR of ``typename``: hostile messages serialized, recorded payloads mutated, bytes."""
     from .codec import typestore
     store = typestore()
     hostile = ros_messages(typename).map(lambda m: bytes(store.serialize_cdr(m, typename)))
@@ -293,9 +295,8 @@ def mcap_seeds() -> tuple[bytes, ...]:
             writer.add_metadata(metadata.name, metadata.metadata)
         schemas, channels = {}, {}
         for schema, channel, message in reader.iter_messages():
-            if len(channels) >= 6 and channel.id in channels:
-                if message.sequence % 4:  # a few of each channel
-                    continue
+            if channel.id in channels and message.sequence % 4:  # a quarter of them, the first of each channel
+                continue
             if schema.id not in schemas:
                 schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
             if channel.id not in channels:
@@ -409,13 +410,12 @@ def _run_npz(data, path):
     return import_recording(path.with_name("out.mcap"), left=path)
 
 
-@lru_cache(maxsize=None)
-def _side_camera() -> Path:
-    """A small real camera file for the side-file target (its events span the side's times)."""
-    import tempfile
-    path = Path(tempfile.mkdtemp(prefix="aec-fuzz-")) / "camera.npz"
-    n = 200
-    np.savez(path, t=np.arange(n) * 150, x=np.arange(n) % 346, y=np.arange(n) % 260, p=np.arange(n) % 2 == 0)
+def side_camera(folder: Path) -> Path:
+    """A small real camera file beside the side file (its events span the side's times)."""
+    path = folder / "camera.npz"
+    if not path.exists():
+        n = 200
+        np.savez(path, t=np.arange(n) * 150, x=np.arange(n) % 346, y=np.arange(n) % 260, p=np.arange(n) % 2 == 0)
     return path
 
 
@@ -439,7 +439,7 @@ def side_files() -> st.SearchStrategy:
 def _run_side(data, path):
     from .importers import import_recording
     path.write_bytes(data)
-    return import_recording(path.with_name("out.mcap"), left=_side_camera(), side=path)
+    return import_recording(path.with_name("out.mcap"), left=side_camera(path.parent), side=path)
 
 
 # --- the run config ----------------------------------------------------------------------------
@@ -691,7 +691,9 @@ def checkpoint_trainer():
                          sensor_worker="thread", snapshots=4)
     trainer = EmbeddedTrainer(config)
     trainer.train(progress=False, log=lambda *line: None)
-    return trainer, trainer.state_dict()
+    state = trainer.state_dict()  # its timings zeroed: the same seed bytes every run
+    state["wall_seconds"], state["stage_seconds"] = 0.0, dict.fromkeys(state["stage_seconds"], 0.0)
+    return trainer, state
 
 
 def checkpoint_files() -> st.SearchStrategy:

@@ -134,8 +134,9 @@ class RecordingReader(_ClosedOnExit):
         try:
             header = self._read_header()
             try:
+                intact = self._summary_intact()
                 self._file.seek(0)
-                self.summary = make_reader(self._file).get_summary()
+                self.summary = make_reader(self._file).get_summary() if intact else None
             except Exception:  # no readable footer: cut short, or never finished
                 self.summary = None
         except RecordingError:
@@ -158,6 +159,26 @@ class RecordingReader(_ClosedOnExit):
         if not isinstance(first, Header):
             raise RecordingError(f"{self.path}: not an MCAP file (no header record)")
         return first
+
+    def _summary_intact(self) -> bool:
+        """Whether the footer's CRC of the summary section matches it (the mcap reader does not
+        check it: a damaged summary would list channels the file does not hold). A file
+        without one (CRC 0) is taken as it is."""
+        import struct
+        import zlib
+        footer = struct.Struct("<BQQQI")  # opcode, record length, summary start, offset start, CRC
+        size = self.path.stat().st_size
+        if size < footer.size + 8:
+            return False
+        self._file.seek(size - 8 - footer.size)
+        opcode, _, summary_start, _, crc = footer.unpack(self._file.read(footer.size))
+        if crc == 0 or opcode != 0x02:
+            return crc == 0
+        covered_end = size - 8 - 4  # from the summary through the footer's fields before its CRC
+        if not 0 < summary_start <= covered_end:
+            return False
+        self._file.seek(summary_start)
+        return zlib.crc32(self._file.read(covered_end - summary_start)) == crc
 
     def _read_info(self) -> dict:
         """The ``aec-events`` metadata record (written first, so a truncated file has it too)."""

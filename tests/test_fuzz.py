@@ -94,6 +94,16 @@ def test_a_damaged_checkpoint_is_an_error_naming_the_file():
     trainer.restore("ckpt.pt", clean)
 
 
+def test_a_checkpoint_whose_generator_state_no_generator_holds_names_the_file():
+    trainer, clean = fuzz.checkpoint_trainer()
+    schedule = clean["source"]["schedule"]
+    rng = {**schedule["rng"], "state": {**schedule["rng"]["state"], "state": 2 ** 200}}
+    bad = {**clean, "source": {**clean["source"], "schedule": {**schedule, "rng": rng}}}
+    with pytest.raises(CheckpointError, match="ckpt.pt: damaged checkpoint .OverflowError"):
+        trainer.restore("ckpt.pt", bad)  # was an OverflowError
+    trainer.restore("ckpt.pt", clean)
+
+
 def test_a_checkpoint_whose_config_is_no_dict_names_the_file(tmp_path):
     torch.save({"format": "aec-events-checkpoint/1", "config": [1]}, tmp_path / "c.pt")
     with pytest.raises(ConfigError, match="c.pt: config: expected an object"):
@@ -176,8 +186,8 @@ def test_a_bad_side_file_names_the_file_and_the_row(tmp_path, text, why):
         read_side(tmp_path / "side.json")  # RecursionError, OverflowError, or accepted
 
 
-def test_a_valid_side_file_still_reads():
-    side = fuzz._side_camera().with_name("good.json")
+def test_a_valid_side_file_still_reads(tmp_path):
+    side = tmp_path / "good.json"
     side.write_text(json.dumps({"offset_deg": 10, "joints": [[0, 1, 2, 5, 0, "pre"]],
                                 "saccades": [[0, "onset", 0, float("nan"), 0, 0, 0]]}))
     messages, info = read_side(side)
@@ -207,6 +217,20 @@ def test_an_aedat4_file_whose_description_is_not_utf8_is_refused_before_the_deco
     (tmp_path / "bad.aedat4").write_bytes(bytes(data))
     with pytest.raises(RecordingError, match="bad.aedat4: .*description is not UTF-8"):
         read_aedat4(tmp_path / "bad.aedat4")
+
+
+def test_a_recording_whose_summary_is_damaged_reads_as_one_without_a_summary(tmp_path):
+    import struct
+    from aec_events.recording import RecordingReader
+    data = bytearray((fuzz.ROOT / "recordings/up_lockstep.mcap").read_bytes())
+    summary_start = struct.unpack_from("<Q", data, len(data) - 8 - 20)[0]
+    data[summary_start + 40] ^= 0x01  # inside the summary: its channels would not be the file's
+    (tmp_path / "damaged.mcap").write_bytes(bytes(data))
+    with RecordingReader(tmp_path / "damaged.mcap") as reader:
+        assert reader.truncated  # the footer's CRC of the summary did not match (was believed)
+        with pytest.raises(RecordingError, match="damaged.mcap: no summary"):
+            reader.channels()
+        assert len(list(reader.records())) == 62  # the data section is whole
 
 
 def test_a_recording_whose_summary_lacks_a_channels_schema_is_named(tmp_path):
