@@ -1,5 +1,5 @@
 """Command line: ``aec-events train | eval | bench | up | sensor | encoder | controller | record |
-replay | import | export | firmware``."""
+replay | import | export | firmware | sweep``."""
 
 from __future__ import annotations
 
@@ -151,6 +151,14 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from .build import use_threads
+    from .report import write_report
+    use_threads(1)  # small products: one core beats many that contend
+    print(write_report(args.source, Path(args.out) if args.out else None, grid=args.grid))
+    return 0
+
+
 def cmd_bench(args) -> int:
     from .bench import bench_emulator, bench_encoders, bench_latency, bench_recording, bench_train
     sensor = sensor_overrides(args.sensor)
@@ -245,9 +253,11 @@ def cmd_replay(args) -> int:
 
 def cmd_import(args) -> int:
     from .importers import import_recording
-    summary = import_recording(args.out, args.left, args.right, args.side, args.packet_us)
+    summary = import_recording(args.out, args.left, args.right, args.side, args.packet_us, args.format,
+                               args.stereo, args.left_stream, args.right_stream, args.sensor_size)
     for eye, camera in summary["cameras"].items():
-        print(f"{eye}: {camera['file']}: {camera['events']} events, {camera['width']} x {camera['height']}, "
+        stream = f" stream {camera['stream']}" if "stream" in camera else ""
+        print(f"{eye}: {camera['file']}{stream}: {camera['events']} events, {camera['width']} x {camera['height']}, "
               f"{(camera['t_last_us'] - camera['t_first_us']) / 1e6:.3f} s")
     if summary["absent"]:
         print(f"absent (marked in the metadata): {', '.join(summary['absent'])}")
@@ -317,6 +327,26 @@ def cmd_node(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    """A grid of train runs on Ray (docs/sweeps.md); exit status 1 if any failed."""
+    from .sweep import SPEC_FILE, Spec, parse_grid, run_sweep
+    out = Path(args.out)
+    if args.spec:
+        spec = Spec.read(Path(args.spec))
+    elif (out / SPEC_FILE).is_file():      # resume the sweep recorded there
+        spec = Spec.read(out / SPEC_FILE)
+    else:
+        spec = Spec()
+    fixed = {f.name: getattr(args, f.name) for f in run_options() if getattr(args, f.name) is not None}
+    for name in ("gassom", "actor", "event_encoder"):
+        if name in fixed:
+            fixed[name] = parse_overrides(fixed[name], name)
+    if args.sensor or args.dvs:
+        fixed["sensor"] = sensor_overrides(args.sensor, args.dvs)
+    failed = run_sweep(spec.merged(fixed, parse_grid(args.grid)), out, args.workers, args.address)
+    return 1 if failed else 0
+
+
 def add_endpoint_options(parser: argparse.ArgumentParser, router: bool = False) -> None:
     """Where a command's zenoh session meets the others (the endpoint options of zenoh-python's
     examples). A node, ``record`` and ``replay`` connect to a router (``--connect``, default
@@ -370,6 +400,17 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--grid", type=int, default=100, help="points per grid axis (paper: 100)")
     e.add_argument("--plot", metavar="PNG", help="also draw the policies against Listing's law")
     e.set_defaults(func=cmd_eval)
+
+    rp = sub.add_parser("report", help="the paper's figures that apply to a run or a sweep (bases, "
+                        "their orientations, policies, RMSE over training, torsion commanded, anaglyphs; "
+                        "RMSE and fit against motor noise) as PNGs and one self-contained HTML page "
+                        "(docs/report.md)")
+    rp.add_argument("source", metavar="RUN_DIR|SWEEP_DIR", help="a run dir (checkpoint.pt and/or "
+                    "policy.pt), a sweep dir (run dirs in it), or a policy file or shipped name")
+    rp.add_argument("--out", metavar="DIR", help="where (default: SOURCE/report; ./report-NAME for a file)")
+    rp.add_argument("--grid", type=int, default=100, help="points per grid axis where a run has no "
+                    "eval.json (paper: 100)")
+    rp.set_defaults(func=cmd_report)
 
     b = sub.add_parser("bench", help="train: iterations per second of the embedded loop, per "
                        "stage; emulator: the event camera's speed; latency: per fixation, "
@@ -431,10 +472,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replay a truncated file up to its last whole chunk")
     p.set_defaults(func=cmd_replay)
 
-    i = sub.add_parser("import", help="camera files (AEDAT4, .npz) and a side file into our MCAP")
+    i = sub.add_parser("import", help="camera files (AEDAT4, Prophesee .raw/.dat/HDF5, ROS bags, .npz) and "
+                       "a side file into our MCAP (docs/recordings.md)")
     i.add_argument("out", metavar="OUT.mcap")
-    i.add_argument("--left", metavar="FILE", help="the left eye's AEDAT4 or .npz (a single camera: left)")
+    i.add_argument("--left", metavar="FILE", help="the left eye's camera file (a single camera: left)")
     i.add_argument("--right", metavar="FILE", help="the right eye's")
+    i.add_argument("--stereo", metavar="FILE", help="one file with two event streams (AEDAT4, ROS bag): "
+                   "both eyes, by --left-stream/--right-stream, else by names saying left/right, else in order")
+    i.add_argument("--left-stream", metavar="NAME", help="the left eye's stream of a file of several: an "
+                   "AEDAT4 track id, output or camera name; a bag topic")
+    i.add_argument("--right-stream", metavar="NAME", help="the right eye's")
+    i.add_argument("--format", choices=("aedat4", "raw", "dat", "hdf5", "rosbag", "npz"),
+                   help="the camera files' format (default: by extension)")
+    i.add_argument("--sensor-size", type=int, nargs=2, metavar=("W", "H"),
+                   help="for files that do not say it (a .raw or .dat header without one, HDF5, .npz)")
     i.add_argument("--side", metavar="JSON", help="joints, saccade markers, offset (see aec_events.importers)")
     i.add_argument("--packet-us", type=int, default=10_000, help="event packet length")
     i.set_defaults(func=cmd_import)
@@ -479,6 +530,22 @@ def build_parser() -> argparse.ArgumentParser:
         n.add_argument("--out", metavar="DIR", help="controller: policy.pt; encoder: encoder.pt")
         n.add_argument("--stats", metavar="JSON", help="write counts and per-fixation timings here")
         n.set_defaults(func=cmd_node)
+
+    w = sub.add_parser("sweep", help="a grid of train runs in parallel on Ray, each a run dir under "
+                       "--out; resumable; results.csv and results.md (docs/sweeps.md)")
+    w.add_argument("spec", nargs="?", metavar="SPEC.toml", help="[base] and [grid] tables (default: "
+                   "--out's sweep.json, the sweep recorded there)")
+    w.add_argument("--grid", nargs="+", action="extend", metavar="KEY=V1,V2",
+                   help="a grid axis, over the spec's (KEY: a run option, e.g. offset=-15,0,15)")
+    w.add_argument("--out", default="runs/sweep", metavar="SWEEP_DIR")
+    w.add_argument("--workers", type=int, help="CPUs for the runs, a run taking its threads "
+                   "(default: this machine's CPUs; with --address the cluster's)")
+    w.add_argument("--address", metavar="RAY_ADDRESS", help="join this running Ray cluster "
+                   "(host:port of `ray start --head`) instead of starting a local instance")
+    for f in run_options():   # fixed for every run, over the spec's [base]; unset by default
+        add_config_option(w, f.name, default=None)
+    w.add_argument("--dvs", nargs="*", action="extend", metavar="KEY=VALUE", help="DVS pixel overrides")
+    w.set_defaults(func=cmd_sweep)
     return parser
 
 

@@ -184,12 +184,20 @@ def evt3_words() -> st.SearchStrategy:
     return as_bytes | st.binary(max_size=64)
 
 
+def evt3_streams() -> st.SearchStrategy:
+    """One topic's packets (1 to 4, each with the stamp of its first event, a wrong one, or none)
+    and the sensor size: state carries from packet to packet (time may go back between them)."""
+    stamp = st.none() | st.integers(0, 2 ** 40) | st.integers(0, 3).map(lambda k: k << 24)
+    return st.tuples(st.lists(st.tuples(evt3_words(), stamp), min_size=1, max_size=4), SIZES)
+
+
 def _run_evt3(example, path):
-    from .codec import decode_evt3
-    payload, t0_us, (width, height) = example
-    events = decode_evt3(payload, t0_us, width, height)
-    _counted_by_filter(events)
-    return events
+    from .codec import Evt3Decoder
+    packets, (width, height) = example
+    decoder = Evt3Decoder(width, height)
+    for payload, stamp_us in packets:
+        _counted_by_filter(decoder.decode(payload, stamp_us))
+    return decoder
 
 
 # --- CDR ---------------------------------------------------------------------------------------
@@ -253,39 +261,49 @@ def sample_payloads(typename: str) -> tuple[bytes, ...]:
     return tuple(out)
 
 
+TOPICS = st.sampled_from([None, "aec/sensor/left/events", "aec/sensor/right/events", "/event_camera/events",
+                          "/stereo/left_right/events", ""])
+
+
 def cdr_payloads(typename: str) -> st.SearchStrategy:
-    """CDR of ``typename``: hostile messages serialized, recorded payloads mutated, bytes."""
+    """One topic's CDR payloads of ``typename`` (1 to 3: an event topic's decoder carries its
+    state): hostile messages serialized, recorded payloads mutated, bytes."""
     from .codec import typestore
     store = typestore()
     hostile = ros_messages(typename).map(lambda m: bytes(store.serialize_cdr(m, typename)))
-    return st.one_of(hostile, mutations(sample_payloads(typename)), st.binary(max_size=256))
+    payload = st.one_of(hostile, mutations(sample_payloads(typename)), st.binary(max_size=256))
+    return st.tuples(st.lists(payload, min_size=1, max_size=3), TOPICS)
 
 
 def _run_cdr(typename):
-    def run(payload, path):
-        from .codec import decode
+    def run(example, path):
+        from .address_filter import AddressFilter
+        from .codec import MessageDecoder
         from .messages import EventPacket, SaccadeMarker
-        message = decode(typename, bytes(payload))
-        if isinstance(message, EventPacket):
-            _counted_by_filter(message.events, message.eye)
-        elif isinstance(message, SaccadeMarker):
-            from .address_filter import AddressFilter
-            f = AddressFilter()
-            if not f.on_marker(message) and not sum(f.dropped.values()):
-                raise Crash(f"address filter: marker {message} neither applied nor counted")
-        return message
+        payloads, topic = example
+        decoder = MessageDecoder()
+        for payload in payloads:
+            message = decoder.decode(typename, bytes(payload), topic)
+            if isinstance(message, EventPacket):
+                _counted_by_filter(message.events, message.eye)
+            elif isinstance(message, SaccadeMarker):
+                f = AddressFilter()
+                if not f.on_marker(message) and not sum(f.dropped.values()):
+                    raise Crash(f"address filter: marker {message} neither applied nor counted")
     return run
 
 
 # --- MCAP --------------------------------------------------------------------------------------
 @lru_cache(maxsize=None)
 def mcap_seeds() -> tuple[bytes, ...]:
-    """The sample recordings, and one of them rewritten unchunked and uncompressed (as other
-    tools write MCAP: every message record bare, no CRC to catch a flipped payload)."""
+    """The sample recordings (one in the old wire format 1), and one rewritten unchunked and
+    uncompressed (as other tools write MCAP: every message record bare, no CRC to catch a
+    flipped payload)."""
     from mcap.reader import make_reader
     from mcap.writer import CompressionType, Writer
     seeds = [(ROOT / "recordings" / name).read_bytes()
              for name in ("davis346_sample.mcap", "up_lockstep.mcap", "emulator_o10.mcap")]
+    seeds.append((ROOT / "tests" / "data" / "davis346_sample_format1.mcap").read_bytes())  # wire format 1
     out = io.BytesIO()
     writer = Writer(out, compression=CompressionType.NONE, use_chunking=False)
     writer.start(profile="ros2", library="fuzz")
@@ -309,6 +327,7 @@ def mcap_seeds() -> tuple[bytes, ...]:
 
 
 def _run_mcap(data, path):
+    from .codec import FORMAT
     from .recording import RecordingReader
     path.write_bytes(bytes(data))
     with RecordingReader(path) as reader:
@@ -319,15 +338,145 @@ def _run_mcap(data, path):
                     raise Crash(f"record on {record.key}, a channel the summary lacks")
         # event payloads are the codec's to fuzz; the others decode here
         keys = [k for k, (typename, _) in (channels or {}).items() if "EventPacket" not in typename]
-        return list(reader.messages(keys, allow_truncated=True)) if keys else []
+        messages = list(reader.messages(keys, allow_truncated=True)) if keys else []
+        if reader.format != FORMAT:  # what a replay publishes: an old file's packets coded again
+            list(reader.wire_records(allow_truncated=True))
+        return messages
 
 
 # --- importers ---------------------------------------------------------------------------------
-def _run_aedat4(data, path):
-    from .importers import check_events, read_aedat4
+DATA = ROOT / "tests" / "data"
+VGA = (640, 480)
+
+
+@lru_cache(maxsize=None)
+def real_events(n: int = 3000) -> np.ndarray:
+    """The first ``n`` events of the real EVT 2.0 sample (faery's EVTS_DTYPE), to write other
+    formats from."""
+    import faery
+    chunks = [p["events"] for p in faery.evt.Decoder(str(DATA / "evt2-cut.raw"), VGA, None) if "events" in p]
+    return np.concatenate(chunks)[:n]
+
+
+def _written(write, suffix: str) -> bytes:
+    import tempfile
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / f"seed{suffix}"
+        write(path)
+        return path.read_bytes()
+
+
+def _evt21(path: Path) -> None:
+    """An EVT 2.1 file of the real events (no library here writes one): a TIME_HIGH word per
+    64 us and a CD word per event, its header naming the size."""
+    events = real_events(600)
+    t = events["t"].astype(np.uint64)
+    words = []
+    for high in np.unique(t >> np.uint64(6)):
+        words.append((np.uint64(0x8) << np.uint64(60)) | (high << np.uint64(32)))
+        for e in events[(t >> np.uint64(6)) == high]:
+            words.append((np.uint64(int(e["on"])) << np.uint64(60)) | ((np.uint64(int(e["t"])) & np.uint64(0x3F)) << np.uint64(54))
+                         | (np.uint64(int(e["x"])) << np.uint64(43)) | (np.uint64(int(e["y"])) << np.uint64(32)) | np.uint64(1))
+    header = b"% evt 2.1\n% format EVT21;height=480;width=640\n% end\n"
+    path.write_bytes(header + np.array(words, "<u8").tobytes())
+
+
+def _hdf5(layout: str):
+    def write(path: Path) -> None:
+        import h5py
+        real = real_events()
+        with h5py.File(path, "w") as f:
+            if layout == "prophesee":
+                cd = np.zeros(len(real), [("x", "<u2"), ("y", "<u2"), ("p", "<i2"), ("t", "<i8")])
+                cd["x"], cd["y"], cd["p"], cd["t"] = real["x"], real["y"], real["on"], real["t"]
+                f.attrs["geometry"] = "640x480"
+                f.create_dataset("CD/events", data=cd, compression="gzip")
+            else:
+                for k, column in zip("xytp", (real["x"], real["y"], real["t"], real["on"].astype(np.uint8))):
+                    f.create_dataset(f"events/{k}", data=column)
+                f.create_dataset("t_offset", data=1000)
+    return write
+
+
+def _faery(version: str):
+    def write(path: Path) -> None:
+        import faery
+        faery.events_stream_from_array(real_events(), dimensions=VGA).to_file(str(path), version=version)
+    return write
+
+
+def _stereo_aedat4(path: Path) -> None:
+    """Two event tracks (both eyes) of the real DAVIS346 events, by faery's encoder."""
+    import faery
+    A = faery.aedat
+    events = next(p for t, p in A.Decoder(str(DATA / "davis346-sample.aedat4")) if t.data_type == "events")[:2000]
+
+    def output(i, name):
+        attributes = {"compression": A.DescriptionAttribute("string", "LZ4"),
+                      "originalOutputName": A.DescriptionAttribute("string", name),
+                      "typeIdentifier": A.DescriptionAttribute("string", "EVTS")}
+        info = A.DescriptionNode("info", f"/mainloop/Recorder/outInfo/{i}/info/",
+                                 {"sizeX": A.DescriptionAttribute("int", 346), "sizeY": A.DescriptionAttribute("int", 260),
+                                  "source": A.DescriptionAttribute("string", f"DAVIS346_{name}")}, [])
+        return A.DescriptionNode(str(i), f"/mainloop/Recorder/outInfo/{i}/", attributes, [info])
+    description = [A.DescriptionNode("outInfo", "/mainloop/Recorder/outInfo/", {}, [output(0, "left"), output(1, "right")])]
+    with A.Encoder(str(path), description, A.LZ4_DEFAULT) as encoder:
+        encoder.write(0, events)
+        encoder.write(1, events)
+
+
+def _sqlite_bag(path: Path) -> None:
+    """The first 15 evt3 packets of the real ROS 2 sample as a rosbag2 SQLite file, by
+    rosbags' writer (the samples of that storage hold encodings that are not decoded)."""
+    import tempfile
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import Writer
+    from .importers import bag_typestore
+    store = bag_typestore()
+    with AnyReader([DATA / "events-cut.mcap"], default_typestore=store) as reader:
+        connection = reader.connections[0]
+        raws = [raw for _, _, raw in list(reader.messages(connections=[connection]))[:15]]
+    with tempfile.TemporaryDirectory() as folder:
+        with Writer(Path(folder) / "bag", version=8) as writer:
+            out = writer.add_connection(connection.topic, connection.msgtype, typestore=store)
+            for k, raw in enumerate(raws):
+                writer.write(out, k, raw)
+        path.write_bytes(next((Path(folder) / "bag").glob("*.db3")).read_bytes())
+
+
+# format -> (suffix, seed files: real samples, or the real events written by the format's own library)
+CAMERA_SEEDS = {
+    "aedat4": (".aedat4", lambda: [(DATA / "davis346-sample.aedat4").read_bytes(), _written(_stereo_aedat4, ".aedat4")]),
+    "raw": (".raw", lambda: [(DATA / "evt2-cut.raw").read_bytes()[:166 + 4 * 20_000], _written(_faery("evt3"), ".raw"),
+                             _written(_evt21, ".raw")]),
+    "dat": (".dat", lambda: [_written(_faery("dat2"), ".dat")]),
+    "hdf5": (".h5", lambda: [_written(_hdf5("prophesee"), ".h5"), _written(_hdf5("flat"), ".h5")]),
+    "rosbag": (".bag", lambda: [(DATA / "events-cut.bag").read_bytes()]),
+    "rosbag2": (".mcap", lambda: [(DATA / "events-cut.mcap").read_bytes()]),
+    "sqlite": (".db3", lambda: [_written(_sqlite_bag, ".db3"), (DATA / "mono-cd.db3").read_bytes()]),
+}
+
+
+@lru_cache(maxsize=None)
+def camera_seeds(fmt: str) -> tuple[bytes, ...]:
+    return tuple(CAMERA_SEEDS[fmt][1]())
+
+
+def camera_files(fmt: str) -> st.SearchStrategy:
+    """Mutations of a format's seed files, with a sensor size given or not."""
+    seeds = camera_seeds(fmt)
+    return st.tuples(mutations(seeds), st.none() | st.sampled_from([VGA, (346, 260), (0, 0), (5000, 5000)]))
+
+
+def _run_camera(example, path):
+    """What ``import`` reads of a camera file: its one stream, or both eyes of a stereo file."""
+    from .importers import STREAMS, _format, read_camera, read_stereo
+    data, sensor_size = example
     path.write_bytes(bytes(data))
-    events, size = read_aedat4(path)
-    return check_events(events, size, path)
+    fmt = _format(path, None)
+    if fmt in STREAMS and len(STREAMS[fmt](path)) > 1:
+        return read_stereo(path, sensor_size=sensor_size)
+    return read_camera(path, sensor_size=sensor_size)
 
 
 def _npz_bytes(arrays: dict, compressed: bool) -> bytes:
@@ -754,8 +903,8 @@ def _run_blob(data, path):
     from firmware_model.blob import read_blob, write_blob
     regions = read_blob(bytes(data))
     again = read_blob(write_blob(regions.values()))  # (the layout it was read from may differ)
-    if [(r.name, r.frac_bits, r.array.dtype, r.array.tolist()) for r in again.values()] != \
-            [(r.name, r.frac_bits, r.array.dtype, r.array.tolist()) for r in regions.values()]:
+    if [(r.name, r.frac_bits, r.array.dtype, r.array.shape, r.array.tobytes()) for r in again.values()] != \
+            [(r.name, r.frac_bits, r.array.dtype, r.array.shape, r.array.tobytes()) for r in regions.values()]:
         raise Crash("the regions of an accepted blob do not write and read back the same")
     return regions
 
@@ -771,18 +920,16 @@ def _targets() -> dict[str, Target]:
     for typename in TYPES.values():
         short = typename.rsplit("/", 1)[1]
         out[f"cdr-{short}"] = Target(
-            f"cdr-{short}", f"codec.decode of {typename} CDR, then the address filter",
+            f"cdr-{short}", f"codec.MessageDecoder of a topic's {short} CDR, then the address filter",
             lambda typename=typename: cdr_payloads(typename), _run_cdr(typename), (CodecError,),
             lambda path, example, typename=typename: (typename, typename.rsplit("/", 1)[1], "evt3"))
     targets = [
-        Target("evt3", "codec.decode_evt3 of EVT 3.0 words, then the address filter",
-               lambda: st.tuples(evt3_words(), st.integers(0, 2 ** 64 - 1).map(lambda ns: ns // 1000), SIZES),
+        Target("evt3", "codec.Evt3Decoder of a topic's EVT 3.0 packets, then the address filter", evt3_streams,
                _run_evt3, (CodecError,), lambda path, example: ("evt3",)),
         Target("mcap", "recording.RecordingReader: summary, records, messages", lambda: mutations(mcap_seeds()),
                _run_mcap, (RecordingError,), suffix=".mcap"),
-        Target("aedat4", "importers.read_aedat4 and check_events",
-               lambda: mutations([(ROOT / "tests" / "data" / "davis346-sample.aedat4").read_bytes()]),
-               _run_aedat4, (RecordingError,), suffix=".aedat4"),
+        *[Target(fmt, f"importers.read_camera (or read_stereo) of a {suffix} file", lambda fmt=fmt: camera_files(fmt),
+                 _run_camera, (RecordingError,), suffix=suffix) for fmt, (suffix, _) in CAMERA_SEEDS.items()],
         Target("npz", "importers.import_recording of an .npz camera file", npz_files, _run_npz,
                (RecordingError,), suffix=".npz"),
         Target("side", "importers.import_recording with a side file", side_files, _run_side,

@@ -18,8 +18,8 @@ from aec_events.importers import import_recording, read_npz, read_side
 from aec_events.policy_file import load_policy
 from aec_events.recording import RecordingError
 
-# a few hundred each; the checkpoint (a trainer restored each time) fewer
-EXAMPLES = {name: 200 for name in fuzz.TARGETS} | {"checkpoint": 80}
+# a few hundred each; the slowest (a trainer restored, an SQLite bag opened each time) fewer
+EXAMPLES = {name: 200 for name in fuzz.TARGETS} | {"checkpoint": 80, "sqlite": 60}
 
 
 @pytest.mark.parametrize("name", list(fuzz.TARGETS))
@@ -245,3 +245,52 @@ def test_a_recording_whose_summary_lacks_a_channels_schema_is_named(tmp_path):
     with pytest.raises(RecordingError, match="up_lockstep.mcap: channel .* has no schema"):
         reader.channels()
     reader.close()
+
+
+# --- found once the stateful EVT 3.0 codec and the camera formats came in -------------------------
+def _evt3_payload(words, frame_id="left_camera_optical_frame", time_base=0):
+    from aec_events import codec
+    store = codec.typestore()
+    msg_type = store.types[codec.TYPES[codec.EventPacket]]
+    header = store.types["std_msgs/msg/Header"](stamp=store.types["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
+                                                frame_id=frame_id)
+    msg = msg_type(header=header, height=260, width=346, seq=0, time_base=time_base, encoding="evt3",
+                   is_bigendian=False, events=np.array(words, "<u2").view(np.uint8))
+    return bytes(store.serialize_cdr(msg, codec.TYPES[codec.EventPacket]))
+
+
+def test_a_packet_spanning_more_than_any_packet_is_refused_before_its_words_are_allocated():
+    from aec_events.codec import CodecError, encode_evt3
+    events = np.zeros(1, [("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "?")])
+    with pytest.raises(CodecError, match="evt3: a packet over 0..1000000000000000 us takes"):
+        encode_evt3(events, 0, 10 ** 15)  # a TIME_HIGH every 4096 us: 500 GB (was a MemoryError)
+
+
+def test_a_recording_whose_metadata_names_no_wire_format_is_named(tmp_path):
+    from aec_events.recording import RecordingReader, RecordingWriter
+    with RecordingWriter(tmp_path / "odd.mcap", {"format": "two"}):
+        pass
+    with pytest.raises(RecordingError, match="odd.mcap: wire format 'two' in the metadata is none"):
+        RecordingReader(tmp_path / "odd.mcap")  # was a ValueError of int()
+
+
+def test_an_old_recording_whose_packet_cannot_be_coded_again_is_named_by_its_replay(tmp_path):
+    from aec_events import codec
+    from aec_events.recording import RecordingReader, RecordingWriter
+    back = [0x8000, 0x6010, 0x0001, 0x2001, 0x6005, 0x2002]  # the second event 11 us before the first
+    with RecordingWriter(tmp_path / "old.mcap", {"format": 1}) as writer:
+        writer.write_payload("aec/sensor/left/events", codec.TYPES[codec.EventPacket], _evt3_payload(back), 0)
+    with RecordingReader(tmp_path / "old.mcap") as reader:
+        with pytest.raises(RecordingError, match="old.mcap: /aec/sensor/left/events at 0 ns: evt3"):
+            list(reader.wire_records())  # was a CodecError
+
+
+def test_a_bag_whose_evt3_words_are_not_evt3_is_a_recording_error(tmp_path):
+    from rosbags.rosbag2 import Writer
+    from aec_events import codec
+    from aec_events.importers import bag_typestore, read_camera
+    with Writer(tmp_path / "bag", version=8) as writer:
+        connection = writer.add_connection("/cam/events", codec.TYPES[codec.EventPacket], typestore=bag_typestore())
+        writer.write(connection, 0, _evt3_payload([0x8000, 0x6000, 0x1000]))  # code 1: none of EVT 3.0's
+    with pytest.raises(RecordingError, match="bag: topic /cam/events: evt3: word 2: code 1"):
+        read_camera(tmp_path / "bag")  # was a CodecError
