@@ -33,6 +33,7 @@ FORMAT = 2                   # 1: times after each packet's time_base; 2: upstre
 FRAME_IDS = {"left": "left_camera_optical_frame", "right": "right_camera_optical_frame"}
 
 EVT3_CLOCK_US = 1 << 24      # the 24-bit EVT 3.0 clock rolls over every 16.777216 s
+MAX_PACKET_WORDS = 1 << 26   # 128 MB: a TIME_HIGH every 4096 us makes a packet of 76 h that long
 # event_camera_codecs: a TIME_HIGH up to 10 steps (of 4096 us) below the last one is a sensor
 # bit error, not a rollover; any larger step back is one rollover
 ROLLOVER_SLACK = 10
@@ -98,6 +99,9 @@ def encode_evt3(events: np.ndarray, t_start_us: int, t_end_us: int | None = None
     new_y = np.zeros(len(marks), bool)
     new_y[1:-1] = np.r_[True, y[1:] != y[:-1]][:len(events)]
     count = steps + new_low + new_y + is_event
+    if count.sum() > MAX_PACKET_WORDS:  # a span from hostile times: refused before allocating
+        raise CodecError(f"evt3: a packet over {t_start_us}..{t_end_us} us takes {int(count.sum())} words, "
+                         f"more than {MAX_PACKET_WORDS}")
     start = np.cumsum(count) - count
     words = np.empty(int(count.sum()), np.uint16)
     step = np.arange(int(steps.sum())) - np.repeat(np.cumsum(steps) - steps, steps)  # 0, 1, ... per mark

@@ -15,6 +15,7 @@ import dataclasses
 import inspect
 import json
 import os
+import sys
 import types
 import typing
 from dataclasses import asdict, dataclass, field, fields
@@ -233,10 +234,12 @@ class TrainConfig:
         """A config of a file (config.json, a checkpoint's, a recording's). Missing keys take
         their defaults (a file of an earlier version: the ones that version used, below); a key
         this version does not know is an error, so that a typo is not silently a default."""
+        if not isinstance(d, dict):
+            raise ConfigError(f"config: expected an object of field: value, got {type(d).__name__}")
         known = {f.name for f in fields(cls)}
-        unknown = set(d) - known - RETIRED_KEYS
+        unknown = {k for k in d if not isinstance(k, str) or k not in known | RETIRED_KEYS}
         if unknown:
-            raise ConfigError(f"config: unknown key(s) {', '.join(sorted(unknown))}; "
+            raise ConfigError(f"config: unknown key(s) {', '.join(sorted(map(repr, unknown)))}; "
                               f"known: {', '.join(f.name for f in fields(cls))}")
         d = {k: v for k, v in d.items() if k in known}
         if WRITTEN_KEYS <= set(d):  # written by to_dict, before these options: what it ran
@@ -326,6 +329,8 @@ def _is_a(value, hint) -> bool:
             return True
         if isinstance(value, bool):
             continue
+        if t is float and isinstance(value, int) and abs(value) > sys.float_info.max:
+            continue  # an int no float holds
         if (t is float and isinstance(value, (int, float))) or (t is int and isinstance(value, int)):
             return True
         if t is list and isinstance(value, (list, tuple)):
@@ -369,7 +374,7 @@ def check_overrides(what: str, overrides, cls, exclude: dict | None = None,
             raise ConfigError(f"{what} {key}: value {value!r} should be {_type_name(hints[name])}")
         try:
             cls(**{name: value})
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: an int beyond a float
             raise ConfigError(f"{what} {key}: {exc}") from None
 
 
@@ -398,7 +403,7 @@ def check_dvs_overrides(dvs, what: str = "sensor.dvs") -> None:
             raise ConfigError(f"{what} {key}: value {value!r} should be a number")
         try:
             DVS(width=1, height=1, **{key: value})
-        except ValueError as exc:
+        except (ValueError, OverflowError) as exc:
             raise ConfigError(f"{what} {key}: {exc}") from None
 
 

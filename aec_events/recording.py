@@ -137,8 +137,9 @@ class RecordingReader(_ClosedOnExit):
         try:
             header = self._read_header()
             try:
+                intact = self._summary_intact()
                 self._file.seek(0)
-                self.summary = make_reader(self._file).get_summary()
+                self.summary = make_reader(self._file).get_summary() if intact else None
             except Exception:  # no readable footer: cut short, or never finished
                 self.summary = None
         except RecordingError:
@@ -149,7 +150,10 @@ class RecordingReader(_ClosedOnExit):
             raise RecordingError(f"{self.path}: MCAP profile {header.profile!r}, expected 'ros2'")
         self.truncated = self.summary is None
         self.info = self._read_info()
-        self.format = int(self.info.get("format", 1))
+        self.format = self.info.get("format", 1)
+        if isinstance(self.format, bool) or not isinstance(self.format, int) or self.format < 1:
+            self._file.close()  # a damaged metadata record
+            raise RecordingError(f"{self.path}: wire format {self.format!r} in the metadata is none")
         if self.format > FORMAT:
             self._file.close()
             raise RecordingError(f"{self.path}: wire format {self.format}, newer than this aec-events "
@@ -166,6 +170,26 @@ class RecordingReader(_ClosedOnExit):
         if not isinstance(first, Header):
             raise RecordingError(f"{self.path}: not an MCAP file (no header record)")
         return first
+
+    def _summary_intact(self) -> bool:
+        """Whether the footer's CRC of the summary section matches it (the mcap reader does not
+        check it: a damaged summary would list channels the file does not hold). A file
+        without one (CRC 0) is taken as it is."""
+        import struct
+        import zlib
+        footer = struct.Struct("<BQQQI")  # opcode, record length, summary start, offset start, CRC
+        size = self.path.stat().st_size
+        if size < footer.size + 8:
+            return False
+        self._file.seek(size - 8 - footer.size)
+        opcode, _, summary_start, _, crc = footer.unpack(self._file.read(footer.size))
+        if crc == 0 or opcode != 0x02:
+            return crc == 0
+        covered_end = size - 8 - 4  # from the summary through the footer's fields before its CRC
+        if not 0 < summary_start <= covered_end:
+            return False
+        self._file.seek(summary_start)
+        return zlib.crc32(self._file.read(covered_end - summary_start)) == crc
 
     def _read_info(self) -> dict:
         """The ``aec-events`` metadata record (written first, so a truncated file has it too)."""
@@ -185,6 +209,9 @@ class RecordingReader(_ClosedOnExit):
         if self.truncated:
             raise RecordingError(f"{self.path}: no summary (truncated?); read it with allow_truncated=True")
         counts = self.summary.statistics.channel_message_counts if self.summary.statistics else {}
+        lacking = [c.topic for c in self.summary.channels.values() if c.schema_id not in self.summary.schemas]
+        if lacking:  # a damaged summary
+            raise RecordingError(f"{self.path}: channel {', '.join(lacking)} has no schema in the summary")
         return {key_of(c.topic): (self.summary.schemas[c.schema_id].name, counts.get(cid, 0))
                 for cid, c in self.summary.channels.items()}
 
@@ -253,9 +280,12 @@ class RecordingReader(_ClosedOnExit):
         decoder, encoder = MessageDecoder(self.format), MessageEncoder()
         for record in self.records(None, start_ns, end_ns, allow_truncated):
             if record.typename == TYPES[EventPacket]:
-                message = decoder.decode(record.typename, record.payload, record.key)
-                record = Record(record.key, record.typename, encoder.encode(message)[1],
-                                record.log_time_ns, record.publish_time_ns)
+                try:
+                    payload = encoder.encode(decoder.decode(record.typename, record.payload, record.key))[1]
+                except CodecError as exc:
+                    raise RecordingError(f"{self.path}: {topic_of(record.key)} at {record.log_time_ns} ns: "
+                                         f"{exc}") from None
+                record = Record(record.key, record.typename, payload, record.log_time_ns, record.publish_time_ns)
             yield record
 
     def close(self) -> None:
