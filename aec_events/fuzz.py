@@ -7,13 +7,14 @@ rejection (the module's named error, whose message names the file, the key or th
 type) and the text such a message must hold. ``attempt`` runs one input and sorts it:
 ``rejected`` (a clear error), ``accepted``, or a ``Crash``: any other exception, a rejection
 that does not name its input, an event the consumer neither kept nor counted as dropped, an
-input that ran longer than ``EXAMPLE_LIMIT_S`` of CPU or hung (``HANG_S`` wall clock).
+input that ran longer than ``EXAMPLE_LIMIT_S`` of CPU (an import: and ``MESSAGE_S`` a message it
+wrote) or hung (``HANG_S`` wall clock).
 ``run_target`` draws ``examples`` inputs of one target; the tests (tests/test_fuzz.py) run a few
 hundred of each, ``aec-events bench fuzz`` 10^5 and more.
 
 Inputs are made three ways: structure-aware (valid messages and files with fields out of
 range, non-finite, of the wrong type or shape), mutations of real files (bit flips, overwritten
-spans, truncations of the sample recordings, the DAVIS346 file, the shipped policies) and
+spans, truncations of the sample recordings, the camera files, the shipped policies) and
 random bytes. The sample files are read from the source checkout (recordings/, tests/data/).
 """
 
@@ -42,7 +43,8 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 ROOT = Path(__file__).resolve().parents[1]
-EXAMPLE_LIMIT_S = 2.0   # CPU seconds one input may take
+EXAMPLE_LIMIT_S = 2.0   # CPU seconds one input may take, plus MESSAGE_S for each message it makes
+MESSAGE_S = 1e-4        # an import writes one packet a --packet-us, empty ones too (at most 10^6)
 HANG_S = 60.0           # wall seconds after which an input counts as hung
 MEMORY_LIMIT_MB = 512   # growth of the peak RSS over one target's run that counts as a blow-up
 
@@ -68,6 +70,7 @@ class Target:
     clear: tuple[type, ...]                  # the errors that are a clear rejection
     names: Callable[[Path, object], tuple[str, ...]] = field(default=lambda path, example: (path.name,))
     suffix: str = ""
+    made: Callable[[object], int] = field(default=lambda result: 0)  # messages an accepted input made
 
 
 # --- generic strategies ------------------------------------------------------------------------
@@ -553,6 +556,10 @@ def npz_files() -> st.SearchStrategy:
     return st.one_of(valid, valid, files, members.map(_zip_members), mutations([seed]), st.binary(max_size=64))
 
 
+def _messages_written(summary: dict) -> int:
+    return sum(summary["messages"].values())
+
+
 def _run_npz(data, path):
     from .importers import import_recording
     path.write_bytes(bytes(data))
@@ -931,9 +938,9 @@ def _targets() -> dict[str, Target]:
         *[Target(fmt, f"importers.read_camera (or read_stereo) of a {suffix} file", lambda fmt=fmt: camera_files(fmt),
                  _run_camera, (RecordingError,), suffix=suffix) for fmt, (suffix, _) in CAMERA_SEEDS.items()],
         Target("npz", "importers.import_recording of an .npz camera file", npz_files, _run_npz,
-               (RecordingError,), suffix=".npz"),
+               (RecordingError,), suffix=".npz", made=_messages_written),
         Target("side", "importers.import_recording with a side file", side_files, _run_side,
-               (RecordingError,), suffix=".json"),
+               (RecordingError,), suffix=".json", made=_messages_written),
         Target("config", "config.TrainConfig.from_dict", config_dicts, _run_config, (ConfigError,),
                _config_names),
         Target("cli", "aec-events train's options: cli.config_from_args", cli_arguments, _run_cli,
@@ -969,7 +976,7 @@ def attempt(target: Target, example, path: Path) -> tuple[str, float]:
         signal.setitimer(signal.ITIMER_REAL, HANG_S)
     cpu0 = time.process_time()
     try:
-        target.run(example, path)
+        made = target.made(target.run(example, path))
         outcome = "accepted"
     except target.clear as exc:
         message, names = str(exc), target.names(path, example)
@@ -989,8 +996,9 @@ def attempt(target: Target, example, path: Path) -> tuple[str, float]:
             signal.setitimer(signal.ITIMER_REAL, 0)
             signal.signal(signal.SIGALRM, previous)
     cpu = time.process_time() - cpu0
-    if cpu > EXAMPLE_LIMIT_S:
-        raise Crash(f"{target.name}: {cpu:.1f} CPU s for one input (limit {EXAMPLE_LIMIT_S} s)\n"
+    limit_s = EXAMPLE_LIMIT_S + MESSAGE_S * (made if outcome == "accepted" else 0)
+    if cpu > limit_s:
+        raise Crash(f"{target.name}: {cpu:.1f} CPU s for one input (limit {limit_s:.1f} s)\n"
                     f"input: {_describe(example)}")
     return outcome, cpu
 

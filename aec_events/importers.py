@@ -80,6 +80,13 @@ def _reading(path, what: str):
         raise RecordingError(f"{path}: not a readable {what} file ({type(exc).__name__}: {text})") from None
 
 
+def _exists(path: Path) -> bool:
+    try:
+        return path.exists()
+    except OSError as exc:  # e.g. a name too long
+        raise RecordingError(f"{path}: {exc.strerror}") from None
+
+
 def _concatenated(chunks, path, where: str) -> np.ndarray:
     if not chunks or not sum(len(c) for c in chunks):
         raise RecordingError(f"{path}: {where} holds no events")
@@ -128,37 +135,50 @@ def assign_eyes(streams: dict, left=None, right=None, path="") -> dict[str, str]
 AEDAT4_MAGIC = b"#!AER-DAT4.0\r\n"
 
 
-def _check_aedat4_description(path: Path) -> None:
-    """The file's description (the XML string of its IOHeader flatbuffer) must be UTF-8: faery's
-    AEDAT4 decoder aborts the whole process on one that is not (a panic across its FFI)."""
+def _check_aedat4_layout(path: Path) -> None:
+    """What faery's AEDAT4 decoder would trust, checked first: the description (the XML string
+    of the IOHeader flatbuffer) must be UTF-8, on which the decoder aborts the whole process,
+    and no packet may declare more bytes than the file holds before its data table, which the
+    decoder would allocate (GBs from a flipped bit) before finding them missing."""
     import struct
+    size = path.stat().st_size
     with open(path, "rb") as f:
         head = f.read(len(AEDAT4_MAGIC) + 4)
         if len(head) < len(AEDAT4_MAGIC) + 4 or not head.startswith(AEDAT4_MAGIC):
             return  # not AEDAT4 at all: the decoder says so
-        size = struct.unpack_from("<I", head, len(AEDAT4_MAGIC))[0]
-        buf = f.read(min(size, path.stat().st_size))  # no more than the file holds
-    try:  # root table -> its vtable -> field 2 (the description) -> the string
-        table = struct.unpack_from("<I", buf, 0)[0]
-        vtable = table - struct.unpack_from("<i", buf, table)[0]
-        if struct.unpack_from("<H", buf, vtable)[0] < 10:
-            return  # no description field
-        at = table + struct.unpack_from("<H", buf, vtable + 8)[0]
-        start = at + struct.unpack_from("<I", buf, at)[0]
-        text = buf[start + 4:start + 4 + struct.unpack_from("<I", buf, start)[0]]
-    except struct.error:
-        return  # offsets off the header: the decoder says so
-    try:
-        text.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise RecordingError(f"{path}: not a readable AEDAT4 file (its description is not UTF-8: "
-                             f"{exc})") from None
+        header_size = struct.unpack_from("<I", head, len(AEDAT4_MAGIC))[0]
+        buf = f.read(min(header_size, size))  # no more than the file holds
+        try:  # root table -> its vtable -> field 1 (the data table's position), 2 (the description)
+            table = struct.unpack_from("<I", buf, 0)[0]
+            vtable = table - struct.unpack_from("<i", buf, table)[0]
+            fields = struct.unpack_from(f"<{(struct.unpack_from('<H', buf, vtable)[0] - 4) // 2}H", buf, vtable + 4)
+            table_at = struct.unpack_from("<q", buf, table + fields[1])[0] if len(fields) > 1 and fields[1] else 0
+            text = b""
+            if len(fields) > 2 and fields[2]:
+                at = table + fields[2]
+                start = at + struct.unpack_from("<I", buf, at)[0]
+                text = buf[start + 4:start + 4 + struct.unpack_from("<I", buf, start)[0]]
+        except struct.error:
+            return  # offsets off the header: the decoder says so
+        try:
+            text.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise RecordingError(f"{path}: not a readable AEDAT4 file (its description is not UTF-8: "
+                                 f"{exc})") from None
+        at, end = len(head) + header_size, table_at if 0 < table_at <= size else size
+        while at + 8 <= end:  # packets: stream id i32, byte size u32, the bytes
+            f.seek(at + 4)
+            declared = struct.unpack("<I", f.read(4))[0]
+            if declared > end - at - 8:
+                raise RecordingError(f"{path}: not a readable AEDAT4 file (the packet at byte {at} declares "
+                                     f"{declared} bytes, {end - at - 8} are left)")
+            at += 8 + declared
 
 
 def aedat4_streams(path) -> dict[str, tuple[str, ...]]:
     """{track id: (output name, camera)} of the event streams of an AEDAT4 file."""
     import faery
-    _check_aedat4_description(Path(path))
+    _check_aedat4_layout(Path(path))
     with _reading(path, "AEDAT4"):
         decoder = faery.aedat.Decoder(str(path))
         outputs = {node.name: node for top in decoder.description() if top.name == "outInfo"
@@ -379,18 +399,20 @@ def read_rosbag(path, stream=None, sensor_size=None) -> tuple[np.ndarray, tuple[
         messages = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=connections)]
     if not messages:
         raise RecordingError(f"{path}: topic {topic} holds no messages")
-    size = (int(messages[0].width), int(messages[0].height))
-    if connections[0].msgtype in ARRAY_TYPES:
-        events = _array_events(messages)
-    else:
-        other = sorted({m.encoding for m in messages} - {"evt3"})
-        if other:
-            raise RecordingError(f"{path}: topic {topic}: events in {', '.join(map(repr, other))} encoding, "
-                                 "which is not decoded here (only evt3 is)")
-        try:
-            events = decode_evt3_stream([m.events for m in messages], *size)
-        except CodecError as exc:
-            raise RecordingError(f"{path}: topic {topic}: {exc}") from None
+    # the fields read from here on are the bag's own definition's: a damaged one lacks them
+    with _reading(path, "ROS bag"):
+        size = (int(messages[0].width), int(messages[0].height))
+        if connections[0].msgtype in ARRAY_TYPES:
+            events = _array_events(messages)
+        else:
+            other = sorted({m.encoding for m in messages} - {"evt3"})
+            if other:
+                raise RecordingError(f"{path}: topic {topic}: events in {', '.join(map(repr, other))} encoding, "
+                                     "which is not decoded here (only evt3 is)")
+            try:
+                events = decode_evt3_stream([m.events for m in messages], *size)
+            except CodecError as exc:
+                raise RecordingError(f"{path}: topic {topic}: {exc}") from None
     if not len(events):
         raise RecordingError(f"{path}: topic {topic} holds no events")
     if size[0] == 0 or size[1] == 0:
@@ -553,7 +575,7 @@ def read_camera(path, fmt=None, stream=None, sensor_size=None) -> tuple[np.ndarr
     reader by ``fmt`` or by the file's extension; ``stream`` names one of several (AEDAT4, bags)."""
     from .geometry import SENSOR_HEIGHT, SENSOR_WIDTH
     path = Path(path)
-    if not path.exists():
+    if not _exists(path):
         raise RecordingError(f"{path}: no such file")
     fmt = _format(path, fmt)
     if stream is not None and fmt not in STREAMS:
@@ -569,7 +591,7 @@ def read_camera(path, fmt=None, stream=None, sensor_size=None) -> tuple[np.ndarr
 def read_stereo(path, fmt=None, left_stream=None, right_stream=None, sensor_size=None) -> dict[str, tuple]:
     """{eye: (stream, events, (width, height))} of a file with two event streams (``assign_eyes``)."""
     path = Path(path)
-    if not path.exists():
+    if not _exists(path):
         raise RecordingError(f"{path}: no such file")
     fmt = _format(path, fmt)
     if fmt not in STREAMS:

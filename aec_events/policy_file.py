@@ -137,8 +137,11 @@ def policy_path(path_or_name) -> Path:
     """The file ``load_policy`` reads: a path that exists, else the shipped policy of that
     name (``aec_events.pretrained``)."""
     path = Path(path_or_name)
-    if path.exists():
-        return path
+    try:
+        if path.exists():
+            return path
+    except OSError:  # e.g. a name too long: none of ours either, said below
+        pass
     from . import pretrained
     names = pretrained.shipped_names()
     if str(path_or_name) in names:

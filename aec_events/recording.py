@@ -131,7 +131,11 @@ class RecordingReader(_ClosedOnExit):
     def __init__(self, path):
         from mcap.reader import make_reader
         self.path = Path(path)
-        if not self.path.is_file():
+        try:
+            is_file = self.path.is_file()
+        except OSError as exc:  # e.g. a name too long
+            raise RecordingError(f"{self.path}: {exc.strerror}") from None
+        if not is_file:
             raise RecordingError(f"{self.path}: no such file")
         self._file = open(self.path, "rb")
         try:
@@ -230,13 +234,19 @@ class RecordingReader(_ClosedOnExit):
         a log-time range [start_ns, end_ns). A truncated or corrupt file is an error, or with
         ``allow_truncated`` ends at its last whole message."""
         from mcap.reader import NonSeekingReader
-        topics = None if keys is None else [topic_of(k) for k in keys]
+        topics = None if keys is None else {topic_of(k) for k in keys}
+        listed = None if self.summary is None else {c.topic for c in self.summary.channels.values()}
         self._file.seek(0)
         reader = NonSeekingReader(self._file, validate_crcs=True)
         count = 0
         try:
-            for schema, channel, message in reader.iter_messages(topics=topics, start_time=start_ns,
-                                                                  end_time=end_ns, log_time_order=False):
+            for schema, channel, message in reader.iter_messages(start_time=start_ns, end_time=end_ns,
+                                                                  log_time_order=False):
+                if listed is not None and channel.topic not in listed:  # a damaged channel record
+                    raise RecordingError(f"{self.path}: a record on channel {channel.topic!r}, which the "
+                                         "summary does not list")
+                if topics is not None and channel.topic not in topics:
+                    continue
                 if schema is None or schema.name not in TYPES.values():
                     raise RecordingError(f"{self.path}: channel {channel.topic} has type "
                                          f"{schema.name if schema else None!r}, not one of ours")

@@ -294,3 +294,39 @@ def test_a_bag_whose_evt3_words_are_not_evt3_is_a_recording_error(tmp_path):
         writer.write(connection, 0, _evt3_payload([0x8000, 0x6000, 0x1000]))  # code 1: none of EVT 3.0's
     with pytest.raises(RecordingError, match="bag: topic /cam/events: evt3: word 2: code 1"):
         read_camera(tmp_path / "bag")  # was a CodecError
+
+
+def test_a_record_on_a_channel_the_summary_does_not_list_is_named(tmp_path):
+    from aec_events.recording import RecordingReader
+    data = bytearray(fuzz.mcap_seeds()[4])  # unchunked: nothing guards a channel record in the data
+    at = data.index(b"aec/sensor/saccade")
+    data[at] = ord(" ")  # its topic now "/ ec/sensor/saccade"; the summary (its CRC good) lists the real one
+    (tmp_path / "chan.mcap").write_bytes(bytes(data))
+    with RecordingReader(tmp_path / "chan.mcap") as reader:
+        assert not reader.truncated
+        with pytest.raises(RecordingError, match="chan.mcap: a record on channel '/ ec/sensor/saccade'"):
+            list(reader.records(["aec/sensor/joints"]))  # was read as a channel of its own, or skipped
+
+
+def test_a_file_name_too_long_for_the_system_is_a_clear_error(capsys):
+    from aec_events.importers import read_camera
+    from aec_events.recording import RecordingReader
+    name = "1" * 400
+    with pytest.raises(RecordingError, match="File name too long"):
+        RecordingReader(name)  # was an OSError (train --from-recording)
+    with pytest.raises(RecordingError, match="File name too long"):
+        read_camera(name + ".aedat4")
+    with pytest.raises(CheckpointError, match="File name too long"):
+        read_checkpoint(name)
+    assert main(["eval", name]) == 2 and "nor the name of a shipped policy" in capsys.readouterr().err
+
+
+def test_an_aedat4_packet_declaring_more_than_the_file_holds_is_refused_before_the_decoder(tmp_path):
+    import struct
+    from aec_events.importers import read_camera
+    data = bytearray((fuzz.ROOT / "tests/data/davis346-sample.aedat4").read_bytes())
+    first = 18 + struct.unpack_from("<I", data, 14)[0]  # after the magic, the header's size and the header
+    struct.pack_into("<I", data, first + 4, 0xF0000000)  # faery allocated the 3.75 GB this declares
+    (tmp_path / "big.aedat4").write_bytes(bytes(data))
+    with pytest.raises(RecordingError, match=f"big.aedat4: .*the packet at byte {first} declares 4026531840 bytes"):
+        read_camera(tmp_path / "big.aedat4")
