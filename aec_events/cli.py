@@ -13,6 +13,7 @@ from pathlib import Path
 
 from .checkpoint import CheckpointError
 from .config import DVS_KEYS, ConfigError, TrainConfig, resolve_sensor_config
+from .fixation_source import SensorWorkerError
 from .recording import RecordingError
 from .transport import WAIT_S, NodeError
 
@@ -554,7 +555,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, CheckpointError, FileNotFoundError, NodeError, RecordingError) as exc:
+    except (ConfigError, CheckpointError, FileNotFoundError, NodeError, RecordingError,
+            SensorWorkerError) as exc:
         print(f"aec-events {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except ValueError as exc:  # e.g. a texture folder without images

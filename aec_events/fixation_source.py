@@ -86,6 +86,10 @@ class EmulatedHead:
             self.sensor.load_state_dict(state["sensor"])
 
 
+class SensorWorkerError(RuntimeError):
+    """The process running the eyes ahead of the learner is gone."""
+
+
 class _UntilParentGone:
     """A stop event that is also set once the process that started this one is gone: a learner
     killed (SIGKILL, SIGTERM) cannot set it, and its worker must not outlive it."""
@@ -196,7 +200,7 @@ class FixationSource:
             return delivery
         if self._runner is None:
             self._start_worker()
-        item = self._queue.get()
+        item = self._take()
         if isinstance(item, BaseException):
             raise item
         if self.worker == "process":  # the stage times come with each item, the texture does not
@@ -211,6 +215,21 @@ class FixationSource:
                 self._add_seconds(stage, value)
         delivery, self._state = item
         return delivery
+
+    def _take(self):
+        """The worker's next item; a worker process that died without one (killed, out of
+        memory, failed to start) is an error naming its exit code, not a wait for ever."""
+        if self.worker != "process":
+            return self._queue.get()
+        while True:
+            try:
+                return self._queue.get(timeout=1.0)
+            except queue.Empty:
+                if not self._runner.is_alive():
+                    code = self._runner.exitcode
+                    self._runner = None
+                    raise SensorWorkerError(f"the sensor process died (exit code {code}) before "
+                                            "delivering the next fixation") from None
 
     def _start_worker(self) -> None:
         if self.worker == "process":

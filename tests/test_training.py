@@ -225,3 +225,17 @@ def test_resume_keeps_the_runs_own_length_unless_told(tmp_path):
     assert parser.parse_args(["train", "--resume", "x.pt", "--iterations", "7"]).iterations == 7
     from aec_events.cli import config_from_args
     assert config_from_args(parser.parse_args(["train"])).iterations == TrainConfig().iterations
+
+
+def test_a_learner_whose_sensor_process_died_says_so():
+    import os
+    import signal
+    from aec_events.fixation_source import SensorWorkerError
+    trainer = EmbeddedTrainer(small_config(input="events", iterations=100, sensor_worker="process"))
+    source = trainer.source
+    source.next()
+    os.kill(source._runner.pid, signal.SIGKILL)       # as the kernel's OOM killer would
+    with pytest.raises(SensorWorkerError, match=r"sensor process died \(exit code -9\)"):
+        for _ in range(source.prefetch + 1):           # what it made ahead, then nothing
+            source.next()
+    source.close()
