@@ -193,7 +193,7 @@ def cmd_up(args) -> int:
         raise ConfigError("up runs the event camera path; frame input is embedded only (train)")
     out = Path(args.out)
     code = up(config, out, clock=args.clock, endpoint=args.listen, wait_s=args.wait_s,
-              record=Path(args.record) if args.record else None)
+              record=Path(args.record) if args.record else None, ros_domain=args.ros_domain)
     if code == 0:
         evaluate_run(out)
     return code
@@ -211,11 +211,14 @@ def cmd_record(args) -> int:
         summary = record_emulator(args.out, config, args.fixations, progress=not args.no_progress)
     else:
         info = {"endpoints": {"listen": args.listen or [], "connect": args.connect or []}}
+        if args.ros_domain is not None:
+            info["ros_domain"] = args.ros_domain
         if args.config:
             info["config"] = json.loads(Path(args.config).read_text())
         session = _session(args, "record")
         try:
-            summary = record_session(session, args.out, args.duration_s, args.idle_s, info)
+            summary = record_session(session, args.out, args.duration_s, args.idle_s, info,
+                                     ros_domain=args.ros_domain)
         finally:
             session.close()
     total = sum(summary["messages"].values())
@@ -237,13 +240,13 @@ def cmd_replay(args) -> int:
             changes["iterations"] = args.iterations
         config = dataclasses.replace(config, **changes)  # checked again
         run_node("sensor", config, listen=args.listen or (), connect=args.connect or (),
-                 clock="lockstep", wait_s=args.wait_s)
+                 clock="lockstep", wait_s=args.wait_s, ros_domain=args.ros_domain)
         return 0
     from .record_replay import replay_paced
     session = _session(args, "replay")
     try:
         summary = replay_paced(args.recording, session, args.start_s, args.end_s, args.speed,
-                               allow_truncated=args.allow_truncated)
+                               allow_truncated=args.allow_truncated, ros_domain=args.ros_domain)
     finally:
         session.close()
     print(f"{args.recording}: {sum(summary['messages'].values())} messages in {summary['wall_s']:.1f} s, "
@@ -323,7 +326,7 @@ def cmd_node(args) -> int:
     config = dataclasses.replace(config, **changes)  # checked again
     run_node(args.command, config, listen=args.listen or (), connect=args.connect or (), clock=args.clock,
              wait_s=args.wait_s, out_dir=Path(args.out) if args.out else None,
-             stats_path=Path(args.stats) if args.stats else None)
+             stats_path=Path(args.stats) if args.stats else None, ros_domain=args.ros_domain)
     return 0
 
 
@@ -364,15 +367,20 @@ def add_endpoint_options(parser: argparse.ArgumentParser, router: bool = False) 
                             help="route here instead: be the router the others connect to")
     parser.add_argument(ENDPOINT_FLAGS["wait_s"], dest="wait_s", type=float, default=WAIT_S,
                         help=f"how long to wait for the router and the peers (default {WAIT_S:g} s)")
+    parser.add_argument(ENDPOINT_FLAGS["ros_domain"], dest="ros_domain", type=int, metavar="N",
+                        help="speak rmw_zenoh (ROS 2 Jazzy and later) on ROS domain N: its keys, "
+                        "attachments and liveliness tokens instead of the plain aec/... keys (docs/ros2.md)")
 
 
-ENDPOINT_FLAGS = {"connect": "--connect", "listen": "--listen", "wait_s": "--wait-s"}
+ENDPOINT_FLAGS = {"connect": "--connect", "listen": "--listen", "wait_s": "--wait-s", "ros_domain": "--ros-domain"}
 
 
-def endpoint_arguments(connect=(), listen=(), wait_s: float = WAIT_S) -> list[str]:
+def endpoint_arguments(connect=(), listen=(), wait_s: float = WAIT_S, ros_domain: int | None = None) -> list[str]:
     """The command-line words of ``add_endpoint_options``' options (for a command to start)."""
     words = [word for endpoint in connect for word in (ENDPOINT_FLAGS["connect"], endpoint)]
     words += [word for endpoint in listen for word in (ENDPOINT_FLAGS["listen"], endpoint)]
+    if ros_domain is not None:
+        words += [ENDPOINT_FLAGS["ros_domain"], str(ros_domain)]
     return words + [ENDPOINT_FLAGS["wait_s"], str(wait_s)]
 
 

@@ -4,7 +4,8 @@
 that connects there sees all ``aec/**`` traffic), starts ``sensor``, ``encoder`` and
 ``controller`` with the run's config file, waits until each one's liveliness token is up, and
 supervises them: when all have finished it exits 0; when one dies it stops the others and exits
-non-zero naming it; Ctrl-C stops all.
+non-zero naming it; Ctrl-C stops all. With a ROS domain the nodes speak rmw_zenoh and the router
+stands in for ROS 2's ``rmw_zenohd`` (same default port) for ROS 2 nodes too (docs/ros2.md).
 """
 
 from __future__ import annotations
@@ -24,10 +25,10 @@ STOP_GRACE_S = 10.0  # after SIGINT, before SIGKILL
 
 
 def node_command(name: str, config_path: Path, endpoint: str, clock: str, out_dir: Path,
-                 wait_s: float) -> list[str]:
+                 wait_s: float, ros_domain: int | None = None) -> list[str]:
     """The command line of one node, a client of ``up``'s router on ``endpoint``."""
     return [sys.executable, "-m", "aec_events.cli", name, "--config", str(config_path),
-            *endpoint_arguments(connect=[endpoint], wait_s=wait_s), "--clock", clock,
+            *endpoint_arguments(connect=[endpoint], wait_s=wait_s, ros_domain=ros_domain), "--clock", clock,
             "--out", str(out_dir), "--stats", str(out_dir / f"{name}_stats.json")]
 
 
@@ -46,7 +47,7 @@ def stop(processes: dict) -> None:
 
 
 def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: str = DEFAULT_ENDPOINT,
-       wait_s: float = WAIT_S, log=None, record: Path | None = None) -> int:
+       wait_s: float = WAIT_S, log=None, record: Path | None = None, ros_domain: int | None = None) -> int:
     log = log or (lambda line: print(f"aec-events up: {line}", file=sys.stderr, flush=True))
     out_dir.mkdir(parents=True, exist_ok=True)
     config_path = out_dir / "config.json"
@@ -64,11 +65,13 @@ def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: st
     if record is not None:
         from .record_replay import ZenohRecorder
         recorder = ZenohRecorder(router, record, {"config": config.to_dict(), "seed": config.seed,
-                                                  "clock": clock, "source": "aec-events up"})
+                                                  "clock": clock, "source": "aec-events up"},
+                                 ros_domain=ros_domain)
     processes: dict[str, subprocess.Popen] = {}
     try:
         for name in NODES:
-            processes[name] = subprocess.Popen(node_command(name, config_path, endpoint, clock, out_dir, wait_s))
+            processes[name] = subprocess.Popen(node_command(name, config_path, endpoint, clock, out_dir, wait_s,
+                                                            ros_domain))
             log(f"{name} started, pid {processes[name].pid}")
         log(f"router on {endpoint}; waiting for {', '.join(NODES)}")
         announced, started = False, time.monotonic()

@@ -4,7 +4,8 @@ stages (docs/processes.md).
 Each node is one process with its own zenoh session. It builds only its own stages from the run
 config (``aec_events.build``: the same objects and seeds as the embedded runner), declares the
 liveliness token ``aec/alive/<node>``, waits for its peers' tokens, and exchanges the stages'
-messages, serialized by the codec, on the keys of ``transport.KEYS``. Per fixation k (iterations k n ... k n + n - 1):
+messages, serialized by the codec, on the keys of ``transport.KEYS`` (with a ROS domain, on
+rmw_zenoh's keys as the ROS 2 node ``/aec/<node>``: ``ros_zenoh``). Per fixation k (iterations k n ... k n + n - 1):
 
     sensor     -> Joints(pre), plan, pre-saccadic packets, onset, saccade packets, offset,
                   Joints(post), post-saccadic packets
@@ -44,8 +45,9 @@ from .build import (build_address_filter, build_controller, build_encoder, build
 from .history import TrainingHistory
 from .messages import EYES, EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
 from .recording import message_time_ns
+from .ros_zenoh import RosNode
 from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, Pacer, declare_publisher,
-                        key_for, open_session, sample_message)
+                        declare_subscriber, key_for, open_session, sample_message)
 
 LOGGED_PER_REASON = 5  # log lines per drop reason; the counts go on
 GONE_GRACE_S = 2.0     # silence after a peer's token is gone before it counts as gone
@@ -70,12 +72,13 @@ class Node:
     peers: tuple[str, ...] = ()
 
     def __init__(self, config: TrainConfig, session, clock: str = "lockstep", wait_s: float = 60.0,
-                 log=None):
+                 log=None, ros=None):
         if config.input != "events":
             raise ConfigError("the distributed runner carries events; frame input is embedded only")
         if clock not in CLOCKS:
             raise ConfigError(f"unknown clock {clock!r}: choose one of {', '.join(CLOCKS)}")
         self.config, self.session, self.clock, self.wait_s = config, session, clock, wait_s
+        self.ros = ros  # the ROS 2 node this one appears as (ros_zenoh.RosNode), None: plain keys
         self.log = log or (lambda line: print(f"aec-events {self.name}: {line}", file=sys.stderr, flush=True))
         self.n = config.iterations_per_fixation
         self.fixations = math.ceil(config.iterations / self.n)
@@ -87,7 +90,7 @@ class Node:
         self._seen_peers: set[str] = set()
         self.wire_in, self.wire_out = MessageDecoder(), MessageEncoder()  # one per node: per-topic state
         # subscribers before the token: whoever sees the token finds them declared
-        self._subs = [session.declare_subscriber(key, self._on_sample) for key in self.subscribes]
+        self._subs = [declare_subscriber(session, key, self._on_sample, ros, self.drop) for key in self.subscribes]
         liveliness = session.liveliness()
         self._alive_sub = liveliness.declare_subscriber(f"{ALIVE}/*", self._on_alive, history=True)
         self._token = liveliness.declare_token(f"{ALIVE}/{self.name}")
@@ -153,7 +156,7 @@ class Node:
         from .transport import publish
         key = key_for(message)
         if key not in self._publishers:
-            self._publishers[key] = declare_publisher(self.session, key)
+            self._publishers[key] = declare_publisher(self.session, key, self.ros)
         publish(self._publishers[key], message, encoder=self.wire_out)
 
     def stamp(self, fixation: int, what: str, value=None) -> None:
@@ -408,10 +411,13 @@ NODE_CLASSES = {"sensor": SensorNode, "encoder": EncoderNode, "controller": Cont
 
 
 def run_node(name: str, config: TrainConfig, *, listen=(), connect=(), clock: str = "lockstep",
-             wait_s: float = 60.0, out_dir: Path | None = None, stats_path: Path | None = None) -> dict:
-    """Open the session, run the node to the end of the run, write its outputs; its stats."""
+             wait_s: float = 60.0, out_dir: Path | None = None, stats_path: Path | None = None,
+             ros_domain: int | None = None) -> dict:
+    """Open the session, run the node to the end of the run, write its outputs; its stats.
+    ``ros_domain``: appear as the ROS 2 node /aec/<name> on that domain (rmw_zenoh's format)."""
     session = connect_session(name, listen, connect, wait_s)
-    node = NODE_CLASSES[name](config, session, clock=clock, wait_s=wait_s)
+    ros = None if ros_domain is None else RosNode(session, ros_domain, name)
+    node = NODE_CLASSES[name](config, session, clock=clock, wait_s=wait_s, ros=ros)
     try:
         node.log(f"up ({clock}), waiting for {', '.join(node.peers)}")
         node.run()
@@ -425,6 +431,8 @@ def run_node(name: str, config: TrainConfig, *, listen=(), connect=(), clock: st
         if stats_path is not None:
             node.write_stats(stats_path)
         node.close()
+        if ros is not None:
+            ros.close()
         session.close()
 
 

@@ -17,32 +17,43 @@ import time
 from .codec import MessageDecoder
 from .config import TrainConfig
 from .recording import RecordingReader, RecordingWriter, message_time_ns
-from .transport import ALIVE, Pacer, declare_publisher, sample_message
+from .ros_zenoh import RosNode
+from .transport import ALIVE, Pacer, declare_publisher, declare_subscriber, sample_message
 
 
 class ZenohRecorder:
-    def __init__(self, session, path, info: dict | None = None, key_expr: str = "aec/**", log=None):
+    """``ros_domain``: record what ROS 2 nodes publish there in rmw_zenoh's format, as the ROS 2
+    node /aec/record (a sample without a valid attachment is counted, not written)."""
+
+    def __init__(self, session, path, info: dict | None = None, key_expr: str = "aec/**", log=None,
+                 ros_domain: int | None = None):
         self.writer = RecordingWriter(path, {"source": "zenoh", **(info or {})})
         self._decoder = MessageDecoder()  # one EVT 3.0 decoder per key, as the samples come
         self.dropped = 0
         self.last_message = None  # monotonic time of the last sample
         self._lock = threading.Lock()
         self._log = log or (lambda line: print(f"aec-events record: {line}", file=sys.stderr, flush=True))
-        self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
+        self._ros = None if ros_domain is None else RosNode(session, ros_domain, "record")
+        self._subscriber = declare_subscriber(session, key_expr, self._on_sample, self._ros, self._not_recorded)
         self._token = session.liveliness().declare_token(f"{ALIVE}/record")  # after the subscriber
 
     def _on_sample(self, sample) -> None:
         message, reason = sample_message(sample, self._decoder)
+        if message is None:
+            self._not_recorded("malformed", reason)
+            return
         with self._lock:
             self.last_message = time.monotonic()
-            if message is None:
-                self.dropped += 1
-                if self.dropped <= 5:
-                    self._log(f"not recorded (malformed): {reason}")
-                return
             if self.writer is not None:
                 self.writer.write_payload(str(sample.key_expr), str(sample.encoding),
                                           sample.payload.to_bytes(), message_time_ns(message))
+
+    def _not_recorded(self, reason: str, detail: str) -> None:
+        with self._lock:
+            self.last_message = time.monotonic()
+            self.dropped += 1
+            if self.dropped <= 5:
+                self._log(f"not recorded ({reason}): {detail}")
 
     @property
     def messages(self) -> int:
@@ -51,6 +62,8 @@ class ZenohRecorder:
     def close(self) -> dict:
         self._token.undeclare()
         self._subscriber.undeclare()
+        if self._ros is not None:
+            self._ros.close()
         with self._lock:
             writer, self.writer = self.writer, None
         writer.close()
@@ -58,9 +71,9 @@ class ZenohRecorder:
 
 
 def record_session(session, path, duration_s: float | None = None, idle_s: float | None = None,
-                   info: dict | None = None, log=None) -> dict:
+                   info: dict | None = None, log=None, ros_domain: int | None = None) -> dict:
     """Record until Ctrl-C, ``duration_s``, or ``idle_s`` without a sample after the first."""
-    recorder = ZenohRecorder(session, path, info, log=log)
+    recorder = ZenohRecorder(session, path, info, log=log, ros_domain=ros_domain)
     start = time.monotonic()
     try:
         while True:
@@ -99,19 +112,23 @@ def record_emulator(path, config: TrainConfig, fixations: int, progress: bool = 
 
 
 def replay_paced(path, session, start_s: float | None = None, end_s: float | None = None,
-                 speed: float = 1.0, allow_truncated: bool = False) -> dict:
+                 speed: float = 1.0, allow_truncated: bool = False, ros_domain: int | None = None) -> dict:
     """Publish every message of a recording at its recorded pace (``speed`` x), in file order,
     from ``start_s`` to ``end_s`` seconds after the recording's first message, in the codec's
-    current wire format (a recording of an older one is converted on the way)."""
+    current wire format (a recording of an older one is converted on the way); with
+    ``ros_domain``, in rmw_zenoh's format as the ROS 2 node /aec/replay."""
     reader = RecordingReader(path)
+    ros = None if ros_domain is None else RosNode(session, ros_domain, "replay")
     start_ns, end_ns = reader.time_window_ns(start_s, end_s, allow_truncated)
     publishers, counts, pacer = {}, {}, Pacer(speed)
     wall0 = time.monotonic_ns()
     for record in reader.wire_records(start_ns, end_ns, allow_truncated):
         pacer.wait(record.log_time_ns)
         if record.key not in publishers:
-            publishers[record.key] = declare_publisher(session, record.key)
+            publishers[record.key] = declare_publisher(session, record.key, ros, record.typename)
         publishers[record.key].put(record.payload, encoding=record.typename)
         counts[record.key] = counts.get(record.key, 0) + 1
     reader.close()
+    if ros is not None:
+        ros.close()
     return {"messages": counts, "late": pacer.late, "wall_s": (time.monotonic_ns() - wall0) / 1e9}

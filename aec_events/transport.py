@@ -7,7 +7,9 @@ outside session, client or peer, that connects to ``DEFAULT_ENDPOINT`` sees all 
 traffic. (Peers connected to one listening peer do not forward for each other, measured: hence
 a router.) Payloads are the codec's CDR bytes; the ROS type name travels as the sample's
 encoding. A publisher keeps one ``codec.MessageEncoder`` (each topic's packets numbered), a
-subscriber one ``codec.MessageDecoder`` (one EVT 3.0 decoder per key).
+subscriber one ``codec.MessageDecoder`` (one EVT 3.0 decoder per key). With a ROS domain
+(``ros``: a ``ros_zenoh.RosNode``) publishers and subscribers speak rmw_zenoh instead: its keys,
+attachments and liveliness tokens (docs/ros2.md).
 """
 
 from __future__ import annotations
@@ -54,12 +56,27 @@ def open_session(listen=(), connect=(), mode: str = "peer", connect_timeout_s: f
     return zenoh.open(session_config(listen, connect, mode, connect_timeout_s))
 
 
-def declare_publisher(session, key: str):
+def declare_publisher(session, key: str, ros=None, typename: str | None = None):
     """A lossless publisher: zenoh's default congestion control drops samples when the link's
     queue is full (measured: 3 of 12 event packets put back to back), and a lost marker or
-    packet breaks the address filter's fixation; blocking shows as latency instead."""
+    packet breaks the address filter's fixation; blocking shows as latency instead. With
+    ``ros``, the ROS 2 publisher of topic ``key`` (type ``typename``, else that of the key)."""
+    if ros is not None:
+        return ros.publisher(key, typename or key_types()[key])
     import zenoh
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def declare_subscriber(session, key_expr: str, callback, ros=None, on_dropped=None):
+    """A subscriber on ``key_expr``; with ``ros``, on rmw_zenoh's keys of the topics of KEYS
+    under it: ``callback`` gets each valid sample as a ``ros_zenoh.TopicSample`` (read as a plain
+    one), ``on_dropped(reason, detail)`` hears of the others (no attachment, another type)."""
+    if ros is None:
+        return session.declare_subscriber(key_expr, callback)
+    import zenoh
+    under = zenoh.KeyExpr(key_expr)
+    topics = {key: typename for key, typename in key_types().items() if under.intersects(zenoh.KeyExpr(key))}
+    return ros.subscribe(key_expr, topics, callback, on_dropped)
 
 
 def publish(session_or_publisher, message, key: str | None = None, encoder=None) -> None:
@@ -82,6 +99,15 @@ def key_for(message) -> str:
         return KEYS[f"{message.eye}_events"]
     return {Joints: KEYS["joints"], SaccadeMarker: KEYS["saccade"], TorsionCommand: KEYS["torsion"],
             Reward: KEYS["reward"]}[type(message)]
+
+
+def key_types() -> dict[str, str]:
+    """The ROS type published on each of KEYS."""
+    from .codec import TYPES
+    from .messages import EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
+    classes = {"left_events": EventPacket, "right_events": EventPacket, "joints": Joints,
+               "saccade": SaccadeMarker, "torsion": TorsionCommand, "reward": Reward}
+    return {KEYS[name]: TYPES[cls] for name, cls in classes.items()}
 
 
 def sample_message(sample, decoder=None):
