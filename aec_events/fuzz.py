@@ -916,6 +916,34 @@ def _run_blob(data, path):
     return regions
 
 
+# --- rmw_zenoh samples ------------------------------------------------------------------------
+def _with_chunk(key: str, index: int, chunk: str) -> str:
+    parts = key.split("/")
+    parts[index % len(parts)] = chunk
+    return "/".join(parts)
+
+
+def rmw_samples() -> st.SearchStrategy:
+    """(key, attachment) as a subscriber on rmw_zenoh's keys hears them: our topics' keys and ones
+    with a chunk replaced, any text; attachments valid, absent, mutated or random bytes."""
+    from .ros_zenoh import Attachment, topic_key
+    from .transport import key_types
+    keys = st.sampled_from([topic_key(0, topic, ros_type) for topic, ros_type in key_types().items()])
+    valid = Attachment(1, 1_700_000_000_000_000_000, bytes(range(16))).encode()
+    key = keys | st.builds(_with_chunk, keys, st.integers(0, 8), st.text(max_size=80)) | st.text(max_size=200)
+    return st.tuples(key, st.none() | mutations([valid]) | st.binary(max_size=64))
+
+
+def _run_rmw(example, path):
+    from types import SimpleNamespace
+    from .ros_zenoh import qualified, read_sample
+    from .transport import key_types
+    key, attachment = example
+    sample = SimpleNamespace(key_expr=key, payload=b"", attachment=None if attachment is None else
+                             SimpleNamespace(to_bytes=lambda: bytes(attachment)))
+    return read_sample(sample, {qualified(topic): ros_type for topic, ros_type in key_types().items()})
+
+
 # --- the targets -------------------------------------------------------------------------------
 def _targets() -> dict[str, Target]:
     from firmware_model.blob import BlobError
@@ -923,6 +951,7 @@ def _targets() -> dict[str, Target]:
     from .codec import TYPES, CodecError
     from .config import ConfigError
     from .recording import RecordingError
+    from .ros_zenoh import RmwFormatError
     out = {}
     for typename in TYPES.values():
         short = typename.rsplit("/", 1)[1]
@@ -950,6 +979,8 @@ def _targets() -> dict[str, Target]:
         Target("checkpoint", "embedded.read_resumable and restore, policy_file.load_policy",
                checkpoint_files, _run_checkpoint, (CheckpointError, ConfigError), suffix=".pt"),
         Target("blob", "firmware_model.blob.read_blob", blobs, _run_blob, (BlobError,), lambda path, example: ()),
+        Target("rmw", "ros_zenoh.read_sample: a sample's rmw_zenoh key and attachment", rmw_samples, _run_rmw,
+               (RmwFormatError,), lambda path, example: (example[0],)),
     ]
     out.update({t.name: t for t in targets})
     return out
