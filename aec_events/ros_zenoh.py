@@ -98,7 +98,7 @@ def topic_key(domain_id: int, topic: str, ros_type: str) -> str:
 def split_topic_key(key: str) -> tuple[int, str, str, str]:
     """(domain, topic with its leading slash, ROS type, type hash) of a topic's key."""
     parts = key.split("/")
-    if len(parts) < 4 or not parts[0].isdigit():
+    if len(parts) < 4 or re.fullmatch(r"[0-9]+", parts[0]) is None:  # str.isdigit takes "¹" too
         raise RmwFormatError("wrong_type", f"{key}: not <domain>/<topic>/<type>/<hash>")
     if _TYPE_HASH.fullmatch(parts[-1]) is None:
         raise RmwFormatError("wrong_type", f"{key}: does not end in a RIHS01 type hash")

@@ -87,6 +87,7 @@ def test_topic_keys_are_rmw_zenohs():
     assert key == ("7/aec/sensor/left/events/event_camera_msgs::msg::dds_::EventPacket_/"
                    "RIHS01_d6fa176260b1f37e5a40845305315e150a0f18191241eb64f407442aa29844aa")
     for bad, says in (("0/chatter", "<domain>/<topic>/<type>/<hash>"),
+                      (f"\u00b9/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}", "<domain>"),  # found by the fuzz
                       (f"0/chatter/std_msgs/msg/String/{STRING_HASH}", "DDS message type name"),
                       ("0/chatter/std_msgs::msg::dds_::String_/RIHS01_00", "RIHS01 type hash")):
         with pytest.raises(RmwFormatError, match=says) as error:
