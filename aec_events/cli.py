@@ -367,9 +367,18 @@ def add_endpoint_options(parser: argparse.ArgumentParser, router: bool = False) 
                             help="route here instead: be the router the others connect to")
     parser.add_argument(ENDPOINT_FLAGS["wait_s"], dest="wait_s", type=float, default=WAIT_S,
                         help=f"how long to wait for the router and the peers (default {WAIT_S:g} s)")
-    parser.add_argument(ENDPOINT_FLAGS["ros_domain"], dest="ros_domain", type=int, metavar="N",
+    parser.add_argument(ENDPOINT_FLAGS["ros_domain"], dest="ros_domain", type=ros_domain_id, metavar="N",
                         help="speak rmw_zenoh (ROS 2 Jazzy and later) on ROS domain N: its keys, "
                         "attachments and liveliness tokens instead of the plain aec/... keys (docs/ros2.md)")
+
+
+def ros_domain_id(text: str) -> int:
+    """--ros-domain's value, refused here where ROS 2 would refuse it."""
+    from .ros_zenoh import DOMAIN_IDS
+    value = int(text)  # argparse names the option of a word that is no number
+    if value not in DOMAIN_IDS:
+        raise argparse.ArgumentTypeError(f"ROS 2 domain ids are 0 to {DOMAIN_IDS[-1]}, not {value}")
+    return value
 
 
 ENDPOINT_FLAGS = {"connect": "--connect", "listen": "--listen", "wait_s": "--wait-s", "ros_domain": "--ros-domain"}

@@ -127,7 +127,13 @@ def test_a_gid_is_the_xxh3_128_of_the_token_low_half_first():
     assert gid(TALKER_PUB) != gid(LISTENER_SUB) and len(gid(TALKER_PUB)) == 16
 
 
-def test_a_ros_domain_outside_ros_2s_range_is_refused():
+def test_a_ros_domain_outside_ros_2s_range_is_refused(capsys):
+    from aec_events.cli import build_parser
+    for command in ("up", "record", "replay", "sensor"):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args([command, *(["x.mcap"] if command in ("record", "replay") else []),
+                                       "--ros-domain", "233"])
+        assert "ROS 2 domain ids are 0 to 232, not 233" in capsys.readouterr().err
     session = open_session()
     try:
         with pytest.raises(ValueError, match="0 to 232"):
