@@ -193,15 +193,21 @@ def cmd_up(args) -> int:
         raise ConfigError("up runs the event camera path; frame input is embedded only (train)")
     out = Path(args.out)
     code = up(config, out, clock=args.clock, endpoint=args.listen, wait_s=args.wait_s,
-              record=Path(args.record) if args.record else None)
+              record=Path(args.record) if args.record else None, secure=_secure(args))
     if code == 0:
         evaluate_run(out)
     return code
 
 
+def _secure(args):
+    """The ``--secure`` config read (``security.SecureConfig``), or None without one."""
+    from .security import SecureConfig
+    return SecureConfig.read(args.secure) if args.secure else None
+
+
 def _session(args, name: str):
     from .nodes import connect_session
-    return connect_session(name, args.listen or (), args.connect or (), args.wait_s)
+    return connect_session(name, args.listen or (), args.connect or (), args.wait_s, _secure(args))
 
 
 def cmd_record(args) -> int:
@@ -237,7 +243,7 @@ def cmd_replay(args) -> int:
             changes["iterations"] = args.iterations
         config = dataclasses.replace(config, **changes)  # checked again
         run_node("sensor", config, listen=args.listen or (), connect=args.connect or (),
-                 clock="lockstep", wait_s=args.wait_s)
+                 clock="lockstep", wait_s=args.wait_s, secure=_secure(args))
         return 0
     from .record_replay import replay_paced
     session = _session(args, "replay")
@@ -323,7 +329,7 @@ def cmd_node(args) -> int:
     config = dataclasses.replace(config, **changes)  # checked again
     run_node(args.command, config, listen=args.listen or (), connect=args.connect or (), clock=args.clock,
              wait_s=args.wait_s, out_dir=Path(args.out) if args.out else None,
-             stats_path=Path(args.stats) if args.stats else None)
+             stats_path=Path(args.stats) if args.stats else None, secure=_secure(args))
     return 0
 
 
@@ -364,15 +370,19 @@ def add_endpoint_options(parser: argparse.ArgumentParser, router: bool = False) 
                             help="route here instead: be the router the others connect to")
     parser.add_argument(ENDPOINT_FLAGS["wait_s"], dest="wait_s", type=float, default=WAIT_S,
                         help=f"how long to wait for the router and the peers (default {WAIT_S:g} s)")
+    parser.add_argument(ENDPOINT_FLAGS["secure"], dest="secure", metavar="CONFIG",
+                        help="TLS with certificates and access control by role (docs/security.md)")
 
 
-ENDPOINT_FLAGS = {"connect": "--connect", "listen": "--listen", "wait_s": "--wait-s"}
+ENDPOINT_FLAGS = {"connect": "--connect", "listen": "--listen", "wait_s": "--wait-s", "secure": "--secure"}
 
 
-def endpoint_arguments(connect=(), listen=(), wait_s: float = WAIT_S) -> list[str]:
-    """The command-line words of ``add_endpoint_options``' options (for a command to start)."""
+def endpoint_arguments(connect=(), listen=(), wait_s: float = WAIT_S, secure=None) -> list[str]:
+    """The command-line words of ``add_endpoint_options``' options (for a command to start);
+    ``secure``: the ``--secure`` config's path."""
     words = [word for endpoint in connect for word in (ENDPOINT_FLAGS["connect"], endpoint)]
     words += [word for endpoint in listen for word in (ENDPOINT_FLAGS["listen"], endpoint)]
+    words += [ENDPOINT_FLAGS["secure"], str(secure)] if secure is not None else []
     return words + [ENDPOINT_FLAGS["wait_s"], str(wait_s)]
 
 

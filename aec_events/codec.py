@@ -11,6 +11,8 @@ topic, as upstream's is. Message stamps are nanoseconds of the sensor clock.
 
 ``FORMAT`` numbers this convention; recordings say which one they hold (``recording.py``), and
 ``MessageDecoder(1)`` reads the first one (event times after each packet's ``time_base``).
+A ``TorsionCommand`` in the layout before ``controller`` and ``seq`` were appended (older
+recordings) reads with controller "" and seq 0 (``EARLIER_LAYOUTS``).
 """
 
 from __future__ import annotations
@@ -29,6 +31,9 @@ MSG_DIR = Path(__file__).with_name("msg")
 TYPES = {EventPacket: "event_camera_msgs/msg/EventPacket", SaccadeMarker: "aec_msgs/msg/SaccadeMarker",
          Joints: "aec_msgs/msg/Gaze", TorsionCommand: "aec_msgs/msg/TorsionCommand",
          Reward: "aec_msgs/msg/Reward"}
+# a layout a type had before fields were appended to it, read where the bytes are too short for
+# the current one (CDR has no field names: only the length tells them apart)
+EARLIER_LAYOUTS = {TYPES[TorsionCommand]: "aec_msgs/msg/TorsionCommandV0"}
 FORMAT = 2                   # 1: times after each packet's time_base; 2: upstream EVT 3.0 (absolute)
 FRAME_IDS = {"left": "left_camera_optical_frame", "right": "right_camera_optical_frame"}
 
@@ -51,7 +56,7 @@ def typestore():
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     store = get_typestore(Stores.ROS2_HUMBLE)
     definitions = {}
-    for typename in TYPES.values():
+    for typename in (*TYPES.values(), *EARLIER_LAYOUTS.values()):
         text = (MSG_DIR / f"{typename.rsplit('/', 1)[1]}.msg").read_text()
         definitions.update(get_types_from_msg(text, typename))
     store.register(definitions)
@@ -325,7 +330,8 @@ def to_ros(message, seq: int = 0, after_us: int | None = None):
                              cyclovergence_deg=float(message.cyclovergence),
                              left_deg=float(message.left), right_deg=float(message.right),
                              pre_cycloversion_deg=float(message.pre_cycloversion),
-                             pre_cyclovergence_deg=float(message.pre_cyclovergence))
+                             pre_cyclovergence_deg=float(message.pre_cyclovergence),
+                             controller=str(message.controller), seq=max(int(message.seq), 0))
     return typename, cls(header=_header(store, message.t_us), iteration=int(message.iteration),
                          reward=float(message.reward),
                          scale_errors=np.asarray(message.scale_errors, np.float64))
@@ -365,11 +371,23 @@ def from_ros(typename: str, msg, topic: str | None = None, decoder: Evt3Decoder 
     if typename == TYPES[TorsionCommand]:
         return TorsionCommand(_t_us(msg.header), int(msg.iteration), float(msg.cycloversion_deg),
                               float(msg.cyclovergence_deg), float(msg.pre_cycloversion_deg),
-                              float(msg.pre_cyclovergence_deg), int(msg.fixation))
+                              float(msg.pre_cyclovergence_deg), int(msg.fixation),
+                              getattr(msg, "controller", ""), int(getattr(msg, "seq", 0)))
     if typename == TYPES[Reward]:
         return Reward(_t_us(msg.header), int(msg.iteration), float(msg.reward),
                       tuple(map(float, msg.scale_errors)))
     raise CodecError(f"unknown message type {typename!r}")
+
+
+def _earlier_layout(typename: str, payload):
+    """The message of bytes in the layout ``typename`` had before fields were appended to it
+    (``EARLIER_LAYOUTS``), or None where it has none or they are not that either."""
+    if typename not in EARLIER_LAYOUTS:
+        return None
+    try:
+        return typestore().deserialize_cdr(bytes(payload), EARLIER_LAYOUTS[typename])
+    except Exception:
+        return None
 
 
 class MessageEncoder:
@@ -409,7 +427,9 @@ class MessageDecoder:
         try:
             msg = typestore().deserialize_cdr(bytes(payload), typename)
         except Exception as exc:
-            raise CodecError(f"{typename}: malformed CDR payload ({type(exc).__name__}: {exc})") from None
+            msg = _earlier_layout(typename, payload)
+            if msg is None:
+                raise CodecError(f"{typename}: malformed CDR payload ({type(exc).__name__}: {exc})") from None
         if typename != TYPES[EventPacket]:
             return from_ros(typename, msg)
         eye = eye or eye_of(topic, msg.header.frame_id)

@@ -24,10 +24,12 @@ STOP_GRACE_S = 10.0  # after SIGINT, before SIGKILL
 
 
 def node_command(name: str, config_path: Path, endpoint: str, clock: str, out_dir: Path,
-                 wait_s: float) -> list[str]:
-    """The command line of one node, a client of ``up``'s router on ``endpoint``."""
+                 wait_s: float, secure=None) -> list[str]:
+    """The command line of one node, a client of ``up``'s router on ``endpoint`` (``secure``:
+    the ``--secure`` config, handed on)."""
     return [sys.executable, "-m", "aec_events.cli", name, "--config", str(config_path),
-            *endpoint_arguments(connect=[endpoint], wait_s=wait_s), "--clock", clock,
+            *endpoint_arguments(connect=[endpoint], wait_s=wait_s, secure=None if secure is None else secure.path),
+            "--clock", clock,
             "--out", str(out_dir), "--stats", str(out_dir / f"{name}_stats.json")]
 
 
@@ -46,12 +48,15 @@ def stop(processes: dict) -> None:
 
 
 def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: str = DEFAULT_ENDPOINT,
-       wait_s: float = WAIT_S, log=None, record: Path | None = None) -> int:
+       wait_s: float = WAIT_S, log=None, record: Path | None = None, secure=None) -> int:
     log = log or (lambda line: print(f"aec-events up: {line}", file=sys.stderr, flush=True))
+    if secure is not None:  # security.SecureConfig: TLS only, the router enforcing the roles
+        from .security import tls_endpoints
+        endpoint = tls_endpoints([endpoint])[0]
     out_dir.mkdir(parents=True, exist_ok=True)
     config_path = out_dir / "config.json"
     config_path.write_text(json.dumps(config.to_dict(), indent=2))
-    router = open_session(listen=[endpoint], mode="router")
+    router = open_session(listen=[endpoint], mode="router", secure=secure, role="router")
     alive: set[str] = set()
 
     def on_alive(sample):
@@ -68,7 +73,8 @@ def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: st
     processes: dict[str, subprocess.Popen] = {}
     try:
         for name in NODES:
-            processes[name] = subprocess.Popen(node_command(name, config_path, endpoint, clock, out_dir, wait_s))
+            processes[name] = subprocess.Popen(node_command(name, config_path, endpoint, clock, out_dir, wait_s,
+                                                            secure))
             log(f"{name} started, pid {processes[name].pid}")
         log(f"router on {endpoint}; waiting for {', '.join(NODES)}")
         announced, started = False, time.monotonic()

@@ -61,7 +61,10 @@ class Joints:
 @dataclass(frozen=True)
 class TorsionCommand:
     """The torsion of one iteration (Eq. 4: C_L = Cs - Cg/2, C_R = Cs + Cg/2) after saccade
-    ``fixation``, and the torsion its pre-saccadic windows are seen with."""
+    ``fixation``, and the torsion its pre-saccadic windows are seen with. ``controller`` names
+    the controller that sent it and ``seq`` numbers that controller's commands from 1
+    (``command_guard``); "" and 0 where no controller node numbered it (the embedded runner,
+    recordings made before the two fields existed)."""
     t_us: int
     iteration: int
     cycloversion: float
@@ -69,6 +72,8 @@ class TorsionCommand:
     pre_cycloversion: float = 0.0
     pre_cyclovergence: float = 0.0
     fixation: int = -1
+    controller: str = ""
+    seq: int = 0
 
     @property
     def left(self) -> float:

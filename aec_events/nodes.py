@@ -20,8 +20,10 @@ sensor time on the wall clock, like a camera; the encoder skips fixations it can
 with, the controller drops samples whose rewards never come, all counted.
 
 Bad input never stops a node: a payload that does not decode, a message of the wrong type on a
-key, non-finite angles, ids out of sequence are dropped, counted by reason and logged (the first
-few of each reason). A peer whose token goes away is an error naming it.
+key, non-finite angles, ids out of sequence, and torsion commands the ``command_guard`` rejects
+(out of range, from another controller, replayed, stale, for another fixation) are dropped,
+counted by reason and logged (the first few of each reason). A peer whose token goes away is an
+error naming it.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ import numpy as np
 import torch
 
 from .codec import MessageDecoder, MessageEncoder
+from .command_guard import CONTROLLER_IDENTITY, CommandGuard, CommandNumbering, Rejection
 from .config import ConfigError, TrainConfig
 from .build import (build_address_filter, build_controller, build_encoder, build_event_scoring,
                     build_eyes, build_source, post_window_us, use_threads)
@@ -51,14 +54,17 @@ LOGGED_PER_REASON = 5  # log lines per drop reason; the counts go on
 GONE_GRACE_S = 2.0     # silence after a peer's token is gone before it counts as gone
 
 
-def connect_session(name: str, listen=(), connect=(), wait_s: float = 60.0):
+def connect_session(name: str, listen=(), connect=(), wait_s: float = 60.0, secure=None):
     """The node's session: a router where it listens, else a client of the router at
-    ``connect`` (default: DEFAULT_ENDPOINT), waiting up to ``wait_s`` for it."""
+    ``connect`` (default: DEFAULT_ENDPOINT), waiting up to ``wait_s`` for it. With ``secure``
+    (``security.SecureConfig``): over TLS, with the certificate of the name's role."""
+    from .security import role_of
     if listen:
-        return open_session(listen=listen, connect=connect, mode="router")
+        return open_session(listen=listen, connect=connect, mode="router", secure=secure, role=role_of(name))
     connect = list(connect) or [DEFAULT_ENDPOINT]
     try:
-        return open_session(connect=connect, mode="client", connect_timeout_s=wait_s)
+        return open_session(connect=connect, mode="client", connect_timeout_s=wait_s, secure=secure,
+                            role=role_of(name))
     except Exception as exc:  # zenoh's own error, named
         raise NodeError(f"{name}: no zenoh router at {', '.join(connect)} after {wait_s:.0f} s ({exc})") from None
 
@@ -70,12 +76,13 @@ class Node:
     peers: tuple[str, ...] = ()
 
     def __init__(self, config: TrainConfig, session, clock: str = "lockstep", wait_s: float = 60.0,
-                 log=None):
+                 log=None, controller_identity: str = CONTROLLER_IDENTITY):
         if config.input != "events":
             raise ConfigError("the distributed runner carries events; frame input is embedded only")
         if clock not in CLOCKS:
             raise ConfigError(f"unknown clock {clock!r}: choose one of {', '.join(CLOCKS)}")
         self.config, self.session, self.clock, self.wait_s = config, session, clock, wait_s
+        self.controller_identity = controller_identity  # whose torsion commands count (command_guard)
         self.log = log or (lambda line: print(f"aec-events {self.name}: {line}", file=sys.stderr, flush=True))
         self.n = config.iterations_per_fixation
         self.fixations = math.ceil(config.iterations / self.n)
@@ -249,6 +256,7 @@ class EncoderNode(Node):
         self.scoring = build_event_scoring(self.config, self.encoder)
         self.post_window_us = post_window_us(self.config)
         self.commands: dict[int, dict[int, TorsionCommand]] = {}
+        self.guard = CommandGuard(self.n, self.controller_identity)
         self.ready: dict[int, object] = {}   # fixation -> FixationEvents with its post slices whole
         self._post = None                    # (fixation, end of its post-saccadic window, {eye: reach})
         self.scored = -1
@@ -259,6 +267,8 @@ class EncoderNode(Node):
             t_ns, message = self.next_message()
             if isinstance(message, SaccadeMarker):
                 accepted = self.address_filter.on_marker(message)
+                if accepted:
+                    self.guard.on_announced(message.fixation)
                 if accepted and message.kind == "offset":
                     self._post = (message.fixation, message.t_us + self.post_window_us, dict.fromkeys(EYES, -1))
             elif isinstance(message, EventPacket):
@@ -280,13 +290,9 @@ class EncoderNode(Node):
                 self.stamp(k, "filter_s", time.perf_counter() - t0)
 
     def _on_command(self, command: TorsionCommand) -> None:
-        values = (command.cycloversion, command.cyclovergence, command.pre_cycloversion, command.pre_cyclovergence)
-        if not np.all(np.isfinite(values)):
-            self.drop("non_finite", f"torsion command of iteration {command.iteration}: {values}")
-        elif command.iteration // self.n != command.fixation:
-            self.drop("bad_id", f"iteration {command.iteration} is not in fixation {command.fixation}")
-        elif command.fixation <= self.scored:
-            self.drop("stale", f"torsion command for fixation {command.fixation}, already scored")
+        checked = self.guard.check(command)
+        if isinstance(checked, Rejection):
+            self.drop(checked.reason, checked.detail)
         else:
             self.commands.setdefault(command.fixation, {})[command.iteration] = command
 
@@ -313,6 +319,7 @@ class EncoderNode(Node):
         self.stamp(k, "encode_s", spent["windows"] + spent["encode"])
         self.stamp(k, "gassom_s", spent["gassom"])
         self.scored = k
+        self.guard.on_scored(k)
 
     def stats(self) -> dict:
         return {**super().stats(), "address_filter": self.address_filter.counts()}
@@ -330,6 +337,8 @@ class ControllerNode(Node):
         super().__init__(*args, **kwargs)
         torch.set_num_threads(1)  # two 3-input MLPs: a thread pool would only add latency
         self.controller = build_controller(self.config)
+        # numbered from the start time (us): a restarted controller's commands are newer
+        self.numbering = CommandNumbering(self.controller_identity, time.time_ns() // 1000)
         self.history = TrainingHistory(self.config)
         self.pre_joints: dict[int, Joints] = {}
         self.waiting: deque = deque()        # post-saccadic Joints not yet commanded
@@ -366,7 +375,7 @@ class ControllerNode(Node):
     def _command(self, joints: Joints) -> None:
         t0 = time.perf_counter()
         for command in self.controller.commands(self.pre_joints.pop(joints.fixation), joints):
-            self.publish(command)
+            self.publish(self.numbering.number(command))
         self.rewards[joints.fixation] = {}
         self.stage_seconds["sample"] += time.perf_counter() - t0
 
@@ -408,10 +417,13 @@ NODE_CLASSES = {"sensor": SensorNode, "encoder": EncoderNode, "controller": Cont
 
 
 def run_node(name: str, config: TrainConfig, *, listen=(), connect=(), clock: str = "lockstep",
-             wait_s: float = 60.0, out_dir: Path | None = None, stats_path: Path | None = None) -> dict:
-    """Open the session, run the node to the end of the run, write its outputs; its stats."""
-    session = connect_session(name, listen, connect, wait_s)
-    node = NODE_CLASSES[name](config, session, clock=clock, wait_s=wait_s)
+             wait_s: float = 60.0, out_dir: Path | None = None, stats_path: Path | None = None,
+             secure=None) -> dict:
+    """Open the session (``secure``: a ``security.SecureConfig``, for TLS and access control),
+    run the node to the end of the run, write its outputs; its stats."""
+    session = connect_session(name, listen, connect, wait_s, secure)
+    identity = secure.controller_identity if secure is not None else CONTROLLER_IDENTITY
+    node = NODE_CLASSES[name](config, session, clock=clock, wait_s=wait_s, controller_identity=identity)
     try:
         node.log(f"up ({clock}), waiting for {', '.join(node.peers)}")
         node.run()

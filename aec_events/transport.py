@@ -32,12 +32,18 @@ class NodeError(RuntimeError):
 MODES = ("peer", "client", "router")
 
 
-def session_config(listen=(), connect=(), mode: str = "peer", connect_timeout_s: float | None = None):
+def session_config(listen=(), connect=(), mode: str = "peer", connect_timeout_s: float | None = None,
+                   secure=None, role: str | None = None):
     """A zenoh Config: the mode, the given endpoints, no multicast scouting. A client waits up
-    to ``connect_timeout_s`` for its router (None: forever)."""
+    to ``connect_timeout_s`` for its router (None: forever). With ``secure`` (a
+    ``security.SecureConfig``) the session speaks TLS only, with ``role``'s certificate, and
+    one that listens enforces the access control."""
     import zenoh
     if mode not in MODES:
         raise ValueError(f"zenoh mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if secure is not None:
+        from .security import tls_endpoints
+        listen, connect = tls_endpoints(listen), tls_endpoints(connect)
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
@@ -46,12 +52,17 @@ def session_config(listen=(), connect=(), mode: str = "peer", connect_timeout_s:
     if connect:
         timeout_ms = -1 if connect_timeout_s is None else int(connect_timeout_s * 1000)
         config.insert_json5("connect/timeout_ms", json.dumps(timeout_ms))
+    if secure is not None:
+        from .security import zenoh_settings
+        for key, value in zenoh_settings(secure, role, listening=bool(listen)).items():
+            config.insert_json5(key, json.dumps(value))
     return config
 
 
-def open_session(listen=(), connect=(), mode: str = "peer", connect_timeout_s: float | None = None):
+def open_session(listen=(), connect=(), mode: str = "peer", connect_timeout_s: float | None = None,
+                 secure=None, role: str | None = None):
     import zenoh
-    return zenoh.open(session_config(listen, connect, mode, connect_timeout_s))
+    return zenoh.open(session_config(listen, connect, mode, connect_timeout_s, secure, role))
 
 
 def declare_publisher(session, key: str):

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-STAGES = ["aec_events/" + m for m in ("address_filter", "controller", "encoder", "event_windows",
+STAGES = ["aec_events/" + m for m in ("address_filter", "command_guard", "controller", "encoder", "event_windows",
                                       "fixation_source", "gassom", "input_vectors", "learner",
                                       "policy", "geometry", "messages", "events")]
 STAGES += [f"emulator/{p.stem}" for p in (ROOT / "emulator").glob("*.py") if p.stem != "__init__"]

@@ -174,12 +174,32 @@ def test_the_real_prophesee_bag_decodes_as_upstream_decodes_it():
 def test_the_other_messages_round_trip():
     for message in (SaccadeMarker("plan", 123_456, 4, (81.5, 60.25), (70.0, 62.0)),
                     SaccadeMarker("onset", 130_000, 4), Joints(77, 1.5, -2.25, 5.0, 3, "post"),
-                    TorsionCommand(9, 2, 0.5, 1.0, -0.25, 2.0, 7), Reward(9, 2, -0.91, (0.5, 0.41))):
+                    TorsionCommand(9, 2, 0.5, 1.0, -0.25, 2.0, 7),
+                    TorsionCommand(9, 2, 0.5, 1.0, -0.25, 2.0, 7, "controller", 1_765_000_000_000_001),
+                    Reward(9, 2, -0.91, (0.5, 0.41))):
         back = codec.decode(*codec.encode(message))
         if isinstance(message, SaccadeMarker) and message.kind != "plan":
             assert np.isnan(back.target_left_px).all() and back.kind == message.kind
         else:
             assert back == message
+
+
+def test_a_torsion_command_of_the_layout_before_controller_and_seq_reads_without_them():
+    from aec_events.recording import RecordingReader
+    layout = codec.EARLIER_LAYOUTS[codec.TYPES[TorsionCommand]]
+    earlier = codec.typestore().types[layout]
+    header = codec.to_ros(Reward(9, 0, 0.0))[1].header
+    payload = bytes(codec.typestore().serialize_cdr(earlier(
+        header=header, iteration=2, fixation=0, cycloversion_deg=0.5, cyclovergence_deg=1.0, left_deg=0.0,
+        right_deg=1.0, pre_cycloversion_deg=-0.25, pre_cyclovergence_deg=2.0), layout))
+    assert codec.decode(codec.TYPES[TorsionCommand], payload) == TorsionCommand(9, 2, 0.5, 1.0, -0.25, 2.0, 0)
+    with pytest.raises(codec.CodecError, match="malformed"):   # neither layout
+        codec.decode(codec.TYPES[TorsionCommand], payload[:-4])
+    # the shipped lock-step recording holds 20 of them
+    shipped = Path(__file__).resolve().parents[1] / "recordings" / "up_lockstep.mcap"
+    recorded = [m for _, m, _ in RecordingReader(shipped).messages(
+        keys=["aec/controller/torsion"])]
+    assert len(recorded) == 20 and {(m.controller, m.seq) for m in recorded} == {("", 0)}
 
 
 def test_bad_payloads_are_clear_errors():
