@@ -48,7 +48,8 @@ class Credentials:
 @dataclass(frozen=True)
 class SecureConfig:
     """A ``--secure`` file, read: ``path`` (to hand on to the processes ``up`` starts), the CA,
-    and per role its certificate and key (``credentials``) and common name."""
+    and per role its certificate and key and the common name on its certificate. A role's
+    files are looked for when its ``credentials`` are asked for: a machine needs only its own."""
     path: Path
     ca_certificate: Path
     roles: dict[str, tuple[Path, Path]]   # role -> (certificate, private key)
@@ -71,10 +72,7 @@ class SecureConfig:
         def file(value, key: str) -> Path:
             if not isinstance(value, str) or not value:
                 raise SecurityError(f"--secure {path}: {key} must be a file name")
-            found = path.parent / value
-            if not found.is_file():
-                raise SecurityError(f"--secure {path}: {key}: no such file {found}")
-            return found
+            return path.parent / value
         roles, names = {}, {}
         for role, entry in data["roles"].items():
             if not isinstance(entry, dict):
@@ -89,9 +87,15 @@ class SecureConfig:
         return cls(path, file(data.get("ca_certificate"), "ca_certificate"), roles, names)
 
     def credentials(self, role: str) -> Credentials:
+        """The role's files, each checked to be there."""
         if role not in self.roles:
             raise SecurityError(f"--secure {self.path}: no certificate for role {role!r}")
-        return Credentials(role, self.ca_certificate, *self.roles[role])
+        files = {"ca_certificate": self.ca_certificate, f"roles.{role}.certificate": self.roles[role][0],
+                 f"roles.{role}.private_key": self.roles[role][1]}
+        for key, found in files.items():
+            if not found.is_file():
+                raise SecurityError(f"--secure {self.path}: {key}: no such file {found}")
+        return Credentials(role, *files.values())
 
     @property
     def controller_identity(self) -> str:

@@ -118,7 +118,7 @@ def test_a_secure_session_speaks_tls_only_and_the_config_is_checked(pki, tmp_pat
     broken.write_text(json.dumps({"ca_certificate": str(pki.ca_certificate),
                                   "roles": {"sensor": {"certificate": "sensor.pem", "private_key": "sensor.key"}}}))
     with pytest.raises(SecurityError, match=r"roles.sensor.certificate: no such file"):
-        SecureConfig.read(broken)
+        SecureConfig.read(broken).credentials("sensor")
     broken.write_text(json.dumps({"ca_certificate": "ca.pem", "roles": {"pilot": {}}}))
     with pytest.raises(SecurityError, match="unknown role pilot"):
         SecureConfig.read(broken)
