@@ -58,13 +58,16 @@ def connect_session(name: str, listen=(), connect=(), wait_s: float = 60.0, secu
     """The node's session: a router where it listens, else a client of the router at
     ``connect`` (default: DEFAULT_ENDPOINT), waiting up to ``wait_s`` for it. With ``secure``
     (``security.SecureConfig``): over TLS, with the certificate of the name's role."""
-    from .security import role_of
+    from .security import SecurityError, role_of, tls_endpoints
     if listen:
         return open_session(listen=listen, connect=connect, mode="router", secure=secure, role=role_of(name))
     connect = list(connect) or [DEFAULT_ENDPOINT]
+    connect = connect if secure is None else tls_endpoints(connect)
     try:
         return open_session(connect=connect, mode="client", connect_timeout_s=wait_s, secure=secure,
                             role=role_of(name))
+    except SecurityError:
+        raise
     except Exception as exc:  # zenoh's own error, named
         raise NodeError(f"{name}: no zenoh router at {', '.join(connect)} after {wait_s:.0f} s ({exc})") from None
 

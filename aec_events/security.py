@@ -60,8 +60,10 @@ class SecureConfig:
         path = Path(path)
         try:
             data = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise SecurityError(f"--secure {path}: cannot be read as JSON ({exc})") from None
+        except OSError as exc:
+            raise SecurityError(f"--secure {path}: {exc.strerror}") from None
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise SecurityError(f"--secure {path}: not JSON ({exc})") from None
         if not isinstance(data, dict) or not isinstance(data.get("roles"), dict):
             raise SecurityError(f"--secure {path}: expected an object with 'ca_certificate' and 'roles'")
         unknown = sorted(set(data["roles"]) - set(ROLES))

@@ -7,7 +7,9 @@ outside session, client or peer, that connects to ``DEFAULT_ENDPOINT`` sees all 
 traffic. (Peers connected to one listening peer do not forward for each other, measured: hence
 a router.) Payloads are the codec's CDR bytes; the ROS type name travels as the sample's
 encoding. A publisher keeps one ``codec.MessageEncoder`` (each topic's packets numbered), a
-subscriber one ``codec.MessageDecoder`` (one EVT 3.0 decoder per key).
+subscriber one ``codec.MessageDecoder`` (one EVT 3.0 decoder per key). With ``--secure``
+(``security``) a session speaks TLS with its role's certificate, and one that listens lets each
+role publish only its own keys (docs/security.md).
 """
 
 from __future__ import annotations
