@@ -194,15 +194,25 @@ def cmd_up(args) -> int:
         raise ConfigError("up runs the event camera path; frame input is embedded only (train)")
     out = Path(args.out)
     code = up(config, out, clock=args.clock, endpoint=args.listen, wait_s=args.wait_s,
-              record=Path(args.record) if args.record else None, ros_domain=args.ros_domain)
+              record=Path(args.record) if args.record else None, ros_domain=args.ros_domain,
+              secure=_secure(args))
     if code == 0:
         evaluate_run(out)
     return code
 
 
+def _secure(args):
+    """The ``--secure`` config read (``security.SecureConfig``), or None without one."""
+    from .security import SecureConfig
+    if args.secure and getattr(args, "ros_domain", None) is not None:
+        raise ConfigError("--secure and --ros-domain do not go together yet: the access rules "
+                          "are written for the plain aec/... keys, not rmw_zenoh's")
+    return SecureConfig.read(args.secure) if args.secure else None
+
+
 def _session(args, name: str):
     from .nodes import connect_session
-    return connect_session(name, args.listen or (), args.connect or (), args.wait_s)
+    return connect_session(name, args.listen or (), args.connect or (), args.wait_s, _secure(args))
 
 
 def cmd_record(args) -> int:
@@ -241,7 +251,8 @@ def cmd_replay(args) -> int:
             changes["iterations"] = args.iterations
         config = dataclasses.replace(config, **changes)  # checked again
         run_node("sensor", config, listen=args.listen or (), connect=args.connect or (),
-                 clock="lockstep", wait_s=args.wait_s, ros_domain=args.ros_domain)
+                 clock="lockstep", wait_s=args.wait_s, ros_domain=args.ros_domain,
+                 secure=_secure(args))
         return 0
     from .record_replay import replay_paced
     session = _session(args, "replay")
@@ -327,7 +338,8 @@ def cmd_node(args) -> int:
     config = dataclasses.replace(config, **changes)  # checked again
     run_node(args.command, config, listen=args.listen or (), connect=args.connect or (), clock=args.clock,
              wait_s=args.wait_s, out_dir=Path(args.out) if args.out else None,
-             stats_path=Path(args.stats) if args.stats else None, ros_domain=args.ros_domain)
+             stats_path=Path(args.stats) if args.stats else None, ros_domain=args.ros_domain,
+             secure=_secure(args))
     return 0
 
 
@@ -371,6 +383,8 @@ def add_endpoint_options(parser: argparse.ArgumentParser, router: bool = False) 
     parser.add_argument(ENDPOINT_FLAGS["ros_domain"], dest="ros_domain", type=ros_domain_id, metavar="N",
                         help="speak rmw_zenoh (ROS 2 Jazzy and later) on ROS domain N: its keys, "
                         "attachments and liveliness tokens instead of the plain aec/... keys (docs/ros2.md)")
+    parser.add_argument(ENDPOINT_FLAGS["secure"], dest="secure", metavar="CONFIG",
+                        help="TLS with certificates and access control by role (docs/security.md)")
 
 
 def ros_domain_id(text: str) -> int:
@@ -382,15 +396,19 @@ def ros_domain_id(text: str) -> int:
     return value
 
 
-ENDPOINT_FLAGS = {"connect": "--connect", "listen": "--listen", "wait_s": "--wait-s", "ros_domain": "--ros-domain"}
+ENDPOINT_FLAGS = {"connect": "--connect", "listen": "--listen", "wait_s": "--wait-s", "ros_domain": "--ros-domain",
+                  "secure": "--secure"}
 
 
-def endpoint_arguments(connect=(), listen=(), wait_s: float = WAIT_S, ros_domain: int | None = None) -> list[str]:
-    """The command-line words of ``add_endpoint_options``' options (for a command to start)."""
+def endpoint_arguments(connect=(), listen=(), wait_s: float = WAIT_S, ros_domain: int | None = None,
+                       secure=None) -> list[str]:
+    """The command-line words of ``add_endpoint_options``' options (for a command to start);
+    ``secure``: the ``--secure`` config's path."""
     words = [word for endpoint in connect for word in (ENDPOINT_FLAGS["connect"], endpoint)]
     words += [word for endpoint in listen for word in (ENDPOINT_FLAGS["listen"], endpoint)]
     if ros_domain is not None:
         words += [ENDPOINT_FLAGS["ros_domain"], str(ros_domain)]
+    words += [ENDPOINT_FLAGS["secure"], str(secure)] if secure is not None else []
     return words + [ENDPOINT_FLAGS["wait_s"], str(wait_s)]
 
 
