@@ -43,16 +43,18 @@ def _int_seed(config: TrainConfig, stage: str) -> int:
     return int(stage_seed(config, stage).generate_state(1)[0])
 
 
-def build_eyes(config: TrainConfig):
-    """(head, eyes): the emulated head (``EmulatedHead``: the schedule and, for events, the event
-    camera), or for a recording (None, the recording as the eyes)."""
+def build_eyes(config: TrainConfig, textures: list | None = None):
+    """(head, eyes): the emulated head (``EmulatedHead``: the schedule over ``textures``, default
+    the config's, and, for events, the event camera), or for a recording (None, the recording
+    as the eyes)."""
     if config.recording:
         from .recording import RecordedSensor
         start_s, end_s = config.recording_window_s or (None, None)
         return None, RecordedSensor(config.recording, loop=True, start_s=start_s, end_s=end_s)
     head = Head(config.motor_noise_deg, config.offset_deg, config.baseline_mm / 1000,
                 rng=np.random.default_rng(stage_seed(config, "head")), changes=head_changes(config))
-    schedule = Schedule(load_textures(config.textures), head, np.random.default_rng(stage_seed(config, "schedule")),
+    textures = load_textures(config.textures) if textures is None else textures
+    schedule = Schedule(textures, head, np.random.default_rng(stage_seed(config, "schedule")),
                         saccades_per_scene=config.saccades_per_scene, vergence_sampling=config.vergence_sampling,
                         texture_orientation=config.texture_orientation)
     sensor = None

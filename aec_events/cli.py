@@ -120,7 +120,10 @@ def cmd_train(args) -> int:
         trainer = EmbeddedTrainer.resume(Path(args.resume), args.iterations)
         print(f"resumed {args.resume} at iteration {trainer.iteration}", file=sys.stderr)
     else:
-        trainer = EmbeddedTrainer(config_from_args(args), record=Path(args.record) if args.record else None)
+        config = config_from_args(args)
+        if config.textures and not config.recording:
+            warn_sparse_scenes(config, "train")
+        trainer = EmbeddedTrainer(config, record=Path(args.record) if args.record else None)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(trainer.config.to_dict(), indent=2))
     trainer.train(out_dir=out, progress=not args.no_progress)
@@ -137,6 +140,33 @@ def cmd_train(args) -> int:
     print(f"{trainer.iteration} iterations in {trainer.wall_seconds:.0f} s "
           f"({trainer.iteration / max(trainer.wall_seconds, 1e-9):.0f} it/s); "
           f"policy {out / 'policy.pt'}, picture {out / 'policies.png'}")
+    return 0
+
+
+SCENE_CHECK_FIXATIONS = 4  # per texture before a run: about 2 s each
+
+
+def warn_sparse_scenes(config: TrainConfig, command: str) -> None:
+    """A warning line for each texture too sparse to learn torsion from (docs/scenes.md)."""
+    from .scenes import SPARSE_EVENTS_PER_EYE, check_scenes
+    for check in check_scenes(config, SCENE_CHECK_FIXATIONS):
+        if check.sparse:
+            print(f"aec-events {command}: warning: scene {check.name!r} gives {check.events_per_eye:,.0f} "
+                  f"events per eye and fixation, fewer than {SPARSE_EVENTS_PER_EYE:,}: too sparse to "
+                  "learn torsion from (docs/scenes.md; `aec-events scenes` checks a folder)", file=sys.stderr)
+
+
+def cmd_scenes(args) -> int:
+    from .scenes import check_scenes, format_checks
+    config = config_from_args(args)
+
+    def progress(check):
+        print(f"{check.name}: {check.events_per_eye:,.0f} events per eye and fixation", file=sys.stderr)
+    checks = check_scenes(config, args.fixations, progress=None if args.no_progress else progress)
+    print(format_checks(checks))
+    if args.json:
+        Path(args.json).write_text(json.dumps([dataclasses.asdict(c) | {"sparse": c.sparse} for c in checks],
+                                              indent=1) + "\n")
     return 0
 
 
@@ -428,6 +458,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-progress", action="store_true", help="a line per checkpoint, no bar")
     # unset, so that --resume can tell a run's own length from one asked for
     t.set_defaults(func=cmd_train, iterations=None)
+
+    sc = sub.add_parser("scenes", help="per texture (--textures FOLDER, default the photographs): "
+                        "the events the learner sees and whether the scene is too sparse to learn from")
+    add_run_options(sc)
+    sc.add_argument("--fixations", type=int, default=6, help="saccades per texture (default 6)")
+    sc.add_argument("--json", metavar="FILE", help="also write the checks as JSON")
+    sc.add_argument("--no-progress", action="store_true")
+    sc.set_defaults(func=cmd_scenes)
 
     e = sub.add_parser("eval", help="the evaluation of a policy or checkpoint: RMSE against "
                        "Listing's law on the gaze grid, the fitted Listing's plane (docs/evaluation.md)")

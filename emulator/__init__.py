@@ -11,8 +11,8 @@ saliency-driven saccades). The event-camera head itself is ``emulator.sensor.Eve
 from .dvs import DVS
 from .head import Gaze, Head, eye_poses
 from .renderer import project, render, render_fixation_windows, render_window
-from .scene import Scene, TextureError, load_textures, make_scene
+from .scene import Scene, TextureError, load_named_textures, load_textures, make_scene
 from .schedule import Fixation, Schedule
 
 __all__ = ["DVS", "Gaze", "Head", "eye_poses", "project", "render", "render_fixation_windows", "render_window", "Scene",
-           "TextureError", "load_textures", "make_scene", "Fixation", "Schedule"]
+           "TextureError", "load_named_textures", "load_textures", "make_scene", "Fixation", "Schedule"]

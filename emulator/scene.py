@@ -40,9 +40,15 @@ def _prepare(image: np.ndarray) -> np.ndarray:
 
 def load_textures(folder: str | Path | None = None) -> list[np.ndarray]:
     """The scikit-image photographs, or every image in ``folder`` (clear error if there is none)."""
+    return [texture for _, texture in load_named_textures(folder)]
+
+
+def load_named_textures(folder: str | Path | None = None) -> list[tuple[str, np.ndarray]]:
+    """(name, texture) of each texture ``load_textures`` gives: the photograph's name, or the
+    file's stem. A file of the folder that does not read as an image is a TextureError naming it."""
     if folder is None:
         import skimage.data
-        return [_prepare(getattr(skimage.data, name)()) for name in SKIMAGE_PHOTOGRAPHS]
+        return [(name, _prepare(getattr(skimage.data, name)())) for name in SKIMAGE_PHOTOGRAPHS]
     folder = Path(folder)
     if not folder.is_dir():
         raise TextureError(f"texture folder {folder} does not exist")
@@ -50,8 +56,9 @@ def load_textures(folder: str | Path | None = None) -> list[np.ndarray]:
     textures = []
     for path in files:
         image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        if image is not None:
-            textures.append(_prepare(image))
+        if image is None:
+            raise TextureError(f"{path}: not a readable image")
+        textures.append((path.stem, _prepare(image)))
     if not textures:
         raise TextureError(f"texture folder {folder} holds no readable images "
                            f"({', '.join(IMAGE_SUFFIXES)})")
