@@ -263,6 +263,27 @@ class Evt3Decoder:
         return events, out
 
 
+def evt3_event_count(data) -> int:
+    """The events an EVT 3.0 buffer carries (EVT_ADDR_X words and the set bits of VECT_12 and
+    VECT_8), counted without decoding: what a dropped packet held."""
+    words = _words(data)
+    code = words >> 12
+    vectors = words[(code == _VECT_12) | (code == _VECT_8)]
+    bits = np.where((vectors >> 12) == _VECT_8, vectors & 0xFF, vectors & 0xFFF)
+    set_bits = int(np.unpackbits(bits.astype(">u2").view(np.uint8)).sum()) if len(bits) else 0
+    return int(np.count_nonzero(code == _ADDR_X)) + set_bits
+
+
+def packet_event_count(payload) -> int:
+    """The events of an EventPacket's CDR payload (``evt3_event_count`` of its buffer); 0 for a
+    payload that is no EventPacket in EVT 3.0 (its decoding names what is wrong)."""
+    try:
+        msg = typestore().deserialize_cdr(bytes(payload), TYPES[EventPacket])
+        return evt3_event_count(msg.events) if msg.encoding == "evt3" else 0
+    except Exception:  # any malformed payload: counted as none here, rejected by the decoder
+        return 0
+
+
 def decode_evt3(data, width: int = SENSOR_WIDTH, height: int = SENSOR_HEIGHT) -> np.ndarray:
     """The events of a whole EVT 3.0 stream (one fresh ``Evt3Decoder``)."""
     return Evt3Decoder(width, height).decode(data)

@@ -120,6 +120,9 @@ class TrainConfig:
     sensor_worker: str = option("process", "events: the sensor runs ahead of the learner in a "
                                 "thread or in a process of its own (no interpreter lock "
                                 "shared; the same results)", choices=SENSOR_WORKERS)
+    inbox_mb: float = option(64.0, "up and the nodes: MB of event packets (their CDR bytes) a node "
+                             "holds waiting for its thread; beyond, packets are dropped and counted "
+                             "(docs/reliability.md)", metavar="MB")
     gassom: dict = option(dict, f"GASSOM parameter overrides (gassom.GassomParams: "
                           f"{', '.join(_keys(GassomParams, GASSOM_SET_BY_RUN))})")
     actor: dict = option(dict, f"actor parameter overrides (learner.ActorParams: "
@@ -195,6 +198,8 @@ class TrainConfig:
         for name in ("saccades_per_scene", "threads", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not np.isfinite(self.inbox_mb) or not 0 < self.inbox_mb <= 1 << 20:
+            raise ConfigError(f"inbox_mb: the inbox holds a finite number of MB in (0, {1 << 20}], got {self.inbox_mb}")
         if self.prefetch_fixations < 0:
             raise ConfigError(f"prefetch_fixations must be >= 0, got {self.prefetch_fixations}")
         if self.recording_window_s is not None and (

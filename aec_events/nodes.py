@@ -20,6 +20,12 @@ result, equals the embedded runner's. ``realtime``: the sensor publishes each me
 sensor time on the wall clock, like a camera; the encoder skips fixations it cannot catch up
 with, the controller drops samples whose rewards never come, all counted.
 
+Each node's subscribers hand what they hear to its ``inbox`` (``aec_events.inbox``): the small
+messages decoded, the event packets as bytes, which the node's thread decodes as it takes them.
+The inbox holds at most ``inbox_mb`` of event packets: beyond, a packet is dropped and counted
+with its events (``inbox_full``), so a storm of events or a stalled node never takes the memory;
+the small messages are kept.
+
 Bad input never stops a node: a payload that does not decode, a message of the wrong type on a
 key, non-finite angles, ids out of sequence, and torsion commands the ``command_guard`` rejects
 (out of range, from another controller, replayed, stale, for another fixation) are dropped,
@@ -32,6 +38,7 @@ from __future__ import annotations
 import json
 import math
 import queue
+import resource
 import sys
 import time
 from collections import Counter, deque
@@ -46,14 +53,16 @@ from .config import ConfigError, TrainConfig
 from .build import (build_address_filter, build_controller, build_encoder, build_event_scoring,
                     build_eyes, build_source, post_window_us, use_threads)
 from .history import TrainingHistory
+from .inbox import EVENT_PACKET_TYPE, MB, Inbox, PendingPacket
 from .messages import EYES, EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
 from .recording import message_time_ns
 from .ros_zenoh import RosNode
 from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, Pacer, declare_publisher,
-                        declare_subscriber, key_for, open_session, sample_message)
+                        declare_subscriber, key_for, open_session, payload_message)
 
 LOGGED_PER_REASON = 5  # log lines per drop reason; the counts go on
 GONE_GRACE_S = 2.0     # silence after a peer's token is gone before it counts as gone
+READY_FIXATIONS = 4    # encoder, real time: complete fixations held for their commands (a stalled controller)
 
 
 def connect_session(name: str, listen=(), connect=(), wait_s: float = 60.0, secure=None):
@@ -92,8 +101,9 @@ class Node:
         self.log = log or (lambda line: print(f"aec-events {self.name}: {line}", file=sys.stderr, flush=True))
         self.n = config.iterations_per_fixation
         self.fixations = math.ceil(config.iterations / self.n)
-        self.inbox: queue.Queue = queue.Queue()
+        self.inbox = Inbox(int(config.inbox_mb * MB))
         self.dropped: Counter = Counter()
+        self.published: Counter = Counter()  # event packets, their events, other messages
         self.timeline: dict[int, dict] = {}   # fixation -> monotonic ns stamps and stage seconds
         self.decode_seconds = 0.0
         self.alive: set[str] = set()
@@ -117,16 +127,36 @@ class Node:
             self.alive.discard(name)
 
     def _on_sample(self, sample) -> None:
+        t_ns, key, typename = time.monotonic_ns(), str(sample.key_expr), str(sample.encoding)
+        payload = sample.payload.to_bytes()
+        if typename == EVENT_PACKET_TYPE:  # decoded by the node's thread, when it takes it
+            reason = self.inbox.put_packet(t_ns, key, payload)
+        else:
+            message = self._checked(key, typename, payload)
+            reason = None if message is None else self.inbox.put_message(t_ns, message, len(payload))
+        if reason is not None:
+            self.drop(reason, f"{key}: {len(payload)} B, with {self.inbox.held_event_bytes} B of event "
+                              f"packets held (inbox_mb {self.config.inbox_mb:g})")
+
+    def _checked(self, key: str, typename: str, payload: bytes):
+        """The message of a sample's bytes, or None for one dropped (counted) or not this node's."""
         t0 = time.perf_counter()
-        message, reason = sample_message(sample, self.wire_in)
+        message, reason = payload_message(key, typename, payload, self.wire_in)
         self.decode_seconds += time.perf_counter() - t0
-        key = str(sample.key_expr)
         if message is None:
             self.drop("malformed", reason)
         elif key_for(message) != key:
             self.drop("wrong_type", f"{key}: a {type(message).__name__} does not belong here")
         elif isinstance(message, self.accepts):  # others on the keys heard are not this node's
-            self.inbox.put((time.monotonic_ns(), message))
+            return message
+        return None
+
+    def _decoded(self, taken):
+        """(receive time ns, message) of an inbox item (a packet decoded now), or None."""
+        t_ns, item = taken
+        if isinstance(item, PendingPacket):
+            item = self._checked(item.key, EVENT_PACKET_TYPE, item.payload)
+        return None if item is None else (t_ns, item)
 
     def drop(self, reason: str, detail: str) -> None:
         self.dropped[reason] += 1
@@ -150,7 +180,9 @@ class Node:
         gone_since = None
         while True:
             try:
-                return self.inbox.get(timeout=0.1)
+                taken = self._decoded(self.inbox.get(timeout=0.1))
+                if taken is not None:
+                    return taken
             except queue.Empty:
                 gone = sorted((set(self.peers) & self._seen_peers) - self.alive)
                 if gone:
@@ -161,6 +193,13 @@ class Node:
                     raise NodeError(f"{self.name}: nothing from {', '.join(self.peers)} for "
                                     f"{self.wait_s:.0f} s") from None
 
+    def poll_message(self):
+        """(receive time ns, message) of the next message already in, else queue.Empty."""
+        while True:
+            taken = self._decoded(self.inbox.get_nowait())
+            if taken is not None:
+                return taken
+
     # --- outputs ------------------------------------------------------------------------------
     def publish(self, message) -> None:
         from .transport import publish
@@ -168,13 +207,20 @@ class Node:
         if key not in self._publishers:
             self._publishers[key] = declare_publisher(self.session, key, self.ros)
         publish(self._publishers[key], message, encoder=self.wire_out)
+        if isinstance(message, EventPacket):
+            self.published["event_packets"] += 1
+            self.published["events"] += len(message.events)
+        else:
+            self.published["messages"] += 1
 
     def stamp(self, fixation: int, what: str, value=None) -> None:
         self.timeline.setdefault(int(fixation), {})[what] = time.monotonic_ns() if value is None else value
 
     def stats(self) -> dict:
         return {"node": self.name, "clock": self.clock, "dropped": dict(self.dropped),
-                "decode_seconds": self.decode_seconds,
+                "decode_seconds": self.decode_seconds, "inbox": self.inbox.stats(),
+                "published": dict(self.published),
+                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                 "timeline": {str(k): v for k, v in sorted(self.timeline.items())}}
 
     def write_stats(self, path) -> None:
@@ -229,7 +275,7 @@ class SensorNode(Node):
     def _take_rewards(self, block: bool) -> None:
         while True:
             try:
-                _, reward = self.next_message() if block else self.inbox.get_nowait()
+                _, reward = self.next_message() if block else self.poll_message()
             except queue.Empty:
                 return
             k = reward.iteration // self.n
@@ -275,6 +321,10 @@ class EncoderNode(Node):
                 accepted = self.address_filter.on_marker(message)
                 if accepted:
                     self.guard.on_announced(message.fixation)
+                if accepted and message.kind == "plan" and self._post is not None:
+                    self.drop("incomplete_fixation", f"fixation {self._post[0]}: post-saccadic packets "
+                                                     "missing (dropped in the inbox)")
+                    self._post = None
                 if accepted and message.kind == "offset":
                     self._post = (message.fixation, message.t_us + self.post_window_us, dict.fromkeys(EYES, -1))
             elif isinstance(message, EventPacket):
@@ -292,6 +342,11 @@ class EncoderNode(Node):
             if min(reach.values()) >= end_us:
                 self.ready[k] = self.address_filter.fixation_events()
                 self._post = None
+                while len(self.ready) > READY_FIXATIONS:  # real time, a stalled controller: the oldest go
+                    old = min(self.ready)
+                    self.ready.pop(old)
+                    self.commands.pop(old, None)
+                    self.drop("skipped_late", f"fixation {old}: {READY_FIXATIONS} newer ones wait for commands")
                 self.stamp(k, "post_received_ns", t_ns)
                 self.stamp(k, "filter_s", time.perf_counter() - t0)
 
@@ -326,6 +381,8 @@ class EncoderNode(Node):
         self.stamp(k, "gassom_s", spent["gassom"])
         self.scored = k
         self.guard.on_scored(k)
+        for older in [j for j in self.commands if j < k]:  # of fixations never complete: not needed
+            self.commands.pop(older)
 
     def stats(self) -> dict:
         return {**super().stats(), "address_filter": self.address_filter.counts()}

@@ -126,12 +126,17 @@ def key_types() -> dict[str, str]:
 def sample_message(sample, decoder=None):
     """(message, None) from a zenoh sample, or (None, reason) for a payload that does not decode;
     ``decoder``: the subscriber's MessageDecoder (else a one-off one)."""
+    return payload_message(str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes(), decoder)
+
+
+def payload_message(key: str, typename: str, payload: bytes, decoder=None):
+    """(message, None) from a sample's key, ROS type and CDR bytes, or (None, reason) where they
+    do not decode; ``decoder``: the subscriber's MessageDecoder (else a one-off one)."""
     from .codec import CodecError, MessageDecoder
-    typename = str(sample.encoding)
     try:
-        return (decoder or MessageDecoder()).decode(typename, sample.payload.to_bytes(), str(sample.key_expr)), None
+        return (decoder or MessageDecoder()).decode(typename, payload, key), None
     except CodecError as exc:
-        return None, f"{sample.key_expr}: {exc}"
+        return None, f"{key}: {exc}"
 
 
 class Pacer:

@@ -12,6 +12,11 @@ the address filter can use (the target window during the pre-saccadic slice, the
 from saccade onset on, each with a margin for the torsion remap). DVS pixels are independent,
 so these are the events the full sensor would give at those addresses, apart from shot noise
 elsewhere; ``roi=False`` emulates the whole 346 x 260 array (for transport and benchmarks).
+
+An event storm (``storm_rate_hz`` > 0, ``emulator.storm``): a flickering light's events over
+the whole array, whatever the region of interest, are added to every packet within the storm's
+sensor-time interval; during a saccade the region of interest skips, the saccade's packet then
+spans the saccade, so the storm has no gap.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from .eye_movements import fixational_offsets_deg, saccade_path
 from .head import Gaze, Head
 from .renderer import project_to_eye, render
 from .schedule import Fixation
+from .storm import EventStorm, merge_sorted
 
 
 SACCADE_MODES = ("emulate", "skip")  # SensorConfig.saccade
@@ -52,6 +58,11 @@ class SensorConfig:
     window_px: int = 110
     margin_px: int = 16             # around each window: room for the torsion remap
     dvs: dict = field(default_factory=dict)   # emulator.DVS keyword overrides (default: DAVIS346)
+    # an event storm (emulator.storm): flicker events from both cameras together at this rate
+    # over [storm_start_us, storm_start_us + storm_duration_us) of sensor time; 0: none
+    storm_rate_hz: float = 0.0
+    storm_start_us: int = 0
+    storm_duration_us: int = 0
 
     def __post_init__(self):
         if self.saccade not in SACCADE_MODES:
@@ -59,9 +70,11 @@ class SensorConfig:
         for name in ("slice_us", "subframes", "post_slices", "window_px"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not np.isfinite(self.storm_rate_hz):
+            raise ValueError(f"storm_rate_hz must be finite, got {self.storm_rate_hz}")
         if not self.max_step_px > 0:
             raise ValueError(f"max_step_px must be > 0, got {self.max_step_px}")
-        for name in ("fixational_radius_px", "margin_px"):
+        for name in ("fixational_radius_px", "margin_px", "storm_rate_hz", "storm_start_us", "storm_duration_us"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
@@ -89,6 +102,9 @@ class EventSensor:
         self._full = None  # persistent full-sensor DVS per eye (roi=False)
         self.log_eps = float(self.config.dvs.get("log_eps", DEFAULT_LOG_EPS))
         self.circle = fixational_offsets_deg(self.config.fixational_radius_px, self.config.subframes)
+        cfg = self.config
+        self.storm = (EventStorm(cfg.storm_rate_hz, cfg.storm_start_us, cfg.storm_duration_us, seed)
+                      if cfg.storm_rate_hz > 0 else None)
 
     # --- rendering + DVS ----------------------------------------------------------------------
     def _new_dvs(self, box) -> DVS:
@@ -108,10 +124,11 @@ class EventSensor:
                                   texture=log_texture)
         return stacks
 
-    def _run(self, scene, gazes, times_us, pair, scene_changed: bool = False):
+    def _run(self, scene, gazes, times_us, pair, scene_changed: bool = False, storm_from_us: int | None = None):
         """Emit the events of a path of gazes through ``pair`` [(dvs, box), (dvs, box)]; one
         packet per eye. Poses a DVS has already seen (times up to its last) are not re-emitted;
-        after a scene change a persistent DVS restarts from the new image."""
+        after a scene change a persistent DVS restarts from the new image. With a storm, its
+        events of each packet's span (from ``storm_from_us`` where given) are added."""
         dvs_previous = pair[0][0].t_previous
         t_start = int(times_us[0])
         if dvs_previous is not None and not scene_changed:
@@ -124,7 +141,11 @@ class EventSensor:
             if scene_changed:
                 dvs.reset_log(frames[0], int(times_us[0]))
             events = dvs.emit_log_many(frames[int(scene_changed):], times_us[int(scene_changed):])
-            packets.append(EventPacket(name, t_start, int(times_us[-1]), events))
+            t_end, start = int(times_us[-1]), t_start
+            storm_start = t_start if storm_from_us is None else min(t_start, int(storm_from_us))
+            if self.storm is not None and self.storm.overlaps(storm_start, t_end):
+                events, start = merge_sorted(events, self.storm.events(storm_start, t_end)), storm_start
+            packets.append(EventPacket(name, start, t_end, events))
         return packets
 
     def dvs_pair(self, centres=None):
@@ -174,7 +195,7 @@ class EventSensor:
         if cfg.saccade == "emulate" or not cfg.roi:
             messages += self._run(scene, gazes, self.t_us + times, dvs_post)
         else:  # "skip": the foveal pixels start settled on the saccade's last image
-            messages += self._run(scene, gazes[-1:], self.t_us + times[-1:], dvs_post)
+            messages += self._run(scene, gazes[-1:], self.t_us + times[-1:], dvs_post, storm_from_us=self.t_us)
         self.t_us += int(times[-1])
         messages.append(SaccadeMarker("offset", self.t_us, k))
         messages.append(Joints(self.t_us, *map(float, fixation.post_commanded.as_array()), k, "post"))
@@ -193,10 +214,15 @@ class EventSensor:
         return self.t_us + np.round(steps).astype(np.int64)
 
     def state_dict(self) -> dict:
-        return {"rng": self.rng.bit_generator.state, "t_us": self.t_us,
-                "fixation_index": self.fixation_index}
+        state = {"rng": self.rng.bit_generator.state, "t_us": self.t_us,
+                 "fixation_index": self.fixation_index}
+        if self.storm is not None:
+            state["storm"] = self.storm.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         self.rng.bit_generator.state = state["rng"]
         self.t_us = int(state["t_us"])
         self.fixation_index = int(state["fixation_index"])
+        if self.storm is not None and "storm" in state:
+            self.storm.load_state_dict(state["storm"])
