@@ -219,6 +219,7 @@ def bench_latency(iterations: int = 1000, warmup: int = 200, n_subspaces: int = 
     from pathlib import Path
 
     from .launch import up
+    from .transport import loopback_endpoint
 
     config = TrainConfig(iterations=warmup + iterations, n_subspaces=n_subspaces, threads=threads,
                          seed=seed, snapshots=0, prefetch_fixations=0)
@@ -242,11 +243,7 @@ def bench_latency(iterations: int = 1000, warmup: int = 200, n_subspaces: int = 
     embedded_ms = sum(embedded.values())
 
     # distributed: three processes, timelines stamped on the host's monotonic clock
-    if endpoint is None:
-        import socket
-        with socket.socket() as sock:
-            sock.bind(("127.0.0.1", 0))
-            endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+    endpoint = endpoint or loopback_endpoint()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(out_dir) if out_dir is not None else Path(tmp)
         code = up(config, out, endpoint=endpoint, log=lambda line: None)

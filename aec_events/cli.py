@@ -199,7 +199,14 @@ def cmd_bench(args) -> int:
         result = bench_fuzz(args.examples, args.decoder, args.seed)
         print(json.dumps(result, indent=2) if args.json else result["table"])
         return 1 if result["crashes"] else 0
-    if args.what == "encoders":
+    if args.what == "storm":
+        from .storm_bench import bench_storm
+        result = bench_storm(args.rate_mev, args.seconds, args.start_s, args.after_s, args.stall_node,
+                             args.stall_at_s, args.stall_s, n_subspaces=args.n_subspaces, threads=args.threads,
+                             seed=args.seed, inbox_mb=args.inbox_mb, sensor=sensor, source=args.source,
+                             recording=args.recording, out_dir=args.out,
+                             log=lambda line: print(f"aec-events bench storm: {line}", file=sys.stderr, flush=True))
+    elif args.what == "encoders":
         result = bench_encoders(fixations=args.fixations or 20, n_subspaces=args.n_subspaces,
                                 seed=args.seed, sensor=sensor, threads=args.threads)
     elif args.what == "recording":
@@ -442,6 +449,31 @@ def endpoint_arguments(connect=(), listen=(), wait_s: float = WAIT_S, ros_domain
     return words + [ENDPOINT_FLAGS["wait_s"], str(wait_s)]
 
 
+def add_storm_options(parser: argparse.ArgumentParser) -> None:
+    """``bench storm``'s: the storm, the stall, the inbox."""
+    from .storm_bench import SOURCES, STALL_NODES, StormPlan
+    d = StormPlan()
+    parser.add_argument("--source", choices=SOURCES, default=SOURCES[0], help="storm: made by the sensor node "
+                        "as it goes (emulator), or made beforehand and published from a recording (default emulator)")
+    parser.add_argument("--recording", metavar="MCAP", help="storm, --source recording: keep the stream here "
+                        "(reused when it is of the same run)")
+    parser.add_argument("--rate-mev", type=float, default=d.rate_hz / 1e6, help="storm: M events/s from both "
+                        f"cameras together (default {d.rate_hz / 1e6:g}: the DAVIS346's readout limit)")
+    parser.add_argument("--seconds", type=float, default=d.seconds, help=f"storm: its length, s (default {d.seconds:g})")
+    parser.add_argument("--start-s", type=float, default=d.start_s, help="storm: its start, s of sensor time "
+                        f"(default {d.start_s:g})")
+    parser.add_argument("--after-s", type=float, default=d.after_s, help="storm: sensor time after it, s "
+                        f"(default {d.after_s:g})")
+    parser.add_argument("--stall-node", choices=STALL_NODES, default=d.stall_node,
+                        help=f"storm: the node stopped (SIGSTOP) and let go (default {d.stall_node})")
+    parser.add_argument("--stall-at-s", type=float, default=d.stall_at_s, help="storm: when, s into the storm "
+                        f"(default {d.stall_at_s:g})")
+    parser.add_argument("--stall-s", type=float, default=d.stall_s, help=f"storm: for how long, s (default "
+                        f"{d.stall_s:g}; 0: no stall)")
+    add_config_option(parser, "inbox_mb")
+    parser.add_argument("--out", metavar="DIR", help="storm: keep the run's files here")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .event_encoder import ENCODERS
     from .messages import EYES
@@ -490,9 +522,10 @@ def build_parser() -> argparse.ArgumentParser:
                        "stage; emulator: the event camera's speed; latency: per fixation, "
                        "embedded and distributed; recording: MCAP record and replay throughput; "
                        "encoders: the dense, event and firmware encoders side by side, latency and "
-                       "work against the events per fixation; fuzz: hostile input to every decoder, counted")
-    b.add_argument("what", nargs="?", choices=("train", "emulator", "latency", "recording", "encoders", "fuzz"),
-                   default="train")
+                       "work against the events per fixation; fuzz: hostile input to every decoder, counted; "
+                       "storm: an event storm and a stalled node in a real-time run (docs/reliability.md)")
+    b.add_argument("what", nargs="?", choices=("train", "emulator", "latency", "recording", "encoders", "fuzz",
+                                               "storm"), default="train")
     b.add_argument("--examples", type=int, default=100_000, help="fuzz: hostile inputs per decoder")
     b.add_argument("--decoder", action="append", help="fuzz: only this decoder (repeatable; "
                    "default all, docs/reliability.md)")
@@ -504,6 +537,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_option(b, "iterations", default=2000, help="iterations to time")
     for name in ("n_subspaces", "threads", "sensor_worker", "seed"):
         add_config_option(b, name)
+    add_storm_options(b)
     b.add_argument("--late", type=int, default=0, metavar="ITERATION",
                    help="start the GASSOM's clock here to time late training (narrow neighbourhood)")
     b.add_argument("--json", action="store_true")

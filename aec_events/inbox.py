@@ -16,6 +16,9 @@ reason, and the rest waits, in the order it came.
   to complete a fixation) is kept, up to ``small_messages`` held at once and
   ``small_message_bytes`` each, beyond which it is dropped too: a flood of them cannot take the
   memory either.
+- The node may drop a packet it takes (``discard``), counted here too: the encoder, on the
+  real-time clock, those of a fixation two older than the newest plan the inbox has heard
+  (``superseded``: it will be skipped, so they are not decoded; ``newest_plan``).
 
 Memory held is at most ``event_bytes + small_messages * small_message_bytes``.
 """
@@ -28,21 +31,22 @@ from collections import deque
 from dataclasses import dataclass
 
 from .codec import TYPES, packet_event_count
-from .messages import EventPacket
+from .messages import EventPacket, SaccadeMarker
 
 EVENT_PACKET_TYPE = TYPES[EventPacket]
 MB = 1 << 20
 MAX_PACKET_BYTES = 16 * MB    # 3.7 M events of a storm's 4.3 B each: 0.3 s of a DAVIS346 at its readout limit
 SMALL_MESSAGES = 4096         # a fixation brings a node at most 15: minutes of backlog
 SMALL_MESSAGE_BYTES = 4096    # ours are 60-200 B
-DROP_REASONS = ("inbox_full", "oversized")
+DROP_REASONS = ("inbox_full", "oversized", "superseded")
 
 
 @dataclass(frozen=True)
 class PendingPacket:
-    """An event packet as a subscriber got it, to be decoded: its key and CDR bytes."""
+    """An event packet as a subscriber got it, to be decoded: its key, CDR bytes and events."""
     key: str
     payload: bytes
+    events: int
 
 
 class Inbox:
@@ -61,6 +65,8 @@ class Inbox:
         self.held_small = 0
         self.peak_event_bytes = 0
         self.peak_small = 0
+        self.largest_packet_bytes = 0  # of those held: its decoding is the node's largest transient
+        self.newest_plan = -1          # the newest fixation a plan marker put here announced
         self.kept = {"event_packets": 0, "events": 0, "bytes": 0, "messages": 0}
         self.dropped = {reason: {"event_packets": 0, "events": 0, "bytes": 0, "messages": 0}
                         for reason in DROP_REASONS}
@@ -74,15 +80,24 @@ class Inbox:
                 reason = "oversized"
             else:
                 reason = "inbox_full" if self.held_event_bytes + size > self.event_bytes else None
-            counts = self.kept if reason is None else self.dropped[reason]
-            counts["event_packets"] += 1
-            counts["events"] += events
-            counts["bytes"] += size
+            self._count(self.kept if reason is None else self.dropped[reason], events, size)
             if reason is None:
+                self.largest_packet_bytes = max(self.largest_packet_bytes, size)
                 self.held_event_bytes += size
                 self.peak_event_bytes = max(self.peak_event_bytes, self.held_event_bytes)
-                self._hold(t_ns, PendingPacket(key, payload))
+                self._hold(t_ns, PendingPacket(key, payload, events))
         return reason
+
+    def discard(self, packet: PendingPacket, reason: str) -> None:
+        """Count a packet taken from here that the node drops undecoded."""
+        with self._ready:
+            self._count(self.dropped[reason], packet.events, len(packet.payload))
+
+    @staticmethod
+    def _count(counts: dict, events: int, size: int) -> None:
+        counts["event_packets"] += 1
+        counts["events"] += events
+        counts["bytes"] += size
 
     def put_message(self, t_ns: int, message, size: int) -> str | None:
         """Hold a decoded message of ``size`` bytes of CDR; None if held, else the reason it
@@ -94,6 +109,8 @@ class Inbox:
                 reason = "inbox_full" if self.held_small >= self.small_messages else None
             (self.kept if reason is None else self.dropped[reason])["messages"] += 1
             if reason is None:
+                if isinstance(message, SaccadeMarker) and message.kind == "plan":
+                    self.newest_plan = max(self.newest_plan, message.fixation)
                 self.held_small += 1
                 self.peak_small = max(self.peak_small, self.held_small)
                 self._hold(t_ns, message)
@@ -124,4 +141,5 @@ class Inbox:
             return {"event_bytes": self.event_bytes, "max_packet_bytes": self.max_packet_bytes,
                     "small_messages": self.small_messages, "small_message_bytes": self.small_message_bytes,
                     "peak_event_bytes": self.peak_event_bytes, "peak_small_messages": self.peak_small,
+                    "largest_packet_bytes": self.largest_packet_bytes,
                     "kept": dict(self.kept), "dropped": {k: dict(v) for k, v in self.dropped.items()}}

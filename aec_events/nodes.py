@@ -104,6 +104,7 @@ class Node:
         self.inbox = Inbox(int(config.inbox_mb * MB))
         self.dropped: Counter = Counter()
         self.published: Counter = Counter()  # event packets, their events, other messages
+        self.peak_rss_mb = None              # the run's, before its outputs are written (run_node)
         self.timeline: dict[int, dict] = {}   # fixation -> monotonic ns stamps and stage seconds
         self.decode_seconds = 0.0
         self.alive: set[str] = set()
@@ -111,9 +112,9 @@ class Node:
         self.wire_in, self.wire_out = MessageDecoder(), MessageEncoder()  # one per node: per-topic state
         # subscribers before the token: whoever sees the token finds them declared
         self._subs = [declare_subscriber(session, key, self._on_sample, ros, self.drop) for key in self.subscribes]
-        liveliness = session.liveliness()
-        self._alive_sub = liveliness.declare_subscriber(f"{ALIVE}/*", self._on_alive, history=True)
-        self._token = liveliness.declare_token(f"{ALIVE}/{self.name}")
+        self._liveliness = session.liveliness()
+        self._alive_sub = self._liveliness.declare_subscriber(f"{ALIVE}/*", self._on_alive, history=True)
+        self._token = None  # declared once the node is built and runs (wait_for_peers)
         self._publishers: dict[str, object] = {}
 
     # --- inputs (zenoh's threads) -----------------------------------------------------------
@@ -155,8 +156,16 @@ class Node:
         """(receive time ns, message) of an inbox item (a packet decoded now), or None."""
         t_ns, item = taken
         if isinstance(item, PendingPacket):
+            if self._superseded():
+                self.inbox.discard(item, "superseded")
+                self.drop("superseded", f"{item.key}: {item.events} events of a fixation that will be skipped")
+                return None
             item = self._checked(item.key, EVENT_PACKET_TYPE, item.payload)
         return None if item is None else (t_ns, item)
+
+    def _superseded(self) -> bool:
+        """Whether the event packets taken now need no decoding (see EncoderNode)."""
+        return False
 
     def drop(self, reason: str, detail: str) -> None:
         self.dropped[reason] += 1
@@ -165,6 +174,11 @@ class Node:
 
     # --- waiting ------------------------------------------------------------------------------
     def wait_for_peers(self) -> None:
+        """Declare this node's token, then wait for its peers'. The token comes once the node's
+        stages are built: a sensor that saw it earlier would stream to a node not yet taking
+        (measured: the encoder's first fixations lost, its commands refused as wrong_fixation)."""
+        if self._token is None:
+            self._token = self._liveliness.declare_token(f"{ALIVE}/{self.name}")
         end = time.monotonic() + self.wait_s
         while not set(self.peers) <= self.alive:
             if time.monotonic() > end:
@@ -220,7 +234,7 @@ class Node:
         return {"node": self.name, "clock": self.clock, "dropped": dict(self.dropped),
                 "decode_seconds": self.decode_seconds, "inbox": self.inbox.stats(),
                 "published": dict(self.published),
-                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                "peak_rss_mb": self.peak_rss_mb or resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                 "timeline": {str(k): v for k, v in sorted(self.timeline.items())}}
 
     def write_stats(self, path) -> None:
@@ -230,7 +244,8 @@ class Node:
         for sub in self._subs:
             sub.undeclare()
         self._alive_sub.undeclare()
-        self._token.undeclare()
+        if self._token is not None:
+            self._token.undeclare()
 
 
 class SensorNode(Node):
@@ -258,6 +273,7 @@ class SensorNode(Node):
                     self.publish(message)
                 self.stamp(k, "last_packet_ns")
                 self.stamp(k, "sensor_end_us", int(messages[-1].t_end_us))
+                self.stamp(k, "events", sum(len(m.events) for m in messages if isinstance(m, EventPacket)))
                 if self.clock == "lockstep":
                     self._wait_rewards(k)
                 else:
@@ -311,6 +327,7 @@ class EncoderNode(Node):
         self.guard = CommandGuard(self.n, self.controller_identity)
         self.ready: dict[int, object] = {}   # fixation -> FixationEvents with its post slices whole
         self._post = None                    # (fixation, end of its post-saccadic window, {eye: reach})
+        self._skipping = -1                  # real time: the fixation whose packets were superseded
         self.scored = -1
 
     def run(self) -> None:
@@ -322,8 +339,12 @@ class EncoderNode(Node):
                 if accepted:
                     self.guard.on_announced(message.fixation)
                 if accepted and message.kind == "plan" and self._post is not None:
-                    self.drop("incomplete_fixation", f"fixation {self._post[0]}: post-saccadic packets "
-                                                     "missing (dropped in the inbox)")
+                    k = self._post[0]
+                    if k == self._skipping:
+                        self.drop("skipped_late", f"fixation {k}: a newer one was announced (its packets superseded)")
+                    else:
+                        self.drop("incomplete_fixation", f"fixation {k}: post-saccadic packets missing "
+                                                         "(dropped in the inbox)")
                     self._post = None
                 if accepted and message.kind == "offset":
                     self._post = (message.fixation, message.t_us + self.post_window_us, dict.fromkeys(EYES, -1))
@@ -332,6 +353,16 @@ class EncoderNode(Node):
             else:
                 self._on_command(message)
             self._score_ready()
+
+    def _superseded(self) -> bool:
+        """Real time: the fixation the address filter fills is two older than the newest plan
+        heard, so a newer one will be scored instead and its packets are dropped undecoded (a
+        consumer behind its stream catches up by a fixation at a time). One older is not enough:
+        the next plan follows a fixation's last packets at once."""
+        if self.clock == "realtime" and self.inbox.newest_plan >= self.address_filter.fixation + 2:
+            self._skipping = self.address_filter.fixation
+            return True
+        return False
 
     def _on_packet(self, t_ns: int, packet: EventPacket) -> None:
         t0 = time.perf_counter()
@@ -493,6 +524,7 @@ def run_node(name: str, config: TrainConfig, *, listen=(), connect=(), clock: st
     try:
         node.log(f"up ({clock}), waiting for {', '.join(node.peers)}")
         node.run()
+        node.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
             _write_outputs(node, out_dir)

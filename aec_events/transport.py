@@ -29,6 +29,14 @@ CLOCKS = ("lockstep", "realtime")
 WAIT_S = 60.0                # how long a session waits for its router, a node for its peers
 
 
+def loopback_endpoint() -> str:
+    """A zenoh endpoint on a free loopback port (for a run of its own, as the benches make)."""
+    import socket
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+
+
 class NodeError(RuntimeError):
     """A node cannot go on: a peer is missing or went away, or nothing came for too long."""
 
