@@ -43,7 +43,7 @@ from .events import EVENT_DTYPE
 from .inbox import EVENT_PACKET_TYPE, MB, SMALL_MESSAGE_BYTES, SMALL_MESSAGES
 from .messages import Joints
 from .nodes import READY_FIXATIONS, SensorNode
-from .transport import NODES, WAIT_S, declare_publisher, loopback_endpoint
+from .transport import KEYS, NODES, WAIT_S, declare_publisher, loopback_endpoint, open_session, sample_message
 
 RSS_PERIOD_S = 0.1
 RECOVERY_FACTOR = 1.5        # latency back within this times the pre-storm median ...
@@ -162,7 +162,7 @@ def rss_mb(pid: int) -> float | None:
 class RecordedStreamNode(SensorNode):
     """The sensor node's stand-in for a recording of its stream: each record's CDR bytes
     published as recorded, at its sensor time on the wall clock, neither decoded (but for the
-    small messages, to find the fixations) nor encoded again; with the sensor node's timeline
+    joints, to find the fixations) nor encoded again; with the sensor node's timeline
     and its wait for the last rewards. One stream per topic, as the sensor's."""
 
     def __init__(self, recording: Path, *args, **kwargs):
@@ -234,16 +234,13 @@ class SensorClock:
     router: the latest sensor time (us) seen."""
 
     def __init__(self, endpoint: str):
-        from .codec import MessageDecoder
-        from .transport import KEYS, open_session, sample_message
         self.t_us = -1
         self._decoder = MessageDecoder()
-        self._sample_message = sample_message
         self.session = open_session(connect=[endpoint], mode="client", connect_timeout_s=30)
         self._sub = self.session.declare_subscriber(KEYS["saccade"], self._on_sample)
 
     def _on_sample(self, sample) -> None:
-        marker, _ = self._sample_message(sample, self._decoder)
+        marker, _ = sample_message(sample, self._decoder)
         if marker is not None:
             self.t_us = max(self.t_us, marker.t_us)
 
@@ -288,7 +285,6 @@ class RecordedRun:
     def __init__(self, config: TrainConfig, recording: Path, out_dir: Path, endpoint: str, log):
         from .launch import node_command
         from .nodes import connect_session
-        from .transport import open_session
         out_dir.mkdir(parents=True, exist_ok=True)
         config_path = out_dir / "config.json"
         config_path.write_text(json.dumps(config.to_dict(), indent=2))
