@@ -193,7 +193,7 @@ def cmd_up(args) -> int:
         raise ConfigError("up runs the event camera path; frame input is embedded only (train)")
     out = Path(args.out)
     code = up(config, out, clock=args.clock, endpoint=args.listen, wait_s=args.wait_s,
-              record=Path(args.record) if args.record else None)
+              record=Path(args.record) if args.record else None, images=args.images)
     if code == 0:
         evaluate_run(out)
     return code
@@ -219,7 +219,8 @@ def cmd_record(args) -> int:
         finally:
             session.close()
     total = sum(summary["messages"].values())
-    print(f"{args.out}: {total} messages, {summary['bytes'] / 1e6:.1f} MB of payload"
+    pictures = sum(summary.get("pictures", {}).values())
+    print(f"{args.out}: {total} messages, {pictures} pictures drawn, {summary['bytes'] / 1e6:.1f} MB of payload"
           + (f", {summary['dropped']} malformed not recorded" if summary.get("dropped") else ""))
     return 0
 
@@ -323,7 +324,7 @@ def cmd_node(args) -> int:
     config = dataclasses.replace(config, **changes)  # checked again
     run_node(args.command, config, listen=args.listen or (), connect=args.connect or (), clock=args.clock,
              wait_s=args.wait_s, out_dir=Path(args.out) if args.out else None,
-             stats_path=Path(args.stats) if args.stats else None)
+             stats_path=Path(args.stats) if args.stats else None, images=args.images)
     return 0
 
 
@@ -367,6 +368,9 @@ def add_endpoint_options(parser: argparse.ArgumentParser, router: bool = False) 
 
 
 ENDPOINT_FLAGS = {"connect": "--connect", "listen": "--listen", "wait_s": "--wait-s"}
+IMAGES_FLAG = "--images"
+IMAGES_HELP = ("also publish pictures (docs/viewing.md): the sensor each eye's events as images with "
+               "its camera info, the controller the head's joint states and TF")
 
 
 def endpoint_arguments(connect=(), listen=(), wait_s: float = WAIT_S) -> list[str]:
@@ -443,6 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "paces by the wall clock, late work is counted")
     add_endpoint_options(u, router=True)
     u.add_argument("--record", metavar="MCAP", help="record all aec/** traffic")
+    u.add_argument(IMAGES_FLAG, action="store_true", help=IMAGES_HELP)
     u.set_defaults(func=cmd_up)
 
     r = sub.add_parser("record", help="record aec/** traffic (or the emulator alone) to MCAP")
@@ -529,6 +534,7 @@ def build_parser() -> argparse.ArgumentParser:
         n.add_argument("--clock", choices=CLOCKS, default="lockstep")
         n.add_argument("--out", metavar="DIR", help="controller: policy.pt; encoder: encoder.pt")
         n.add_argument("--stats", metavar="JSON", help="write counts and per-fixation timings here")
+        n.add_argument(IMAGES_FLAG, action="store_true", help=IMAGES_HELP)
         n.set_defaults(func=cmd_node)
 
     w = sub.add_parser("sweep", help="a grid of train runs in parallel on Ray, each a run dir under "

@@ -23,12 +23,18 @@ import numpy as np
 
 from .events import EVENT_DTYPE
 from .geometry import SENSOR_HEIGHT, SENSOR_WIDTH
-from .messages import EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
+from .messages import (CameraModel, EventImage, EventPacket, EyeTransforms, FrameTransform, HeadJointState,
+                       Joints, Reward, SaccadeMarker, TorsionCommand)
 
 MSG_DIR = Path(__file__).with_name("msg")
 TYPES = {EventPacket: "event_camera_msgs/msg/EventPacket", SaccadeMarker: "aec_msgs/msg/SaccadeMarker",
          Joints: "aec_msgs/msg/Gaze", TorsionCommand: "aec_msgs/msg/TorsionCommand",
          Reward: "aec_msgs/msg/Reward"}
+# the pictures (aec_events/pictures.py): standard ROS 2 types, as the tools people look with read them
+PICTURE_TYPES = {EventImage: "sensor_msgs/msg/Image", CameraModel: "sensor_msgs/msg/CameraInfo",
+                 HeadJointState: "sensor_msgs/msg/JointState", EyeTransforms: "tf2_msgs/msg/TFMessage"}
+OWN_TYPES = tuple(TYPES.values())  # defined by the .msg files of aec_events/msg
+TYPES.update(PICTURE_TYPES)
 FORMAT = 2                   # 1: times after each packet's time_base; 2: upstream EVT 3.0 (absolute)
 FRAME_IDS = {"left": "left_camera_optical_frame", "right": "right_camera_optical_frame"}
 
@@ -51,7 +57,7 @@ def typestore():
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     store = get_typestore(Stores.ROS2_HUMBLE)
     definitions = {}
-    for typename in TYPES.values():
+    for typename in OWN_TYPES:
         text = (MSG_DIR / f"{typename.rsplit('/', 1)[1]}.msg").read_text()
         definitions.update(get_types_from_msg(text, typename))
     store.register(definitions)
@@ -281,14 +287,14 @@ def _t_us(header) -> int:
 _EYE_WORD = re.compile(r"(?<![a-z])(left|right)(?![a-z])")
 
 
-def eye_of(topic: str | None, frame_id: str = "") -> str:
+def eye_of(topic: str | None, frame_id: str = "", what: str = "EventPacket") -> str:
     """The eye of an event topic (a word ``left`` or ``right`` in it: ``aec/sensor/left/events``,
     ``/stereo/right/events``, ``/cam_left/events``), else of its frame id."""
     for name in (topic or "", frame_id):
         found = set(_EYE_WORD.findall(name.lower()))
         if len(found) == 1:
             return found.pop()
-    raise CodecError(f"EventPacket on {topic!r} with frame_id {frame_id!r}: neither names one eye "
+    raise CodecError(f"{what} on {topic!r} with frame_id {frame_id!r}: neither names one eye "
                      "(left or right)")
 
 
@@ -326,9 +332,59 @@ def to_ros(message, seq: int = 0, after_us: int | None = None):
                              left_deg=float(message.left), right_deg=float(message.right),
                              pre_cycloversion_deg=float(message.pre_cycloversion),
                              pre_cyclovergence_deg=float(message.pre_cyclovergence))
-    return typename, cls(header=_header(store, message.t_us), iteration=int(message.iteration),
-                         reward=float(message.reward),
-                         scale_errors=np.asarray(message.scale_errors, np.float64))
+    if isinstance(message, Reward):
+        return typename, cls(header=_header(store, message.t_us), iteration=int(message.iteration),
+                             reward=float(message.reward),
+                             scale_errors=np.asarray(message.scale_errors, np.float64))
+    return typename, _picture_to_ros(store, cls, message)
+
+
+def _picture_to_ros(store, cls, message):
+    if isinstance(message, EventImage):
+        height, width, _ = message.rgb.shape
+        return cls(header=_header(store, message.t_us, FRAME_IDS[message.eye]), height=height, width=width,
+                   encoding="rgb8", is_bigendian=0, step=3 * width,
+                   data=np.ascontiguousarray(message.rgb, np.uint8).reshape(-1))
+    if isinstance(message, CameraModel):
+        k = np.asarray(message.camera_matrix, np.float64)
+        roi = store.types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
+                                                              do_rectify=False)
+        return cls(header=_header(store, message.t_us, FRAME_IDS[message.eye]), height=int(message.height),
+                   width=int(message.width), distortion_model="plumb_bob", d=np.zeros(5), k=k.reshape(-1),
+                   r=np.eye(3).reshape(-1), p=np.c_[k, np.zeros(3)].reshape(-1), binning_x=0, binning_y=0, roi=roi)
+    if isinstance(message, HeadJointState):
+        return cls(header=_header(store, message.t_us), name=list(message.names),
+                   position=np.asarray(message.positions_rad, np.float64), velocity=np.zeros(0), effort=np.zeros(0))
+    Stamped, Transform = store.types["geometry_msgs/msg/TransformStamped"], store.types["geometry_msgs/msg/Transform"]
+    Vector3, Quaternion = store.types["geometry_msgs/msg/Vector3"], store.types["geometry_msgs/msg/Quaternion"]
+    return cls(transforms=[Stamped(header=_header(store, message.t_us, f.parent), child_frame_id=f.child,
+                                   transform=Transform(translation=Vector3(*map(float, f.translation_m)),
+                                                       rotation=Quaternion(*map(float, f.rotation_xyzw))))
+                           for f in message.transforms])
+
+
+def _picture(typename: str, msg, topic: str | None):
+    """One of the pictures from its rosbags message; what our pictures cannot be is a CodecError."""
+    if typename == PICTURE_TYPES[EventImage]:
+        height, width = int(msg.height), int(msg.width)
+        if msg.encoding != "rgb8" or int(msg.step) != 3 * width or len(msg.data) != 3 * width * height:
+            raise CodecError(f"Image: an rgb8 image of {width} x {height} px has step {3 * width} and "
+                             f"{3 * width * height} bytes, got {msg.encoding!r}, step {msg.step}, {len(msg.data)} bytes")
+        return EventImage(eye_of(topic, msg.header.frame_id, "Image"), _t_us(msg.header),
+                          np.asarray(msg.data, np.uint8).reshape(height, width, 3).copy())
+    if typename == PICTURE_TYPES[CameraModel]:
+        return CameraModel(eye_of(topic, msg.header.frame_id, "CameraInfo"), _t_us(msg.header), int(msg.width),
+                           int(msg.height), np.asarray(msg.k, np.float64).reshape(3, 3).copy())
+    if typename == PICTURE_TYPES[HeadJointState]:
+        if len(msg.name) != len(msg.position):
+            raise CodecError(f"JointState: {len(msg.name)} names but {len(msg.position)} positions")
+        return HeadJointState(_t_us(msg.header), tuple(msg.name), tuple(map(float, msg.position)))
+    transforms = tuple(FrameTransform(t.header.frame_id, t.child_frame_id,
+                                      (t.transform.translation.x, t.transform.translation.y, t.transform.translation.z),
+                                      (t.transform.rotation.x, t.transform.rotation.y, t.transform.rotation.z,
+                                       t.transform.rotation.w)) for t in msg.transforms)
+    return EyeTransforms(_t_us(msg.transforms[0].header) if msg.transforms else 0, transforms,
+                         static=(topic or "").rstrip("/").endswith("tf_static"))
 
 
 def _packet(msg, eye: str, decoder: Evt3Decoder | None, format: int) -> EventPacket:
@@ -369,6 +425,8 @@ def from_ros(typename: str, msg, topic: str | None = None, decoder: Evt3Decoder 
     if typename == TYPES[Reward]:
         return Reward(_t_us(msg.header), int(msg.iteration), float(msg.reward),
                       tuple(map(float, msg.scale_errors)))
+    if typename in PICTURE_TYPES.values():
+        return _picture(typename, msg, topic)
     raise CodecError(f"unknown message type {typename!r}")
 
 
@@ -411,7 +469,7 @@ class MessageDecoder:
         except Exception as exc:
             raise CodecError(f"{typename}: malformed CDR payload ({type(exc).__name__}: {exc})") from None
         if typename != TYPES[EventPacket]:
-            return from_ros(typename, msg)
+            return from_ros(typename, msg, topic)
         eye = eye or eye_of(topic, msg.header.frame_id)
         decoder = self.evt3.setdefault(topic or eye, Evt3Decoder(int(msg.width), int(msg.height)))
         return from_ros(typename, msg, decoder=decoder, format=self.format, eye=eye)

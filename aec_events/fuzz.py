@@ -254,10 +254,18 @@ def ros_messages(typename: str) -> st.SearchStrategy:
 
 @lru_cache(maxsize=None)
 def sample_payloads(typename: str) -> tuple[bytes, ...]:
-    """CDR payloads of ``typename`` from the sample recordings (the first few of each)."""
+    """CDR payloads of ``typename`` from the sample recordings (the first few of each); for the
+    pictures, which the samples predate, of the pictures drawn of their messages."""
+    from .codec import PICTURE_TYPES, MessageEncoder
+    from .pictures import Pictures
     from .recording import RecordingReader
     out = []
     with RecordingReader(ROOT / "recordings" / "up_lockstep.mcap") as reader:
+        if typename in PICTURE_TYPES.values():
+            pictures, encoder = Pictures(), MessageEncoder()
+            for _, message, _ in reader.messages():
+                out += [payload for name, payload in map(encoder.encode, pictures.take(message)) if name == typename]
+            return tuple(out[:3])
         for record in reader.records():
             if record.typename == typename and len(out) < 3:
                 out.append(bytes(record.payload))

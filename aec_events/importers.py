@@ -646,7 +646,7 @@ def import_recording(out, left=None, right=None, side=None, packet_us: int = 10_
     # in time order; at equal times the markers and joints first (a packet ends at its time)
     messages.sort(key=lambda m: (m.t_end_us if isinstance(m, EventPacket) else m.t_us,
                                  isinstance(m, EventPacket)))
-    with RecordingWriter(out, info) as writer:
+    with RecordingWriter(out, info, calibrated=False) as writer:  # a real camera: its lens unknown
         for message in messages:
             writer.write(message)
     return {"messages": dict(writer.counts), "cameras": sources, "absent": info["absent"]}

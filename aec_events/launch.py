@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from .cli import endpoint_arguments
+from .cli import IMAGES_FLAG, endpoint_arguments
 from .config import TrainConfig
 from .transport import ALIVE, DEFAULT_ENDPOINT, NODES, WAIT_S, open_session
 
@@ -24,11 +24,11 @@ STOP_GRACE_S = 10.0  # after SIGINT, before SIGKILL
 
 
 def node_command(name: str, config_path: Path, endpoint: str, clock: str, out_dir: Path,
-                 wait_s: float) -> list[str]:
+                 wait_s: float, images: bool = False) -> list[str]:
     """The command line of one node, a client of ``up``'s router on ``endpoint``."""
     return [sys.executable, "-m", "aec_events.cli", name, "--config", str(config_path),
             *endpoint_arguments(connect=[endpoint], wait_s=wait_s), "--clock", clock,
-            "--out", str(out_dir), "--stats", str(out_dir / f"{name}_stats.json")]
+            "--out", str(out_dir), "--stats", str(out_dir / f"{name}_stats.json")] + ([IMAGES_FLAG] if images else [])
 
 
 def stop(processes: dict) -> None:
@@ -46,7 +46,7 @@ def stop(processes: dict) -> None:
 
 
 def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: str = DEFAULT_ENDPOINT,
-       wait_s: float = WAIT_S, log=None, record: Path | None = None) -> int:
+       wait_s: float = WAIT_S, log=None, record: Path | None = None, images: bool = False) -> int:
     log = log or (lambda line: print(f"aec-events up: {line}", file=sys.stderr, flush=True))
     out_dir.mkdir(parents=True, exist_ok=True)
     config_path = out_dir / "config.json"
@@ -68,7 +68,7 @@ def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: st
     processes: dict[str, subprocess.Popen] = {}
     try:
         for name in NODES:
-            processes[name] = subprocess.Popen(node_command(name, config_path, endpoint, clock, out_dir, wait_s))
+            processes[name] = subprocess.Popen(node_command(name, config_path, endpoint, clock, out_dir, wait_s, images))
             log(f"{name} started, pid {processes[name].pid}")
         log(f"router on {endpoint}; waiting for {', '.join(NODES)}")
         announced, started = False, time.monotonic()

@@ -86,3 +86,54 @@ class Reward:
     iteration: int
     reward: float
     scale_errors: tuple[float, ...] = ()
+
+
+# --- pictures of the run, for the tools people look with (aec_events/pictures.py) ---------------
+@dataclass(frozen=True)
+class EventImage:
+    """One eye's events of one frame period, ``[t_us - period, t_us)``, drawn as an RGB image
+    (``rgb``: height x width x 3, uint8)."""
+    eye: str
+    t_us: int
+    rgb: np.ndarray
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """One eye's pinhole camera: its size and 3 x 3 camera matrix (pixels; all zeros: not
+    calibrated, as ROS says an unknown camera), no distortion."""
+    eye: str
+    t_us: int
+    width: int
+    height: int
+    camera_matrix: np.ndarray
+
+
+@dataclass(frozen=True)
+class HeadJointState:
+    """The head's joint angles from ``t_us`` on, radians (the ROS convention), by joint name."""
+    t_us: int
+    names: tuple[str, ...]
+    positions_rad: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class FrameTransform:
+    """The pose of frame ``child`` in frame ``parent``: its origin (m) and its axes as a unit
+    quaternion (x, y, z, w)."""
+    parent: str
+    child: str
+    translation_m: tuple[float, float, float]
+    rotation_xyzw: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class EyeTransforms:
+    """Frame transforms at ``t_us``: the ones that move (``static`` False, TF's /tf), or the
+    ones that never do (True, /tf_static)."""
+    t_us: int
+    transforms: tuple[FrameTransform, ...]
+    static: bool = False
+
+
+PICTURES = (EventImage, CameraModel, HeadJointState, EyeTransforms)

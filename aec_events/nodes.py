@@ -19,6 +19,10 @@ result, equals the embedded runner's. ``realtime``: the sensor publishes each me
 sensor time on the wall clock, like a camera; the encoder skips fixations it cannot catch up
 with, the controller drops samples whose rewards never come, all counted.
 
+With ``--images`` the sensor also publishes each eye's events drawn as images (with its camera
+model) and the controller the head's joint states and the eyes' TF (``aec_events.pictures``),
+for the tools people look with.
+
 Bad input never stops a node: a payload that does not decode, a message of the wrong type on a
 key, non-finite angles, ids out of sequence are dropped, counted by reason and logged (the first
 few of each reason). A peer whose token goes away is an error naming it.
@@ -70,7 +74,7 @@ class Node:
     peers: tuple[str, ...] = ()
 
     def __init__(self, config: TrainConfig, session, clock: str = "lockstep", wait_s: float = 60.0,
-                 log=None):
+                 log=None, images: bool = False):
         if config.input != "events":
             raise ConfigError("the distributed runner carries events; frame input is embedded only")
         if clock not in CLOCKS:
@@ -92,6 +96,16 @@ class Node:
         self._alive_sub = liveliness.declare_subscriber(f"{ALIVE}/*", self._on_alive, history=True)
         self._token = liveliness.declare_token(f"{ALIVE}/{self.name}")
         self._publishers: dict[str, object] = {}
+        self.pictures = self.picture_stage() if images else None
+
+    def picture_stage(self):
+        """The stage that draws this node's pictures (``--images``; None: it draws none)."""
+        return None
+
+    def draw(self, message) -> None:
+        """Publish the pictures of a message, where this node draws them."""
+        for picture in self.pictures.take(message) if self.pictures is not None else ():
+            self.publish(picture)
 
     # --- inputs (zenoh's threads) -----------------------------------------------------------
     def _on_alive(self, sample) -> None:
@@ -197,18 +211,25 @@ class SensorNode(Node):
                     if self.clock == "realtime":  # like a camera: when the sensor time comes
                         self.pacer.wait(message_time_ns(message))
                     self.publish(message)
+                    self.draw(message)
                 self.stamp(k, "last_packet_ns")
                 self.stamp(k, "sensor_end_us", int(messages[-1].t_end_us))
                 if self.clock == "lockstep":
                     self._wait_rewards(k)
                 else:
                     self._take_rewards(block=False)
+            for picture in self.pictures.flush() if self.pictures is not None else ():
+                self.publish(picture)  # the images still open
             self._wait_rewards(self.fixations - 1)
         finally:
             source.close()
         if self.clock == "realtime":
             self.log(f"real time: {self.pacer.late} message(s) published late, at most "
                      f"{self.pacer.late_ns_max / 1e6:.1f} ms")
+
+    def picture_stage(self):
+        from .pictures import EventFrames
+        return EventFrames(latched=False)  # a camera_info with each image, as ROS cameras send
 
     def stats(self) -> dict:
         return {**super().stats(), "late_messages": self.pacer.late, "late_ms_max": self.pacer.late_ns_max / 1e6}
@@ -338,6 +359,10 @@ class ControllerNode(Node):
         self.wall_seconds = 0.0
         self.stage_seconds = {"sample": 0.0, "policy": 0.0}
 
+    def picture_stage(self):
+        from .pictures import HeadPose
+        return HeadPose(self.config.offset_deg, self.config.baseline_mm / 1000, latched=False)
+
     def run(self) -> None:
         self.wait_for_peers()
         started = time.perf_counter()
@@ -357,16 +382,19 @@ class ControllerNode(Node):
             self.drop("non_finite", f"joints of fixation {joints.fixation}: {joints.as_array()}")
         elif joints.phase == "pre":
             self.pre_joints[joints.fixation] = joints
+            self.draw(joints)
         elif joints.phase != "post" or joints.fixation not in self.pre_joints:
             self.drop("bad_joints", f"{joints.phase!r} joints of fixation {joints.fixation} "
                                     "without the pre-saccadic ones")
         else:
             self.waiting.append(joints)
+            self.draw(joints)
 
     def _command(self, joints: Joints) -> None:
         t0 = time.perf_counter()
         for command in self.controller.commands(self.pre_joints.pop(joints.fixation), joints):
             self.publish(command)
+            self.draw(command)
         self.rewards[joints.fixation] = {}
         self.stage_seconds["sample"] += time.perf_counter() - t0
 
@@ -408,10 +436,12 @@ NODE_CLASSES = {"sensor": SensorNode, "encoder": EncoderNode, "controller": Cont
 
 
 def run_node(name: str, config: TrainConfig, *, listen=(), connect=(), clock: str = "lockstep",
-             wait_s: float = 60.0, out_dir: Path | None = None, stats_path: Path | None = None) -> dict:
-    """Open the session, run the node to the end of the run, write its outputs; its stats."""
+             wait_s: float = 60.0, out_dir: Path | None = None, stats_path: Path | None = None,
+             images: bool = False) -> dict:
+    """Open the session, run the node to the end of the run, write its outputs; its stats.
+    ``images``: publish its pictures too."""
     session = connect_session(name, listen, connect, wait_s)
-    node = NODE_CLASSES[name](config, session, clock=clock, wait_s=wait_s)
+    node = NODE_CLASSES[name](config, session, clock=clock, wait_s=wait_s, images=images)
     try:
         node.log(f"up ({clock}), waiting for {', '.join(node.peers)}")
         node.run()

@@ -1,7 +1,8 @@
 """Record and replay over zenoh, and record the emulator alone (docs/recordings.md).
 
 - ``ZenohRecorder``: every sample on ``aec/**`` into a recording, the CDR bytes as they came
-  (a payload that does not decode is counted, not written: a recording always replays).
+  (a payload that does not decode is counted, not written: a recording always replays), and
+  the pictures the writer draws of them (pictures published by nodes are not written twice).
 - ``record_emulator``: the event camera's messages for a number of saccades, no agent.
 - ``replay_paced``: a recording's messages on zenoh at the recorded pace (any recording,
   imported ones too). Lock-step replay, as fast as the consumers go, is the sensor node fed
@@ -16,6 +17,7 @@ import time
 
 from .codec import MessageDecoder
 from .config import TrainConfig
+from .messages import PICTURES
 from .recording import RecordingReader, RecordingWriter, message_time_ns
 from .transport import ALIVE, Pacer, declare_publisher, sample_message
 
@@ -40,9 +42,11 @@ class ZenohRecorder:
                 if self.dropped <= 5:
                     self._log(f"not recorded (malformed): {reason}")
                 return
-            if self.writer is not None:
-                self.writer.write_payload(str(sample.key_expr), str(sample.encoding),
-                                          sample.payload.to_bytes(), message_time_ns(message))
+            if self.writer is None or (self.writer.pictures is not None and isinstance(message, PICTURES)):
+                return  # the writer draws its own, from the events (nodes run with --images publish them too)
+            self.writer.write_payload(str(sample.key_expr), str(sample.encoding),
+                                      sample.payload.to_bytes(), message_time_ns(message))
+            self.writer.draw(message)
 
     @property
     def messages(self) -> int:
@@ -54,7 +58,8 @@ class ZenohRecorder:
         with self._lock:
             writer, self.writer = self.writer, None
         writer.close()
-        return {"messages": dict(writer.counts), "bytes": writer.bytes_written, "dropped": self.dropped}
+        return {"messages": dict(writer.counts), "pictures": dict(writer.picture_counts),
+                "bytes": writer.bytes_written, "dropped": self.dropped}
 
 
 def record_session(session, path, duration_s: float | None = None, idle_s: float | None = None,
@@ -95,7 +100,7 @@ def record_emulator(path, config: TrainConfig, fixations: int, progress: bool = 
                 bar.update()
     if bar is not None:
         bar.close()
-    return {"messages": dict(writer.counts), "bytes": writer.bytes_written}
+    return {"messages": dict(writer.counts), "pictures": dict(writer.picture_counts), "bytes": writer.bytes_written}
 
 
 def replay_paced(path, session, start_s: float | None = None, end_s: float | None = None,

@@ -8,18 +8,23 @@ typestore), ``cdr`` messages (the codec's bytes: the same bytes zenoh carries), 
 A metadata record ``aec-events`` says what made the file: the run config, seed, versions, the
 codec's wire format (``codec.FORMAT``; a file without one holds format 1), and which channels an
 imported file lacks. Readers decode each file in its own format.
+
+The writer also draws the pictures of what it writes (``pictures.Pictures``): each eye's
+events as images with its camera model, the head's joint states and the eyes' TF, on the
+channels of the standard ROS 2 types that Foxglove, Rerun and RViz draw.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import platform
 import time
 from dataclasses import dataclass
 from importlib import metadata as package_metadata
 from pathlib import Path
 
-from .codec import FORMAT, TYPES, CodecError, MessageDecoder, MessageEncoder, typestore
+from .codec import FORMAT, PICTURE_TYPES, TYPES, CodecError, MessageDecoder, MessageEncoder, typestore
 from .messages import EventPacket, Joints
 from .transport import KEYS, key_for
 
@@ -65,7 +70,11 @@ class _ClosedOnExit:
 class RecordingWriter(_ClosedOnExit):
     """Write messages (ours, or CDR bytes as they came off zenoh) to an MCAP file."""
 
-    def __init__(self, path, info: dict | None = None, chunk_size: int = 1 << 20):
+    def __init__(self, path, info: dict | None = None, chunk_size: int = 1 << 20, pictures: bool = True,
+                 calibrated: bool = True):
+        """``pictures``: draw them (``pictures.Pictures``; the head's offset and baseline from
+        ``info``'s config); ``calibrated``: the cameras are the emulated DAVIS346's (an
+        imported camera's intrinsics are unknown)."""
         from mcap.well_known import MessageEncoding, Profile
         from mcap.writer import CompressionType, Writer
         self.path = Path(path)
@@ -78,8 +87,11 @@ class RecordingWriter(_ClosedOnExit):
         self._channels: dict[str, int] = {}
         self._sequence = 0
         self._encoder = MessageEncoder()
-        self.counts: dict[str, int] = {}
+        self.counts: dict[str, int] = {}           # key -> messages written, the pictures apart
+        self.picture_counts: dict[str, int] = {}   # key -> pictures drawn and written
+        self._last_log_ns = 0
         self.bytes_written = 0
+        self.pictures = _pictures_of((info or {}).get("config") or {}, calibrated) if pictures else None
         self._writer.add_metadata(METADATA_NAME, {k: json.dumps(v) for k, v in
                                                   {"versions": versions(), "format": FORMAT,
                                                    **(info or {})}.items()})
@@ -98,22 +110,55 @@ class RecordingWriter(_ClosedOnExit):
     def write_payload(self, key: str, typename: str, payload: bytes, log_time_ns: int,
                       publish_time_ns: int | None = None) -> None:
         channel = self._channel(key, typename)
+        self._last_log_ns = max(self._last_log_ns, int(log_time_ns))
         self._writer.add_message(channel, log_time=int(log_time_ns), data=payload,
                                  publish_time=time.time_ns() if publish_time_ns is None else int(publish_time_ns),
                                  sequence=self._sequence)
         self._sequence += 1
-        self.counts[key] = self.counts.get(key, 0) + 1
+        counts = self.picture_counts if typename in PICTURE_TYPES.values() else self.counts
+        counts[key] = counts.get(key, 0) + 1
         self.bytes_written += len(payload)
 
     def write(self, message) -> None:
         typename, payload = self._encoder.encode(message)
         self.write_payload(key_for(message), typename, payload, message_time_ns(message))
+        self.draw(message)
+
+    def draw(self, message) -> None:
+        """The pictures of a message written (``write`` draws its own; one written as payload
+        is drawn by this). Each is logged when the message that completed it came (an image
+        once its eye's events have passed its period), so log times keep the file's order;
+        its stamp is its own time."""
+        if self.pictures is not None:
+            self._write_pictures(self.pictures.take(message), message_time_ns(message))
+
+    def _write_pictures(self, pictures, log_time_ns: int) -> None:
+        for picture in pictures:
+            typename, payload = self._encoder.encode(picture)
+            self.write_payload(key_for(picture), typename, payload, max(message_time_ns(picture), log_time_ns))
 
     def close(self) -> None:
         if self._file.closed:
             return
+        if self.pictures is not None:  # the images still open, logged after the last message
+            self._write_pictures(self.pictures.flush(), self._last_log_ns)
         self._writer.finish()
         self._file.close()
+
+
+def _pictures_of(config: dict, calibrated: bool):
+    """The pictures' stage of a run's config (its head's offset and baseline, where it holds
+    valid ones)."""
+    from .geometry import BASELINE_M
+    from .pictures import Pictures
+
+    def number(name, default):
+        value = config.get(name)
+        valid = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        return float(value) if valid else default
+    baseline_mm = number("baseline_mm", BASELINE_M * 1000)
+    return Pictures(offset_deg=number("offset_deg", 0.0),
+                    baseline_m=baseline_mm / 1000 if baseline_mm > 0 else BASELINE_M, calibrated=calibrated)
 
 
 @dataclass(frozen=True)

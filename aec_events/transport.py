@@ -18,7 +18,12 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 KEY_PREFIX = "aec"
 KEYS = {"left_events": "aec/sensor/left/events", "right_events": "aec/sensor/right/events",
         "joints": "aec/sensor/joints", "saccade": "aec/sensor/saccade",
-        "torsion": "aec/controller/torsion", "reward": "aec/encoder/reward"}
+        "torsion": "aec/controller/torsion", "reward": "aec/encoder/reward",
+        # pictures for people (aec_events/pictures.py): images beside their camera_info, as
+        # ROS cameras publish them; TF on the keys ROS tools read (zenoh-bridge-ros2dds: /tf)
+        "left_image": "aec/view/left/image", "right_image": "aec/view/right/image",
+        "left_camera_info": "aec/view/left/camera_info", "right_camera_info": "aec/view/right/camera_info",
+        "joint_states": "aec/view/joint_states", "tf": "tf", "tf_static": "tf_static"}
 ALIVE = "aec/alive"          # + "/<node>": each node's liveliness token
 NODES = ("sensor", "encoder", "controller")
 CLOCKS = ("lockstep", "realtime")
@@ -77,11 +82,18 @@ def publish(session_or_publisher, message, key: str | None = None, encoder=None)
 
 def key_for(message) -> str:
     """The key (``KEYS``) a stage message is published on."""
-    from .messages import EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
+    from .messages import (CameraModel, EventImage, EventPacket, EyeTransforms, HeadJointState, Joints,
+                           Reward, SaccadeMarker, TorsionCommand)
     if isinstance(message, EventPacket):
         return KEYS[f"{message.eye}_events"]
+    if isinstance(message, EventImage):
+        return KEYS[f"{message.eye}_image"]
+    if isinstance(message, CameraModel):
+        return KEYS[f"{message.eye}_camera_info"]
+    if isinstance(message, EyeTransforms):
+        return KEYS["tf_static" if message.static else "tf"]
     return {Joints: KEYS["joints"], SaccadeMarker: KEYS["saccade"], TorsionCommand: KEYS["torsion"],
-            Reward: KEYS["reward"]}[type(message)]
+            Reward: KEYS["reward"], HeadJointState: KEYS["joint_states"]}[type(message)]
 
 
 def sample_message(sample, decoder=None):

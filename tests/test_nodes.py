@@ -157,6 +157,7 @@ def test_record_and_paced_replay_over_zenoh(tmp_path):
     from zenoh import CongestionControl
     from aec_events.recording import RecordingReader
     BLOCK = CongestionControl.BLOCK
+    from aec_events.codec import PICTURE_TYPES
     from aec_events.transport import sample_message
     endpoint = free_endpoint()
     router = open_session(listen=[endpoint], mode="router")
@@ -173,10 +174,12 @@ def test_record_and_paced_replay_over_zenoh(tmp_path):
         out, _ = recorder.communicate(timeout=60)
         assert recorder.returncode == 0
         assert "12 messages" in out and "1 malformed not recorded" in out
-        assert sum(n for _, n in RecordingReader(tmp_path / "out.mcap").channels().values()) == 12
+        channels = RecordingReader(tmp_path / "out.mcap").channels()
+        assert sum(n for typename, n in channels.values() if typename not in PICTURE_TYPES.values()) == 12
+        assert channels[KEYS["left_image"]][1] > 0  # and the pictures the recorder drew of them
 
         got = []
-        subscriber = router.declare_subscriber("aec/**", lambda s: got.append(sample_message(s)[0]))
+        subscriber = router.declare_subscriber("aec/sensor/**", lambda s: got.append(sample_message(s)[0]))
         replay = subprocess.run([sys.executable, "-m", "aec_events.cli", "replay", str(tmp_path / "out.mcap"),
                                  "--connect", endpoint, "--speed", "20"], capture_output=True, text=True, timeout=60)
         assert replay.returncode == 0, replay.stderr

@@ -9,10 +9,10 @@ import torch
 from aec_events.config import TrainConfig
 from aec_events.embedded import EmbeddedTrainer
 from aec_events.policy_file import policy_state
-from aec_events.messages import EventPacket, Reward
+from aec_events.messages import PICTURES, EventPacket, Reward
 from aec_events.recording import RecordedSensor, RecordingError, RecordingReader, RecordingWriter
 from aec_events.build import build_eyes
-from aec_events.codec import FORMAT
+from aec_events.codec import FORMAT, PICTURE_TYPES
 
 CONFIG = TrainConfig(iterations=30, n_subspaces=16, threads=1, seed=2)
 
@@ -44,7 +44,8 @@ def test_a_recording_reads_with_the_mcap_packages_and_the_evt3_decoder(tmp_path,
         assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
         assert all(chunk.compression == "zstd" for chunk in summary.chunk_indexes)
         assert any(m.name == "aec-events" for m in reader.iter_metadata())
-        decoded = [(channel.topic, msg) for _, channel, _, msg in reader.iter_decoded_messages(log_time_order=False)]
+        decoded = [(channel.topic, msg) for schema, channel, _, msg in reader.iter_decoded_messages(log_time_order=False)
+                   if schema.name not in PICTURE_TYPES.values()]  # the pictures: tests/test_pictures.py
     assert len(decoded) == len(sensor_messages)
     event_msgs = [(topic, msg) for topic, msg in decoded if topic.endswith("/events")]
     assert len(event_msgs) == len(packets)
@@ -64,7 +65,8 @@ def test_our_reader_gives_back_the_messages_and_names_bad_files(tmp_path, sensor
     reader = RecordingReader(path)
     assert reader.info["config"]["seed"] == CONFIG.seed and not reader.truncated
     assert reader.format == FORMAT and reader.info["format"] == FORMAT
-    back = [m for _, m, _ in reader.messages()]
+    back = [m for _, m, _ in reader.messages() if not isinstance(m, PICTURES)]
+    assert len(back) == len(sensor_messages)
     for a, b in zip(back, sensor_messages):
         assert type(a) is type(b)
         if isinstance(a, EventPacket):
@@ -77,7 +79,7 @@ def test_our_reader_gives_back_the_messages_and_names_bad_files(tmp_path, sensor
     assert cut.truncated
     with pytest.raises(RecordingError, match="cut.mcap: truncated or corrupt"):
         list(cut.messages())
-    kept = list(cut.messages(allow_truncated=True))  # up to its last whole chunk
+    kept = [m for _, m, _ in cut.messages(allow_truncated=True) if not isinstance(m, PICTURES)]  # to its last whole chunk
     assert 0 < len(kept) < len(sensor_messages)
     (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
     with pytest.raises(RecordingError, match="junk.mcap: not an MCAP file"):
