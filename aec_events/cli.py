@@ -1,5 +1,5 @@
 """Command line: ``aec-events train | eval | bench | up | sensor | encoder | controller | record |
-replay | import | export | firmware | sweep``."""
+replay | view | import | export | firmware | sweep``."""
 
 from __future__ import annotations
 
@@ -222,6 +222,35 @@ def cmd_record(args) -> int:
     pictures = sum(summary.get("pictures", {}).values())
     print(f"{args.out}: {total} messages, {pictures} pictures drawn, {summary['bytes'] / 1e6:.1f} MB of payload"
           + (f", {summary['dropped']} malformed not recorded" if summary.get("dropped") else ""))
+    return 0
+
+
+def cmd_view(args) -> int:
+    from . import viewer
+    run = viewer.PolicyFiles(args.run) if args.run else None
+    live = args.recording is None and (args.connect or args.listen or run is None)
+    session = _session(args, "view") if live else None  # first: no viewer for a router that is not there
+    try:
+        stream = viewer.open_stream(Path(args.save) if args.save else None, args.web_port, args.grpc_port,
+                                    log=viewer.log_line)
+        sink = viewer.RerunSink(stream)
+        if args.recording is not None:
+            summary = viewer.view_recording(args.recording, sink, run)
+        elif live:
+            offset = json.loads((Path(args.run) / "config.json").read_text()).get("offset_deg", 0.0) \
+                if run is not None and (Path(args.run) / "config.json").is_file() else 0.0
+            summary = viewer.view_live(session, sink, float(offset), run, args.duration_s, args.idle_s)
+        else:
+            summary = viewer.view_live_files(sink, run, args.duration_s)
+        viewer.log_line(f"{summary['logged']} items drawn")
+        if args.save:
+            stream.flush()
+            stream.disconnect()
+        else:
+            viewer.serve_forever(viewer.log_line)
+    finally:
+        if session is not None:
+            session.close()
     return 0
 
 
@@ -494,6 +523,22 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--side", metavar="JSON", help="joints, saccade markers, offset (see aec_events.importers)")
     i.add_argument("--packet-us", type=int, default=10_000, help="event packet length")
     i.set_defaults(func=cmd_import)
+
+    from .viewer import GRPC_PORT, WEB_PORT
+    v = sub.add_parser("view", help="a run in a browser (Rerun's web viewer, served here): both eyes' "
+                       "events, the address filter's windows, torsion commands, rewards, the learned "
+                       "policies (docs/viewing.md)")
+    v.add_argument("recording", nargs="?", metavar="RECORDING.mcap", help="a recording (default: live "
+                   "from zenoh, --connect)")
+    add_endpoint_options(v)
+    v.add_argument("--run", metavar="DIR", help="a run folder: its learned policies as its checkpoint.pt "
+                   "or policy.pt changes (alone: only those, no zenoh)")
+    v.add_argument("--save", metavar="OUT.rrd", help="write a Rerun file instead of serving the viewer")
+    v.add_argument("--web-port", type=int, default=WEB_PORT, help=f"the web viewer's port (default {WEB_PORT})")
+    v.add_argument("--grpc-port", type=int, default=GRPC_PORT, help=f"the viewer's data port (default {GRPC_PORT})")
+    v.add_argument("--duration-s", type=float, help="live: stop drawing after this long (default: Ctrl-C)")
+    v.add_argument("--idle-s", type=float, help="live: stop drawing this long after the last message")
+    v.set_defaults(func=cmd_view)
 
     x = sub.add_parser("export", help="one eye's events of a recording to AEDAT4 (for DV)")
     x.add_argument("recording", metavar="IN.mcap")

@@ -4,6 +4,7 @@ recordings and from the live nodes, read by independent decoders."""
 import json
 import subprocess
 import sys
+from datetime import timedelta
 from pathlib import Path
 
 import numpy as np
@@ -161,6 +162,24 @@ def test_a_recording_opens_with_standard_image_camera_info_joint_state_and_tf_ch
     assert right.header.frame_id == "right_eye"  # rolled by the camera offset, +10 deg about z
     assert np.allclose([right.transform.rotation.z, right.transform.rotation.w],
                        [np.sin(np.radians(5)), np.cos(np.radians(5))])
+
+
+def test_rerun_opens_the_recordings_images(recorded):
+    chunk = pytest.importorskip("rerun.chunk", reason="rerun-sdk (pip install -e '.[view]')")
+    emulator, _ = recorded
+    ours = {msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec: bytes(msg.data)
+            for _, topic, _, msg in decoded(emulator) if topic == "/aec/view/left/image"}
+    theirs = {}
+    for part in chunk.McapReader(emulator, timeline_type="duration_ns",
+                                 include_topic_regex=["/aec/view/left/image"]).stream():
+        batch = part.to_record_batch()
+        if "Image:buffer" in batch.schema.names:  # Rerun's own ROS 2 image decoder
+            for stamp, buffer, shape in zip(batch.column("ros2_timestamp").to_pylist(),
+                                            batch.column("Image:buffer").to_pylist(),
+                                            batch.column("Image:format").to_pylist()):
+                assert (shape[0]["width"], shape[0]["height"]) == (346, 260)
+                theirs[stamp // timedelta(microseconds=1) * 1000] = bytes(buffer[0])
+    assert theirs == ours
 
 
 def test_joint_states_and_tf_follow_the_gaze_and_the_torsion_applied(recorded):
