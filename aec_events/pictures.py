@@ -92,9 +92,9 @@ class EventFrames:
     """Each eye's event packets -> an ``EventImage`` per frame period that holds events, plus one
     dark image for the first period without any after them (so a view goes dark when the eye
     sees nothing; longer silences make no images). An image is emitted once its eye's packets
-    have passed its period's end; ``flush`` emits the one still open. Before an eye's first
-    image comes its ``CameraModel``, and again with every image unless ``latched`` (ROS cameras
-    publish one with every image, so that a viewer that joins late has one)."""
+    have passed its period's end; ``flush`` emits the one still open. The eye's ``CameraModel``
+    comes once, at its first packet (``latched``), or else with every image (as ROS cameras
+    publish it, so that a viewer that joins late has one)."""
 
     def __init__(self, period_us: int = FRAME_PERIOD_US, calibrated: bool = True, latched: bool = True):
         if int(period_us) <= 0:
