@@ -7,7 +7,11 @@ outside session, client or peer, that connects to ``DEFAULT_ENDPOINT`` sees all 
 traffic. (Peers connected to one listening peer do not forward for each other, measured: hence
 a router.) Payloads are the codec's CDR bytes; the ROS type name travels as the sample's
 encoding. A publisher keeps one ``codec.MessageEncoder`` (each topic's packets numbered), a
-subscriber one ``codec.MessageDecoder`` (one EVT 3.0 decoder per key).
+subscriber one ``codec.MessageDecoder`` (one EVT 3.0 decoder per key). With a ROS domain
+(``ros``: a ``ros_zenoh.RosNode``) publishers and subscribers speak rmw_zenoh instead: its keys,
+attachments and liveliness tokens (docs/ros2.md). With ``--secure`` (``security``) a session
+speaks TLS with its role's certificate, and one that listens lets each role publish only its
+own keys (docs/security.md).
 """
 
 from __future__ import annotations
@@ -37,12 +41,18 @@ class NodeError(RuntimeError):
 MODES = ("peer", "client", "router")
 
 
-def session_config(listen=(), connect=(), mode: str = "peer", connect_timeout_s: float | None = None):
+def session_config(listen=(), connect=(), mode: str = "peer", connect_timeout_s: float | None = None,
+                   secure=None, role: str | None = None):
     """A zenoh Config: the mode, the given endpoints, no multicast scouting. A client waits up
-    to ``connect_timeout_s`` for its router (None: forever)."""
+    to ``connect_timeout_s`` for its router (None: forever). With ``secure`` (a
+    ``security.SecureConfig``) the session speaks TLS only, with ``role``'s certificate, and
+    one that listens enforces the access control."""
     import zenoh
     if mode not in MODES:
         raise ValueError(f"zenoh mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if secure is not None:
+        from .security import tls_endpoints
+        listen, connect = tls_endpoints(listen), tls_endpoints(connect)
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
@@ -51,20 +61,40 @@ def session_config(listen=(), connect=(), mode: str = "peer", connect_timeout_s:
     if connect:
         timeout_ms = -1 if connect_timeout_s is None else int(connect_timeout_s * 1000)
         config.insert_json5("connect/timeout_ms", json.dumps(timeout_ms))
+    if secure is not None:
+        from .security import zenoh_settings
+        for key, value in zenoh_settings(secure, role, listening=bool(listen)).items():
+            config.insert_json5(key, json.dumps(value))
     return config
 
 
-def open_session(listen=(), connect=(), mode: str = "peer", connect_timeout_s: float | None = None):
+def open_session(listen=(), connect=(), mode: str = "peer", connect_timeout_s: float | None = None,
+                 secure=None, role: str | None = None):
     import zenoh
-    return zenoh.open(session_config(listen, connect, mode, connect_timeout_s))
+    return zenoh.open(session_config(listen, connect, mode, connect_timeout_s, secure, role))
 
 
-def declare_publisher(session, key: str):
+def declare_publisher(session, key: str, ros=None, typename: str | None = None):
     """A lossless publisher: zenoh's default congestion control drops samples when the link's
     queue is full (measured: 3 of 12 event packets put back to back), and a lost marker or
-    packet breaks the address filter's fixation; blocking shows as latency instead."""
+    packet breaks the address filter's fixation; blocking shows as latency instead. With
+    ``ros``, the ROS 2 publisher of topic ``key`` (type ``typename``, else that of the key)."""
+    if ros is not None:
+        return ros.publisher(key, typename or key_types()[key])
     import zenoh
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def declare_subscriber(session, key_expr: str, callback, ros=None, on_dropped=None):
+    """A subscriber on ``key_expr``; with ``ros``, on rmw_zenoh's keys of the topics of KEYS
+    under it: ``callback`` gets each valid sample as a ``ros_zenoh.TopicSample`` (read as a plain
+    one), ``on_dropped(reason, detail)`` hears of the others (no attachment, another type)."""
+    if ros is None:
+        return session.declare_subscriber(key_expr, callback)
+    import zenoh
+    under = zenoh.KeyExpr(key_expr)
+    topics = {key: typename for key, typename in key_types().items() if under.intersects(zenoh.KeyExpr(key))}
+    return ros.subscribe(key_expr, topics, callback, on_dropped)
 
 
 def publish(session_or_publisher, message, key: str | None = None, encoder=None) -> None:
@@ -94,6 +124,15 @@ def key_for(message) -> str:
         return KEYS["tf_static" if message.static else "tf"]
     return {Joints: KEYS["joints"], SaccadeMarker: KEYS["saccade"], TorsionCommand: KEYS["torsion"],
             Reward: KEYS["reward"], HeadJointState: KEYS["joint_states"]}[type(message)]
+
+
+def key_types() -> dict[str, str]:
+    """The ROS type published on each of KEYS."""
+    from .codec import TYPES
+    from .messages import EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
+    classes = {"left_events": EventPacket, "right_events": EventPacket, "joints": Joints,
+               "saccade": SaccadeMarker, "torsion": TorsionCommand, "reward": Reward}
+    return {KEYS[name]: TYPES[cls] for name, cls in classes.items()}
 
 
 def sample_message(sample, decoder=None):

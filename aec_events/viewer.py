@@ -239,14 +239,18 @@ def view_recording(path, sink: RerunSink, run: PolicyFiles | None = None) -> dic
 
 
 def view_live(session, sink: RerunSink, offset_deg: float = 0.0, run: PolicyFiles | None = None,
-              duration_s: float | None = None, idle_s: float | None = None) -> dict:
-    """Draw what comes on ``aec/**`` until Ctrl-C, ``duration_s``, or ``idle_s`` without a sample
-    after the first (and a run folder's policies, looked at every ``POLL_S``)."""
+              duration_s: float | None = None, idle_s: float | None = None, ros_domain: int | None = None) -> dict:
+    """Draw what comes on ``aec/**`` (with ``ros_domain``, on rmw_zenoh's keys of its topics) until
+    Ctrl-C, ``duration_s``, or ``idle_s`` without a sample after the first (and a run folder's
+    policies, looked at every ``POLL_S``)."""
     from .codec import MessageDecoder
-    from .transport import ALIVE, sample_message
+    from .ros_zenoh import RosNode
+    from .transport import ALIVE, declare_subscriber, sample_message
     inbox: queue.Queue = queue.Queue()
     decoder = MessageDecoder()  # one EVT 3.0 decoder per key, in zenoh's callback thread
-    subscriber = session.declare_subscriber("aec/**", lambda sample: inbox.put(sample_message(sample, decoder)[0]))
+    ros = None if ros_domain is None else RosNode(session, ros_domain, "view")
+    subscriber = declare_subscriber(session, "aec/**", lambda sample: inbox.put(sample_message(sample, decoder)[0]),
+                                    ros)
     token = session.liveliness().declare_token(f"{ALIVE}/view")  # after the subscriber, as the recorder's
     view = RunView(offset_deg)
     start = last = time.monotonic()
@@ -269,6 +273,8 @@ def view_live(session, sink: RerunSink, offset_deg: float = 0.0, run: PolicyFile
     finally:
         token.undeclare()
         subscriber.undeclare()
+        if ros is not None:
+            ros.close()
     sink.log(view.flush())
     return {"logged": sink.logged}
 

@@ -96,8 +96,11 @@ class Browser:
     def __init__(self, exe, profile, width=1280, height=800):
         ours, theirs = os.pipe(), os.pipe()  # (their read, our write), (our read, their write)
 
-        def pipes():  # in the child: the protocol's fds 3 and 4, above anything else first
-            os.dup2(ours[0], 30), os.dup2(theirs[1], 31), os.dup2(30, 3), os.dup2(31, 4)
+        def pipes():  # in the child: the protocol's fds 3 and 4, by copies above every fd involved
+            import fcntl
+            above = max(ours[0], theirs[1], 4) + 1
+            copies = [fcntl.fcntl(fd, fcntl.F_DUPFD, above) for fd in (ours[0], theirs[1])]
+            os.dup2(copies[0], 3), os.dup2(copies[1], 4)
         # WebGL 2 by SwiftShader, Chromium's CPU renderer: Rerun's viewer draws with it
         flags = ["--headless", "--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader",
                  "--enable-unsafe-swiftshader", f"--user-data-dir={profile}", f"--window-size={width},{height}",
