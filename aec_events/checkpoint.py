@@ -38,3 +38,28 @@ def read_checkpoint(path: Path) -> dict:
     if not isinstance(state, dict) or "format" not in state:
         raise CheckpointError(f"{path}: not an aec-events checkpoint or policy file")
     return state
+
+
+TIMING_KEYS = ("wall_seconds", "stage_seconds")  # the wall clock's, which no seed fixes
+
+
+def state_differences(a, b, ignore=TIMING_KEYS, path: str = "") -> list[str]:
+    """Where two checkpoint states differ, bit for bit: each path (``/key/key[i]``) whose
+    tensors, arrays or values are not identical, or that one of them lacks; entries named in
+    ``ignore`` are skipped at any depth. Empty: the same run."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b), key=str) if k not in ignore
+                for d in (state_differences(a[k], b[k], ignore, f"{path}/{k}") if k in a and k in b
+                          else [f"{path}/{k} (in one only)"])]
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        if len(a) != len(b):
+            return [f"{path} (length {len(a)} != {len(b)})"]
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in state_differences(x, y, ignore, f"{path}[{i}]")]
+    if isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor):
+        same = a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
+    elif type(a).__module__ == "numpy" or type(b).__module__ == "numpy":
+        import numpy as np
+        same = type(a) is type(b) and np.array_equal(a, b)
+    else:
+        same = type(a) is type(b) and a == b
+    return [] if same else [path or "/"]

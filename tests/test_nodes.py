@@ -79,11 +79,11 @@ def test_lockstep_nodes_learn_what_embedded_learns_and_drop_bad_payloads(tmp_pat
     expected = policy_state(embedded)
     distributed = read_checkpoint(tmp_path / "policy.pt")
     for name, parameters in expected["policies"].items():
-        assert torch.allclose(distributed["policies"][name], parameters, atol=1e-6), name
+        assert torch.equal(distributed["policies"][name], parameters), name  # bit for bit
     assert distributed["train_stats"]["final_reward"] == pytest.approx(expected["train_stats"]["final_reward"])
     gassoms = read_checkpoint(tmp_path / "encoder.pt")["gassoms"]
     for scale, gassom in embedded.gassoms.items():
-        assert torch.allclose(gassoms[scale]["bases"], gassom.state_dict()["bases"], atol=1e-6)
+        assert torch.equal(gassoms[scale]["bases"], gassom.state_dict()["bases"])
 
 
 def test_up_stops_everything_and_names_the_node_that_died(tmp_path):
