@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import platform
+import sys
 import time
 
 import numpy as np
@@ -672,7 +673,7 @@ def encoders_table(result: dict) -> str:
     return "\n".join(rows)
 
 
-def bench_fuzz(examples: int = 100_000, decoders=None, seed: int = 0, workdir=None) -> dict:
+def bench_fuzz(examples: int = 100_000, decoders=None, seed: int = 0, workdir=None, log=None) -> dict:
     """``examples`` hostile inputs of each decoder (all, or the names in ``decoders``): per
     decoder the rejections, acceptances and crashes, the slowest input's CPU time and the
     peak RSS (docs/reliability.md). Each decoder runs in a process of its own, so that one
@@ -688,7 +689,12 @@ def bench_fuzz(examples: int = 100_000, decoders=None, seed: int = 0, workdir=No
         from .config import ConfigError
         raise ConfigError(f"--decoder {', '.join(unknown)}: choose from {', '.join(fuzz.TARGETS)}")
     with tempfile.TemporaryDirectory(prefix="aec-fuzz-", dir=workdir) as scratch:
-        results = [_fuzz_in_child(fuzz, name, examples, seed, Path(scratch) / name) for name in (decoders or fuzz.TARGETS)]
+        names, results = list(decoders or fuzz.TARGETS), []
+        log = log or (lambda line: print(f"aec-events bench fuzz: {line}", file=sys.stderr, flush=True))
+        for i, name in enumerate(names):
+            results.append(r := _fuzz_in_child(fuzz, name, examples, seed, Path(scratch) / name))
+            log(f"{name} ({i + 1}/{len(names)}): {r['examples']} inputs, {r['rejected']} rejected, "
+                f"{r['accepted']} accepted, {r['crashes']} crashes")
     result = {"examples_per_decoder": examples, "seed": seed, "machine": platform.processor() or platform.machine(),
               "decoders": results, "crashes": sum(r["crashes"] for r in results)}
     result["table"] = fuzz_table(result)
