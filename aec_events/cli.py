@@ -1,5 +1,5 @@
 """Command line: ``aec-events train | eval | bench | up | sensor | encoder | controller | record |
-replay | import | export | firmware | sweep``."""
+replay | view | import | export | firmware | sweep``."""
 
 from __future__ import annotations
 
@@ -232,7 +232,7 @@ def cmd_up(args) -> int:
     out = Path(args.out)
     code = up(config, out, clock=args.clock, endpoint=args.listen, wait_s=args.wait_s,
               record=Path(args.record) if args.record else None, ros_domain=args.ros_domain,
-              secure=_secure(args))
+              secure=_secure(args), images=args.images)
     if code == 0:
         evaluate_run(out)
     return code
@@ -270,8 +270,41 @@ def cmd_record(args) -> int:
         finally:
             session.close()
     total = sum(summary["messages"].values())
-    print(f"{args.out}: {total} messages, {summary['bytes'] / 1e6:.1f} MB of payload"
+    pictures = sum(summary.get("pictures", {}).values())
+    print(f"{args.out}: {total} messages, {pictures} pictures drawn, {summary['bytes'] / 1e6:.1f} MB of payload"
           + (f", {summary['dropped']} malformed not recorded" if summary.get("dropped") else ""))
+    return 0
+
+
+def cmd_view(args) -> int:
+    from . import viewer
+    if args.secure:  # its session would need a role of its own in the access rules
+        raise ConfigError("view does not take --secure yet: run it where the router listens in plain")
+    run = viewer.PolicyFiles(args.run) if args.run else None
+    live = args.recording is None and (args.connect or args.listen or run is None)
+    session = _session(args, "view") if live else None  # first: no viewer for a router that is not there
+    try:
+        stream = viewer.open_stream(Path(args.save) if args.save else None, args.web_port, args.grpc_port,
+                                    log=viewer.log_line)
+        sink = viewer.RerunSink(stream)
+        if args.recording is not None:
+            summary = viewer.view_recording(args.recording, sink, run)
+        elif live:
+            offset = json.loads((Path(args.run) / "config.json").read_text()).get("offset_deg", 0.0) \
+                if run is not None and (Path(args.run) / "config.json").is_file() else 0.0
+            summary = viewer.view_live(session, sink, float(offset), run, args.duration_s, args.idle_s,
+                                       args.ros_domain)
+        else:
+            summary = viewer.view_live_files(sink, run, args.duration_s)
+        viewer.log_line(f"{summary['logged']} items drawn")
+        if args.save:
+            stream.flush()
+            stream.disconnect()
+        else:
+            viewer.serve_forever(viewer.log_line)
+    finally:
+        if session is not None:
+            session.close()
     return 0
 
 
@@ -376,7 +409,7 @@ def cmd_node(args) -> int:
     run_node(args.command, config, listen=args.listen or (), connect=args.connect or (), clock=args.clock,
              wait_s=args.wait_s, out_dir=Path(args.out) if args.out else None,
              stats_path=Path(args.stats) if args.stats else None, ros_domain=args.ros_domain,
-             secure=_secure(args))
+             secure=_secure(args), images=args.images)
     return 0
 
 
@@ -431,6 +464,11 @@ def ros_domain_id(text: str) -> int:
     if value not in DOMAIN_IDS:
         raise argparse.ArgumentTypeError(f"ROS 2 domain ids are 0 to {DOMAIN_IDS[-1]}, not {value}")
     return value
+
+
+IMAGES_FLAG = "--images"
+IMAGES_HELP = ("also publish pictures (docs/viewing.md): the sensor each eye's events as images with "
+               "its camera info, the controller the head's joint states and TF")
 
 
 ENDPOINT_FLAGS = {"connect": "--connect", "listen": "--listen", "wait_s": "--wait-s", "ros_domain": "--ros-domain",
@@ -551,6 +589,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "paces by the wall clock, late work is counted")
     add_endpoint_options(u, router=True)
     u.add_argument("--record", metavar="MCAP", help="record all aec/** traffic")
+    u.add_argument(IMAGES_FLAG, action="store_true", help=IMAGES_HELP)
     u.set_defaults(func=cmd_up)
 
     r = sub.add_parser("record", help="record aec/** traffic (or the emulator alone) to MCAP")
@@ -598,6 +637,22 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--packet-us", type=int, default=10_000, help="event packet length")
     i.set_defaults(func=cmd_import)
 
+    from .viewer import GRPC_PORT, WEB_PORT
+    v = sub.add_parser("view", help="a run in a browser (Rerun's web viewer, served here): both eyes' "
+                       "events, the address filter's windows, torsion commands, rewards, the learned "
+                       "policies (docs/viewing.md)")
+    v.add_argument("recording", nargs="?", metavar="RECORDING.mcap", help="a recording (default: live "
+                   "from zenoh, --connect)")
+    add_endpoint_options(v)
+    v.add_argument("--run", metavar="DIR", help="a run folder: its learned policies as its checkpoint.pt "
+                   "or policy.pt changes (alone: only those, no zenoh)")
+    v.add_argument("--save", metavar="OUT.rrd", help="write a Rerun file instead of serving the viewer")
+    v.add_argument("--web-port", type=int, default=WEB_PORT, help=f"the web viewer's port (default {WEB_PORT})")
+    v.add_argument("--grpc-port", type=int, default=GRPC_PORT, help=f"the viewer's data port (default {GRPC_PORT})")
+    v.add_argument("--duration-s", type=float, help="live: stop drawing after this long (default: Ctrl-C)")
+    v.add_argument("--idle-s", type=float, help="live: stop drawing this long after the last message")
+    v.set_defaults(func=cmd_view)
+
     x = sub.add_parser("export", help="one eye's events of a recording to AEDAT4 (for DV)")
     x.add_argument("recording", metavar="IN.mcap")
     x.add_argument("out", metavar="OUT.aedat4")
@@ -637,6 +692,7 @@ def build_parser() -> argparse.ArgumentParser:
         n.add_argument("--clock", choices=CLOCKS, default="lockstep")
         n.add_argument("--out", metavar="DIR", help="controller: policy.pt; encoder: encoder.pt")
         n.add_argument("--stats", metavar="JSON", help="write counts and per-fixation timings here")
+        n.add_argument(IMAGES_FLAG, action="store_true", help=IMAGES_HELP)
         n.set_defaults(func=cmd_node)
 
     w = sub.add_parser("sweep", help="a grid of train runs in parallel on Ray, each a run dir under "

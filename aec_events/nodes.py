@@ -26,6 +26,10 @@ The inbox holds at most ``inbox_mb`` of event packets: beyond, a packet is dropp
 with its events (``inbox_full``), so a storm of events or a stalled node never takes the memory;
 the small messages are kept.
 
+With ``--images`` the sensor also publishes each eye's events drawn as images (with its camera
+model) and the controller the head's joint states and the eyes' TF (``aec_events.pictures``),
+for the tools people look with.
+
 Bad input never stops a node: a payload that does not decode, a message of the wrong type on a
 key, non-finite angles, ids out of sequence, and torsion commands the ``command_guard`` rejects
 (out of range, from another controller, replayed, stale, for another fixation) are dropped,
@@ -47,7 +51,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .codec import MessageDecoder, MessageEncoder
+from .codec import TYPES, MessageDecoder, MessageEncoder
 from .command_guard import CONTROLLER_IDENTITY, CommandGuard, CommandNumbering, Rejection
 from .config import ConfigError, TrainConfig
 from .build import (build_address_filter, build_controller, build_encoder, build_event_scoring,
@@ -90,7 +94,8 @@ class Node:
     peers: tuple[str, ...] = ()
 
     def __init__(self, config: TrainConfig, session, clock: str = "lockstep", wait_s: float = 60.0,
-                 log=None, ros=None, controller_identity: str = CONTROLLER_IDENTITY):
+                 log=None, ros=None, controller_identity: str = CONTROLLER_IDENTITY,
+                 images: bool = False):
         if config.input != "events":
             raise ConfigError("the distributed runner carries events; frame input is embedded only")
         if clock not in CLOCKS:
@@ -116,6 +121,16 @@ class Node:
         self._alive_sub = self._liveliness.declare_subscriber(f"{ALIVE}/*", self._on_alive, history=True)
         self._token = None  # declared once the node is built and runs (wait_for_peers)
         self._publishers: dict[str, object] = {}
+        self.pictures = self.picture_stage() if images else None
+
+    def picture_stage(self):
+        """The stage that draws this node's pictures (``--images``; None: it draws none)."""
+        return None
+
+    def draw(self, message) -> None:
+        """Publish the pictures of a message, where this node draws them."""
+        for picture in self.pictures.take(message) if self.pictures is not None else ():
+            self.publish(picture)
 
     # --- inputs (zenoh's threads) -----------------------------------------------------------
     def _on_alive(self, sample) -> None:
@@ -219,7 +234,7 @@ class Node:
         from .transport import publish
         key = key_for(message)
         if key not in self._publishers:
-            self._publishers[key] = declare_publisher(self.session, key, self.ros)
+            self._publishers[key] = declare_publisher(self.session, key, self.ros, TYPES[type(message)])
         publish(self._publishers[key], message, encoder=self.wire_out)
         if isinstance(message, EventPacket):
             self.published["event_packets"] += 1
@@ -271,6 +286,7 @@ class SensorNode(Node):
                     if self.clock == "realtime":  # like a camera: when the sensor time comes
                         self.pacer.wait(message_time_ns(message))
                     self.publish(message)
+                    self.draw(message)
                 self.stamp(k, "last_packet_ns")
                 self.stamp(k, "sensor_end_us", int(messages[-1].t_end_us))
                 self.stamp(k, "events", sum(len(m.events) for m in messages if isinstance(m, EventPacket)))
@@ -278,12 +294,18 @@ class SensorNode(Node):
                     self._wait_rewards(k)
                 else:
                     self._take_rewards(block=False)
+            for picture in self.pictures.flush() if self.pictures is not None else ():
+                self.publish(picture)  # the images still open
             self._wait_rewards(self.fixations - 1)
         finally:
             source.close()
         if self.clock == "realtime":
             self.log(f"real time: {self.pacer.late} message(s) published late, at most "
                      f"{self.pacer.late_ns_max / 1e6:.1f} ms")
+
+    def picture_stage(self):
+        from .pictures import EventFrames
+        return EventFrames(latched=False)  # a camera_info with each image, as ROS cameras send
 
     def stats(self) -> dict:
         return {**super().stats(), "late_messages": self.pacer.late, "late_ms_max": self.pacer.late_ns_max / 1e6}
@@ -441,6 +463,10 @@ class ControllerNode(Node):
         self.wall_seconds = 0.0
         self.stage_seconds = {"sample": 0.0, "policy": 0.0}
 
+    def picture_stage(self):
+        from .pictures import HeadPose
+        return HeadPose(self.config.offset_deg, self.config.baseline_mm / 1000, latched=False)
+
     def run(self) -> None:
         self.wait_for_peers()
         started = time.perf_counter()
@@ -460,16 +486,19 @@ class ControllerNode(Node):
             self.drop("non_finite", f"joints of fixation {joints.fixation}: {joints.as_array()}")
         elif joints.phase == "pre":
             self.pre_joints[joints.fixation] = joints
+            self.draw(joints)
         elif joints.phase != "post" or joints.fixation not in self.pre_joints:
             self.drop("bad_joints", f"{joints.phase!r} joints of fixation {joints.fixation} "
                                     "without the pre-saccadic ones")
         else:
             self.waiting.append(joints)
+            self.draw(joints)
 
     def _command(self, joints: Joints) -> None:
         t0 = time.perf_counter()
         for command in self.controller.commands(self.pre_joints.pop(joints.fixation), joints):
             self.publish(self.numbering.number(command))
+            self.draw(command)
         self.rewards[joints.fixation] = {}
         self.stage_seconds["sample"] += time.perf_counter() - t0
 
@@ -512,15 +541,16 @@ NODE_CLASSES = {"sensor": SensorNode, "encoder": EncoderNode, "controller": Cont
 
 def run_node(name: str, config: TrainConfig, *, listen=(), connect=(), clock: str = "lockstep",
              wait_s: float = 60.0, out_dir: Path | None = None, stats_path: Path | None = None,
-             ros_domain: int | None = None, secure=None) -> dict:
+             ros_domain: int | None = None, secure=None, images: bool = False) -> dict:
     """Open the session (``secure``: a ``security.SecureConfig``, for TLS and access control),
     run the node to the end of the run, write its outputs; its stats. ``ros_domain``: appear as
-    the ROS 2 node /aec/<name> on that domain (rmw_zenoh's format)."""
+    the ROS 2 node /aec/<name> on that domain (rmw_zenoh's format); ``images``: publish its
+    pictures too."""
     session = connect_session(name, listen, connect, wait_s, secure)
     ros = None if ros_domain is None else RosNode(session, ros_domain, name)
     identity = secure.controller_identity if secure is not None else CONTROLLER_IDENTITY
     node = NODE_CLASSES[name](config, session, clock=clock, wait_s=wait_s, ros=ros,
-                              controller_identity=identity)
+                              controller_identity=identity, images=images)
     try:
         node.log(f"up ({clock}), waiting for {', '.join(node.peers)}")
         node.run()

@@ -79,11 +79,11 @@ def test_lockstep_nodes_learn_what_embedded_learns_and_drop_bad_payloads(tmp_pat
     expected = policy_state(embedded)
     distributed = read_checkpoint(tmp_path / "policy.pt")
     for name, parameters in expected["policies"].items():
-        assert torch.allclose(distributed["policies"][name], parameters, atol=1e-6), name
+        assert torch.equal(distributed["policies"][name], parameters), name  # bit for bit
     assert distributed["train_stats"]["final_reward"] == pytest.approx(expected["train_stats"]["final_reward"])
     gassoms = read_checkpoint(tmp_path / "encoder.pt")["gassoms"]
     for scale, gassom in embedded.gassoms.items():
-        assert torch.allclose(gassoms[scale]["bases"], gassom.state_dict()["bases"], atol=1e-6)
+        assert torch.equal(gassoms[scale]["bases"], gassom.state_dict()["bases"])
 
 
 def test_up_stops_everything_and_names_the_node_that_died(tmp_path):
@@ -157,6 +157,7 @@ def test_record_and_paced_replay_over_zenoh(tmp_path):
     from zenoh import CongestionControl
     from aec_events.recording import RecordingReader
     BLOCK = CongestionControl.BLOCK
+    from aec_events.codec import PICTURE_TYPES
     from aec_events.transport import sample_message
     endpoint = free_endpoint()
     router = open_session(listen=[endpoint], mode="router")
@@ -173,10 +174,12 @@ def test_record_and_paced_replay_over_zenoh(tmp_path):
         out, _ = recorder.communicate(timeout=60)
         assert recorder.returncode == 0
         assert "12 messages" in out and "1 malformed not recorded" in out
-        assert sum(n for _, n in RecordingReader(tmp_path / "out.mcap").channels().values()) == 12
+        channels = RecordingReader(tmp_path / "out.mcap").channels()
+        assert sum(n for typename, n in channels.values() if typename not in PICTURE_TYPES.values()) == 12
+        assert channels[KEYS["left_image"]][1] > 0  # and the pictures the recorder drew of them
 
         got = []
-        subscriber = router.declare_subscriber("aec/**", lambda s: got.append(sample_message(s)[0]))
+        subscriber = router.declare_subscriber("aec/sensor/**", lambda s: got.append(sample_message(s)[0]))
         replay = subprocess.run([sys.executable, "-m", "aec_events.cli", "replay", str(tmp_path / "out.mcap"),
                                  "--connect", endpoint, "--speed", "20"], capture_output=True, text=True, timeout=60)
         assert replay.returncode == 0, replay.stderr

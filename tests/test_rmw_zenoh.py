@@ -231,6 +231,7 @@ def test_a_replay_reaches_a_ros_2_subscriber_with_rmw_zenohs_attachment_and_toke
 
 
 def test_a_ros_2_publisher_reaches_the_recorder_and_samples_without_its_attachment_are_counted(tmp_path):
+    from aec_events.messages import PICTURES
     from aec_events.recording import RecordingReader
     store = ros_typestore()
     gaze_hash = store.hash_rihs01("aec_msgs/msg/Gaze")
@@ -270,7 +271,7 @@ def test_a_ros_2_publisher_reaches_the_recorder_and_samples_without_its_attachme
         router.close()
     assert "3 messages" in out and "3 malformed not recorded" in out
     assert "no_attachment" in err and "bad_attachment" in err and "wrong_type" in err
-    recorded = [m for _, m, _ in RecordingReader(tmp_path / "out.mcap").messages()]
+    recorded = [m for _, m, _ in RecordingReader(tmp_path / "out.mcap").messages() if not isinstance(m, PICTURES)]
     assert [(m.fixation, m.version, m.t_us) for m in recorded] == [(k, 1.5 * k, 1_000_000 + k) for k in range(3)]
     assert RecordingReader(tmp_path / "out.mcap").info["ros_domain"] == 0
 
