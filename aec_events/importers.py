@@ -148,18 +148,18 @@ def _check_aedat4_layout(path: Path) -> None:
             return  # not AEDAT4 at all: the decoder says so
         header_size = struct.unpack_from("<I", head, len(AEDAT4_MAGIC))[0]
         buf = f.read(min(header_size, size))  # no more than the file holds
+        table_at, text = 0, b""
         try:  # root table -> its vtable -> field 1 (the data table's position), 2 (the description)
             table = struct.unpack_from("<I", buf, 0)[0]
             vtable = table - struct.unpack_from("<i", buf, table)[0]
             fields = struct.unpack_from(f"<{(struct.unpack_from('<H', buf, vtable)[0] - 4) // 2}H", buf, vtable + 4)
             table_at = struct.unpack_from("<q", buf, table + fields[1])[0] if len(fields) > 1 and fields[1] else 0
-            text = b""
             if len(fields) > 2 and fields[2]:
                 at = table + fields[2]
                 start = at + struct.unpack_from("<I", buf, at)[0]
                 text = buf[start + 4:start + 4 + struct.unpack_from("<I", buf, start)[0]]
-        except struct.error:
-            return  # offsets off the header: the decoder says so
+        except struct.error:  # offsets off the header: the decoder may still read one, so the packets are checked
+            table_at, text = 0, b""
         try:
             text.decode("utf-8")
         except UnicodeDecodeError as exc:

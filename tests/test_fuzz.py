@@ -330,3 +330,13 @@ def test_an_aedat4_packet_declaring_more_than_the_file_holds_is_refused_before_t
     (tmp_path / "big.aedat4").write_bytes(bytes(data))
     with pytest.raises(RecordingError, match=f"big.aedat4: .*the packet at byte {first} declares 4026531840 bytes"):
         read_camera(tmp_path / "big.aedat4")
+
+
+def test_an_aedat4_header_we_cannot_parse_still_has_its_packets_checked_before_the_decoder(tmp_path):
+    from aec_events.importers import read_stereo
+    stereo = fuzz.CAMERA_SEEDS["aedat4"][1]()[1]
+    damaged = fuzz.Mutation((stereo,), 0, ((15, 1), (33, 3)), (), None)  # the header's size + 512, a field off
+    (tmp_path / "h.aedat4").write_bytes(bytes(damaged))
+    # faery parsed it and allocated 2.3 GB for a packet that declares as much (found by the fuzz)
+    with pytest.raises(RecordingError, match=r"h.aedat4: .*the packet at byte \d+ declares \d+ bytes"):
+        read_stereo(tmp_path / "h.aedat4")
