@@ -14,11 +14,22 @@ class CheckpointError(ValueError):
 
 
 def write_checkpoint(path: Path, state: dict) -> None:
+    """Write ``state`` beside ``path`` and rename it there: a kill (even SIGKILL) mid-write
+    leaves the previous file whole, and the data is on disk before the name points at it (so
+    a power cut neither leaves an empty file under the name)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(state, tmp)
+    with open(tmp, "wb") as f:
+        torch.save(state, f)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, path)
+    directory = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(directory)  # the rename itself
+    finally:
+        os.close(directory)
 
 
 def read_checkpoint(path: Path) -> dict:

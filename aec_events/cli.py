@@ -193,7 +193,7 @@ def cmd_up(args) -> int:
         raise ConfigError("up runs the event camera path; frame input is embedded only (train)")
     out = Path(args.out)
     code = up(config, out, clock=args.clock, endpoint=args.listen, wait_s=args.wait_s,
-              record=Path(args.record) if args.record else None)
+              record=Path(args.record) if args.record else None, restart=args.restart)
     if code == 0:
         evaluate_run(out)
     return code
@@ -323,7 +323,8 @@ def cmd_node(args) -> int:
     config = dataclasses.replace(config, **changes)  # checked again
     run_node(args.command, config, listen=args.listen or (), connect=args.connect or (), clock=args.clock,
              wait_s=args.wait_s, out_dir=Path(args.out) if args.out else None,
-             stats_path=Path(args.stats) if args.stats else None)
+             stats_path=Path(args.stats) if args.stats else None,
+             restartable=args.restartable, resume=args.resume, epoch=args.epoch)
     return 0
 
 
@@ -379,6 +380,7 @@ def endpoint_arguments(connect=(), listen=(), wait_s: float = WAIT_S) -> list[st
 def build_parser() -> argparse.ArgumentParser:
     from .event_encoder import ENCODERS
     from .messages import EYES
+    from .launch import RESTARTS
     from .transport import CLOCKS, NODES
     parser = argparse.ArgumentParser(prog="aec-events", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -443,6 +445,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "paces by the wall clock, late work is counted")
     add_endpoint_options(u, router=True)
     u.add_argument("--record", metavar="MCAP", help="record all aec/** traffic")
+    u.add_argument("--restart", choices=RESTARTS, default="no", help="on-failure: a node that "
+                   "dies is started again from its last checkpoint (every --checkpoint-every "
+                   "iterations) and the run goes on, lock-step only (docs/processes.md)")
     u.set_defaults(func=cmd_up)
 
     r = sub.add_parser("record", help="record aec/** traffic (or the emulator alone) to MCAP")
@@ -529,6 +534,13 @@ def build_parser() -> argparse.ArgumentParser:
         n.add_argument("--clock", choices=CLOCKS, default="lockstep")
         n.add_argument("--out", metavar="DIR", help="controller: policy.pt; encoder: encoder.pt")
         n.add_argument("--stats", metavar="JSON", help="write counts and per-fixation timings here")
+        n.add_argument("--restartable", action="store_true", help="take part in restarts: "
+                       "checkpoints under --out, wait for a peer that died to come back, go back "
+                       "to the fixation a restarted peer resumes from")
+        n.add_argument("--resume", action="store_true", help="this is a restart: from the newest "
+                       "checkpoint under --out (restartable)")
+        n.add_argument("--epoch", type=int, default=0, help="with --resume: the restart's epoch, "
+                       "greater than any before in the run (up counts them)")
         n.set_defaults(func=cmd_node)
 
     w = sub.add_parser("sweep", help="a grid of train runs in parallel on Ray, each a run dir under "

@@ -4,7 +4,9 @@
 that connects there sees all ``aec/**`` traffic), starts ``sensor``, ``encoder`` and
 ``controller`` with the run's config file, waits until each one's liveliness token is up, and
 supervises them: when all have finished it exits 0; when one dies it stops the others and exits
-non-zero naming it; Ctrl-C stops all.
+non-zero naming it, or with ``restart="on-failure"`` starts it again from its last checkpoint
+(the nodes' restart protocol, aec_events.restart: every node goes back to the fixation the new
+one resumes from, in a new epoch) up to ``RESTARTS_PER_NODE`` times; Ctrl-C stops all.
 """
 
 from __future__ import annotations
@@ -17,18 +19,26 @@ import time
 from pathlib import Path
 
 from .cli import endpoint_arguments
-from .config import TrainConfig
+from .config import ConfigError, TrainConfig
 from .transport import ALIVE, DEFAULT_ENDPOINT, NODES, WAIT_S, open_session
 
 STOP_GRACE_S = 10.0  # after SIGINT, before SIGKILL
+RESTARTS = ("no", "on-failure")
+RESTARTS_PER_NODE = 5  # a node that keeps dying (a fault that comes back) ends the run
 
 
 def node_command(name: str, config_path: Path, endpoint: str, clock: str, out_dir: Path,
-                 wait_s: float) -> list[str]:
-    """The command line of one node, a client of ``up``'s router on ``endpoint``."""
-    return [sys.executable, "-m", "aec_events.cli", name, "--config", str(config_path),
-            *endpoint_arguments(connect=[endpoint], wait_s=wait_s), "--clock", clock,
-            "--out", str(out_dir), "--stats", str(out_dir / f"{name}_stats.json")]
+                 wait_s: float, restartable: bool = False, epoch: int | None = None) -> list[str]:
+    """The command line of one node, a client of ``up``'s router on ``endpoint``;
+    ``restartable``: it takes part in restarts; ``epoch``: it is a restart, in this epoch."""
+    command = [sys.executable, "-m", "aec_events.cli", name, "--config", str(config_path),
+               *endpoint_arguments(connect=[endpoint], wait_s=wait_s), "--clock", clock,
+               "--out", str(out_dir), "--stats", str(out_dir / f"{name}_stats.json")]
+    if restartable:
+        command.append("--restartable")
+    if epoch is not None:
+        command += ["--resume", "--epoch", str(epoch)]
+    return command
 
 
 def stop(processes: dict) -> None:
@@ -46,8 +56,13 @@ def stop(processes: dict) -> None:
 
 
 def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: str = DEFAULT_ENDPOINT,
-       wait_s: float = WAIT_S, log=None, record: Path | None = None) -> int:
+       wait_s: float = WAIT_S, log=None, record: Path | None = None, restart: str = "no") -> int:
     log = log or (lambda line: print(f"aec-events up: {line}", file=sys.stderr, flush=True))
+    if restart not in RESTARTS:
+        raise ConfigError(f"unknown restart policy {restart!r}: choose one of {', '.join(RESTARTS)}")
+    if restart != "no" and clock != "lockstep":
+        raise ConfigError("restarts need the lockstep clock: a real-time sensor does not send a fixation again")
+    restartable = restart != "no"
     out_dir.mkdir(parents=True, exist_ok=True)
     config_path = out_dir / "config.json"
     config_path.write_text(json.dumps(config.to_dict(), indent=2))
@@ -66,9 +81,11 @@ def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: st
         recorder = ZenohRecorder(router, record, {"config": config.to_dict(), "seed": config.seed,
                                                   "clock": clock, "source": "aec-events up"})
     processes: dict[str, subprocess.Popen] = {}
+    restarts = dict.fromkeys(NODES, 0)
     try:
         for name in NODES:
-            processes[name] = subprocess.Popen(node_command(name, config_path, endpoint, clock, out_dir, wait_s))
+            processes[name] = subprocess.Popen(node_command(name, config_path, endpoint, clock, out_dir, wait_s,
+                                                            restartable))
             log(f"{name} started, pid {processes[name].pid}")
         log(f"router on {endpoint}; waiting for {', '.join(NODES)}")
         announced, started = False, time.monotonic()
@@ -80,6 +97,14 @@ def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: st
             for name, process in processes.items():
                 code = process.poll()
                 if code is None or name in finished:
+                    continue
+                if code != 0 and restartable and restarts[name] < RESTARTS_PER_NODE:
+                    restarts[name] += 1
+                    epoch = sum(restarts.values())  # one for each restart: always a new one
+                    processes[name] = subprocess.Popen(node_command(name, config_path, endpoint, clock, out_dir,
+                                                                    wait_s, restartable, epoch))
+                    log(f"node {name!r} died (exit {code}); {name} restarted, pid {processes[name].pid}, "
+                        f"epoch {epoch} (restart {restarts[name]} of {RESTARTS_PER_NODE})")
                     continue
                 if code != 0:
                     others = [n for n in NODES if n != name and processes[n].poll() is None]

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .checkpoint import CheckpointError
 from .codec import MessageDecoder, MessageEncoder
 from .config import ConfigError, TrainConfig
 from .build import (build_address_filter, build_controller, build_encoder, build_event_scoring,
@@ -44,6 +45,8 @@ from .build import (build_address_filter, build_controller, build_encoder, build
 from .history import TrainingHistory
 from .messages import EYES, EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
 from .recording import message_time_ns
+from .restart import (CHECKPOINT_DIR, CHECKPOINT_FORMAT, EPOCH_TOKENS, NodeCheckpoints, Rewind,
+                      checkpoint_interval, epoch_attachment, epoch_token, parse_epoch_token, sample_epoch)
 from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, Pacer, declare_publisher,
                         key_for, open_session, sample_message)
 
@@ -70,11 +73,14 @@ class Node:
     peers: tuple[str, ...] = ()
 
     def __init__(self, config: TrainConfig, session, clock: str = "lockstep", wait_s: float = 60.0,
-                 log=None):
+                 log=None, checkpoints: NodeCheckpoints | None = None, epoch: int = 0):
         if config.input != "events":
             raise ConfigError("the distributed runner carries events; frame input is embedded only")
         if clock not in CLOCKS:
             raise ConfigError(f"unknown clock {clock!r}: choose one of {', '.join(CLOCKS)}")
+        if checkpoints is not None and clock != "lockstep":
+            raise ConfigError("restarts need the lockstep clock: a real-time sensor does not "
+                              "send a fixation again")
         self.config, self.session, self.clock, self.wait_s = config, session, clock, wait_s
         self.log = log or (lambda line: print(f"aec-events {self.name}: {line}", file=sys.stderr, flush=True))
         self.n = config.iterations_per_fixation
@@ -86,10 +92,21 @@ class Node:
         self.alive: set[str] = set()
         self._seen_peers: set[str] = set()
         self.wire_in, self.wire_out = MessageDecoder(), MessageEncoder()  # one per node: per-topic state
+        # restarts (aec_events.restart): None, or where this node's checkpoints go
+        self.checkpoints, self.epoch = checkpoints, int(epoch)
+        self.boundary = 0                    # the fixations before it are done here
+        self.completed: Counter = Counter()  # fixation -> times done in this run's lineage
+        self.undone: Counter = Counter()     # fixation -> times a rewind undid it
+        self.restarts: list[dict] = []       # this node's resumes and rewinds, in order
+        self.peer_epochs: dict[str, tuple[int, int]] = {}  # peer -> (epoch, fixation) of its token
+        self._decoders: dict[int, MessageDecoder] = {}     # epoch -> the decoder of its messages
+        self._epoch_token = None
         # subscribers before the token: whoever sees the token finds them declared
         self._subs = [session.declare_subscriber(key, self._on_sample) for key in self.subscribes]
         liveliness = session.liveliness()
         self._alive_sub = liveliness.declare_subscriber(f"{ALIVE}/*", self._on_alive, history=True)
+        self._epoch_sub = (liveliness.declare_subscriber(EPOCH_TOKENS, self._on_epoch, history=True)
+                           if checkpoints is not None else None)
         self._token = liveliness.declare_token(f"{ALIVE}/{self.name}")
         self._publishers: dict[str, object] = {}
 
@@ -103,9 +120,22 @@ class Node:
         else:
             self.alive.discard(name)
 
+    def _on_epoch(self, sample) -> None:
+        import zenoh
+        token = parse_epoch_token(str(sample.key_expr))
+        if token is None or token[0] == self.name or sample.kind != zenoh.SampleKind.PUT:
+            return  # a token withdrawn: its node's last word stands (a finished one's included)
+        node, epoch, fixation = token
+        if epoch >= self.peer_epochs.get(node, (-1, 0))[0]:
+            self.peer_epochs[node] = (epoch, fixation)
+
     def _on_sample(self, sample) -> None:
         t0 = time.perf_counter()
-        message, reason = sample_message(sample, self.wire_in)
+        epoch = sample_epoch(sample)
+        # each epoch's packets decoded on their own: a dead lineage's must not move the
+        # clock of the stream that replaces it
+        decoder = self.wire_in if epoch is None else self._decoders.setdefault(epoch, MessageDecoder())
+        message, reason = sample_message(sample, decoder)
         self.decode_seconds += time.perf_counter() - t0
         key = str(sample.key_expr)
         if message is None:
@@ -113,7 +143,7 @@ class Node:
         elif key_for(message) != key:
             self.drop("wrong_type", f"{key}: a {type(message).__name__} does not belong here")
         elif isinstance(message, self.accepts):  # others on the keys heard are not this node's
-            self.inbox.put((time.monotonic_ns(), message))
+            self.inbox.put((time.monotonic_ns(), message, epoch))
 
     def drop(self, reason: str, detail: str) -> None:
         self.dropped[reason] += 1
@@ -132,15 +162,20 @@ class Node:
     def next_message(self, timeout_s: float | None = None):
         """(receive time ns, message); a peer that went away is a NodeError naming it, once
         nothing more has come for ``GONE_GRACE_S`` (a peer's last messages may arrive after
-        its liveliness token is withdrawn: they travel by another route)."""
+        its liveliness token is withdrawn: they travel by another route). A restartable node
+        waits for it to come back instead, takes only messages of its own epoch, and raises
+        ``Rewind`` when a peer has started a newer one."""
         end = time.monotonic() + (self.wait_s if timeout_s is None else timeout_s)
         gone_since = None
         while True:
+            self._check_epoch()
             try:
-                return self.inbox.get(timeout=0.1)
+                t_ns, message, epoch = self.inbox.get(timeout=0.1)
+                if self._of_this_epoch(message, epoch):
+                    return t_ns, message
             except queue.Empty:
                 gone = sorted((set(self.peers) & self._seen_peers) - self.alive)
-                if gone:
+                if gone and self.checkpoints is None:
                     gone_since = gone_since or time.monotonic()
                     if time.monotonic() - gone_since > GONE_GRACE_S:
                         raise NodeError(f"{self.name}: {', '.join(gone)} went away") from None
@@ -154,24 +189,190 @@ class Node:
         key = key_for(message)
         if key not in self._publishers:
             self._publishers[key] = declare_publisher(self.session, key)
-        publish(self._publishers[key], message, encoder=self.wire_out)
+        publish(self._publishers[key], message, encoder=self.wire_out,
+                attachment=None if self.checkpoints is None else epoch_attachment(self.epoch))
 
     def stamp(self, fixation: int, what: str, value=None) -> None:
         self.timeline.setdefault(int(fixation), {})[what] = time.monotonic_ns() if value is None else value
 
     def stats(self) -> dict:
-        return {"node": self.name, "clock": self.clock, "dropped": dict(self.dropped),
-                "decode_seconds": self.decode_seconds,
-                "timeline": {str(k): v for k, v in sorted(self.timeline.items())}}
+        stats = {"node": self.name, "clock": self.clock, "dropped": dict(self.dropped),
+                 "decode_seconds": self.decode_seconds,
+                 "timeline": {str(k): v for k, v in sorted(self.timeline.items())}}
+        if self.checkpoints is not None:
+            stats.update(epoch=self.epoch, restarts=self.restarts,
+                         completed={str(k): v for k, v in sorted(self.completed.items())},
+                         undone={str(k): v for k, v in sorted(self.undone.items())})
+        return stats
 
     def write_stats(self, path) -> None:
         Path(path).write_text(json.dumps(self.stats(), indent=1))
+
+    # --- the run, and restarts (aec_events.restart, docs/processes.md) ------------------------
+    def run(self) -> None:
+        """Wait for the peers, then do this node's part of every fixation. A restartable node
+        enters its epoch first (its token, then its peers in the same epoch), and after the
+        last fixation waits until every peer has finished too (until then one may die and need
+        this one to go back); a ``Rewind`` on the way sends it back to a peer's fixation."""
+        if self.checkpoints is None:
+            self.wait_for_peers()
+            self.run_from(0)
+            return
+        if self.boundary == self.fixations:  # resumed at the end: say so, and stay while needed
+            self._declare_epoch_token(self.fixations)
+            self._await_end(self._alive_now())
+            return
+        self.wait_for_peers()
+        while True:
+            try:
+                self.reached(self.boundary)
+                self._enter_epoch()
+                self.run_from(self.boundary)
+                self._await_end(set(self.peers))
+                return
+            except Rewind as rewind:
+                self._rewind(rewind)
+
+    def run_from(self, fixation: int) -> None:
+        """This node's part of the fixations from ``fixation`` to the end."""
+        raise NotImplementedError
+
+    def reached(self, boundary: int) -> None:
+        """The fixations before ``boundary`` are done here and all their messages sent: a
+        restartable node checkpoints if one is due, then takes a rewind that waited for it."""
+        self.boundary = boundary
+        if self.checkpoints is None:
+            return
+        interval = checkpoint_interval(self.config.checkpoint_every, self.n)
+        if boundary % interval == 0 or boundary == self.fixations:
+            self.checkpoints.write(self.checkpoint())
+        self._check_epoch()
+
+    def checkpoint(self) -> dict:
+        """This node's state at its boundary (``stage_state``) and its counts so far."""
+        return {"format": CHECKPOINT_FORMAT, "node": self.name, "fixation": self.boundary,
+                "epoch": self.epoch, "config": self.config.to_dict(),
+                "counts": {"dropped": dict(self.dropped), "timeline": self.timeline,
+                           "completed": dict(self.completed), "undone": dict(self.undone),
+                           "restarts": list(self.restarts)},
+                **self.stage_state()}
+
+    def stage_state(self) -> dict:
+        raise NotImplementedError
+
+    def load_stage_state(self, state: dict) -> None:
+        """The stages as ``stage_state`` held them, the messages of a fixation begun forgotten."""
+        raise NotImplementedError
+
+    def resume(self) -> None:
+        """Start from the newest checkpoint (a new process for a node that died): its stages,
+        its boundary and its counts."""
+        state = self.checkpoints.newest(self.log)
+        if state is None:
+            raise CheckpointError(f"{self.checkpoints.folder}: no {self.name} checkpoint to resume from")
+        if TrainConfig.from_dict(state["config"]) != self.config:
+            raise ConfigError(f"{self.checkpoints.path(state['fixation'])}: a checkpoint of another run")
+        self._load(state)
+        counts = state["counts"]
+        self.dropped.update(counts["dropped"])
+        self.timeline.update(counts["timeline"])
+        self.undone.update(counts["undone"])
+        self.restarts = [*counts["restarts"], {"resumed": self.boundary, "epoch": self.epoch}]
+        self.log(f"resumed from its checkpoint at fixation {self.boundary}, epoch {self.epoch}")
+
+    def _load(self, state: dict) -> None:
+        try:
+            self.load_stage_state(state)
+        except (KeyError, IndexError, AttributeError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"{self.checkpoints.path(state['fixation'])}: damaged checkpoint "
+                                  f"({type(exc).__name__}: {str(exc)[:200]})") from None
+        self.boundary = int(state["fixation"])
+        self.completed = Counter(state["counts"]["completed"])
+
+    def _rewind(self, rewind: Rewind) -> None:
+        """Go to the state at ``rewind.fixation`` (back, or ahead to a checkpoint held) in its epoch."""
+        undone = sorted(k for k in self.completed if k >= rewind.fixation)
+        try:
+            state = self.checkpoints.read(rewind.fixation)
+        except CheckpointError as exc:
+            raise NodeError(f"{self.name}: cannot follow {rewind} ({exc})") from None
+        self._load(state)
+        self.undone.update(undone)
+        self.epoch = rewind.epoch
+        for older in [e for e in self._decoders if e < self.epoch]:
+            del self._decoders[older]
+        self.restarts.append({"rewound": rewind.fixation, "epoch": self.epoch, "after": rewind.peer,
+                              "undone": len(undone)})
+        self.log(f"{rewind}: back to fixation {rewind.fixation}, {len(undone)} fixation(s) undone")
+
+    def _check_epoch(self) -> None:
+        """Raise ``Rewind`` when a peer has started a newer epoch from a fixation this node can
+        go to: one it has passed, or one it holds a checkpoint of. From a later one, it first
+        finishes the fixations before it (their messages are still on their way)."""
+        if self.checkpoints is None:
+            return
+        newer = [(e, k, p) for p, (e, k) in list(self.peer_epochs.items()) if e > self.epoch]
+        if newer:
+            epoch, fixation, peer = max(newer)
+            if fixation <= self.boundary or self.checkpoints.has(fixation):
+                raise Rewind(epoch, fixation, peer)
+
+    def _of_this_epoch(self, message, epoch) -> bool:
+        if self.checkpoints is None:
+            return True
+        if epoch is None:
+            self.drop("no_epoch", f"a {type(message).__name__} without an epoch")
+        elif epoch != self.epoch:
+            self.drop("stale_epoch" if epoch < self.epoch else "future_epoch",
+                      f"a {type(message).__name__} of epoch {epoch}, this node's is {self.epoch}")
+        return epoch == self.epoch
+
+    def _declare_epoch_token(self, fixation: int) -> None:
+        if self._epoch_token is not None:
+            self._epoch_token.undeclare()
+        self._epoch_token = self.session.liveliness().declare_token(epoch_token(self.name, self.epoch, fixation))
+
+    def _enter_epoch(self) -> None:
+        """Say this node's epoch and fixation, then wait until every peer is in the same epoch
+        (a restarted one from the start, the others once they have gone back)."""
+        self._declare_epoch_token(self.boundary)
+        self._wait_for_peer_epochs(lambda epoch, fixation: epoch == self.epoch, set(self.peers), "enter")
+
+    def _await_end(self, peers: set) -> None:
+        """Say this node has finished, then wait until ``peers`` have too."""
+        self._declare_epoch_token(self.fixations)
+        self._wait_for_peer_epochs(lambda epoch, fixation: (epoch, fixation) == (self.epoch, self.fixations),
+                                   peers, "finish")
+
+    def _wait_for_peer_epochs(self, holds, peers: set, what: str) -> None:
+        """Until ``holds(epoch, fixation)`` of the last token of each of ``peers``."""
+        end = time.monotonic() + self.wait_s
+        while True:
+            self._check_epoch()
+            waiting = {p for p in peers if not holds(*self.peer_epochs.get(p, (-1, -1)))}
+            if not waiting:
+                return
+            if any(e > self.epoch for e, _ in self.peer_epochs.values()):
+                raise NodeError(f"{self.name}: a peer started a newer epoch from a fixation this "
+                                f"node neither reached nor holds ({self.peer_epochs})")
+            if time.monotonic() > end:
+                raise NodeError(f"{self.name}: {', '.join(sorted(waiting))} not at epoch {self.epoch} "
+                                f"after {self.wait_s:.0f} s (to {what})")
+            time.sleep(0.02)
+
+    def _alive_now(self) -> set:
+        """The peers whose liveliness tokens are up now (asked of the router)."""
+        return {str(reply.ok.key_expr).rsplit("/", 1)[-1] for reply in self.session.liveliness().get(f"{ALIVE}/*")
+                if reply.ok is not None} & set(self.peers)
 
     def close(self) -> None:
         for sub in self._subs:
             sub.undeclare()
         self._alive_sub.undeclare()
         self._token.undeclare()
+        for declared in (self._epoch_sub, self._epoch_token):
+            if declared is not None:
+                declared.undeclare()
 
 
 class SensorNode(Node):
@@ -185,30 +386,43 @@ class SensorNode(Node):
         super().__init__(*args, **kwargs)
         self.rewarded: dict[int, set] = {}
         self.pacer = Pacer()
-
-    def run(self) -> None:
         _, eyes = build_eyes(self.config)
-        source = build_source(self.config, eyes, worker="thread")  # beside zenoh's own threads
-        self.wait_for_peers()
-        try:
-            for k in range(self.fixations):
-                messages = source.next().messages
-                for message in messages:
-                    if self.clock == "realtime":  # like a camera: when the sensor time comes
-                        self.pacer.wait(message_time_ns(message))
-                    self.publish(message)
-                self.stamp(k, "last_packet_ns")
-                self.stamp(k, "sensor_end_us", int(messages[-1].t_end_us))
-                if self.clock == "lockstep":
-                    self._wait_rewards(k)
-                else:
-                    self._take_rewards(block=False)
-            self._wait_rewards(self.fixations - 1)
-        finally:
-            source.close()
+        self.source = build_source(self.config, eyes, worker="thread")  # beside zenoh's own threads
+
+    def run_from(self, fixation: int) -> None:
+        for k in range(fixation, self.fixations):
+            messages = self.source.next().messages
+            for message in messages:
+                if self.clock == "realtime":  # like a camera: when the sensor time comes
+                    self.pacer.wait(message_time_ns(message))
+                self.publish(message)
+            self.stamp(k, "last_packet_ns")
+            self.stamp(k, "sensor_end_us", int(messages[-1].t_end_us))
+            if self.clock == "lockstep":
+                self._wait_rewards(k)
+                self.completed[k] += 1
+                self.reached(k + 1)
+            else:
+                self._take_rewards(block=False)
         if self.clock == "realtime":
+            self._wait_rewards(self.fixations - 1)
             self.log(f"real time: {self.pacer.late} message(s) published late, at most "
                      f"{self.pacer.late_ns_max / 1e6:.1f} ms")
+
+    def stage_state(self) -> dict:
+        # the wire's packet numbers and clock too: a fixation sent again is the same bytes
+        return {"source": self.source.state_dict(),
+                "wire": {"seq": dict(self.wire_out.seq), "end_us": dict(self.wire_out.end_us)}}
+
+    def load_stage_state(self, state: dict) -> None:
+        self.source.close()  # the fixations it made ahead are of the lineage left
+        self.source.load_state_dict(state["source"])
+        self.wire_out.seq, self.wire_out.end_us = dict(state["wire"]["seq"]), dict(state["wire"]["end_us"])
+        self.rewarded.clear()
+
+    def close(self) -> None:
+        self.source.close()
+        super().close()
 
     def stats(self) -> dict:
         return {**super().stats(), "late_messages": self.pacer.late, "late_ms_max": self.pacer.late_ns_max / 1e6}
@@ -216,7 +430,7 @@ class SensorNode(Node):
     def _take_rewards(self, block: bool) -> None:
         while True:
             try:
-                _, reward = self.next_message() if block else self.inbox.get_nowait()
+                _, reward = self.next_message() if block else self.inbox.get_nowait()[:2]
             except queue.Empty:
                 return
             k = reward.iteration // self.n
@@ -253,8 +467,7 @@ class EncoderNode(Node):
         self._post = None                    # (fixation, end of its post-saccadic window, {eye: reach})
         self.scored = -1
 
-    def run(self) -> None:
-        self.wait_for_peers()
+    def run_from(self, fixation: int) -> None:
         while self.scored < self.fixations - 1:
             t_ns, message = self.next_message()
             if isinstance(message, SaccadeMarker):
@@ -313,9 +526,22 @@ class EncoderNode(Node):
         self.stamp(k, "encode_s", spent["windows"] + spent["encode"])
         self.stamp(k, "gassom_s", spent["gassom"])
         self.scored = k
+        self.completed[k] += 1
+        self.reached(k + 1)
 
     def stats(self) -> dict:
         return {**super().stats(), "address_filter": self.address_filter.counts()}
+
+    def stage_state(self) -> dict:
+        return {**self.encoder.state_dict(), "address_filter": self.address_filter.state_dict()}
+
+    def load_stage_state(self, state: dict) -> None:
+        self.encoder.load_state_dict(state)
+        self.address_filter.load_state_dict(state["address_filter"])
+        self.commands.clear()
+        self.ready.clear()
+        self._post = None
+        self.scored = int(state["fixation"]) - 1
 
 
 class ControllerNode(Node):
@@ -338,19 +564,20 @@ class ControllerNode(Node):
         self.wall_seconds = 0.0
         self.stage_seconds = {"sample": 0.0, "policy": 0.0}
 
-    def run(self) -> None:
-        self.wait_for_peers()
+    def run_from(self, fixation: int) -> None:
         started = time.perf_counter()
-        while self.learned < self.fixations - 1:
-            _, message = self.next_message()
-            if isinstance(message, Joints):
-                self._on_joints(message)
-            else:
-                self._on_reward(message)
-            # lock-step: command k + 1 only after learning k, as the embedded loop does
-            while self.waiting and (self.clock == "realtime" or not self.controller.pending):
-                self._command(self.waiting.popleft())
-        self.wall_seconds = time.perf_counter() - started
+        try:
+            while self.learned < self.fixations - 1:
+                _, message = self.next_message()
+                if isinstance(message, Joints):
+                    self._on_joints(message)
+                else:
+                    self._on_reward(message)
+                # lock-step: command k + 1 only after learning k, as the embedded loop does
+                while self.waiting and (self.clock == "realtime" or not self.controller.pending):
+                    self._command(self.waiting.popleft())
+        finally:
+            self.wall_seconds += time.perf_counter() - started
 
     def _on_joints(self, joints: Joints) -> None:
         if not np.all(np.isfinite(joints.as_array())):
@@ -396,6 +623,8 @@ class ControllerNode(Node):
         for older in self.controller.forget(before=k):  # real time: their rewards were skipped
             self.drop("unrewarded", f"fixation {older}: the encoder skipped it")
             self.rewards.pop(older, None)
+        self.completed[k] += 1
+        self.reached(k + 1)
 
     def state_dict(self) -> dict:
         """As the embedded trainer's, less the stages this node does not run."""
@@ -403,16 +632,44 @@ class ControllerNode(Node):
                 **self.controller.state_dict(), **self.history.state_dict(),
                 "stage_seconds": dict(self.stage_seconds), "wall_seconds": self.wall_seconds}
 
+    def stage_state(self) -> dict:
+        state = self.state_dict()
+        del state["format"], state["config"]  # the checkpoint's own
+        return state
+
+    def load_stage_state(self, state: dict) -> None:
+        self.controller.load_state_dict(state)
+        self.controller.pending.clear()
+        self.history.load_state_dict(state)
+        self.stage_seconds.update(state["stage_seconds"])
+        self.wall_seconds = float(state["wall_seconds"])
+        self.pre_joints.clear()
+        self.waiting.clear()
+        self.rewards.clear()
+        self.learned = int(state["fixation"]) - 1
+
 
 NODE_CLASSES = {"sensor": SensorNode, "encoder": EncoderNode, "controller": ControllerNode}
 
 
 def run_node(name: str, config: TrainConfig, *, listen=(), connect=(), clock: str = "lockstep",
-             wait_s: float = 60.0, out_dir: Path | None = None, stats_path: Path | None = None) -> dict:
-    """Open the session, run the node to the end of the run, write its outputs; its stats."""
+             wait_s: float = 60.0, out_dir: Path | None = None, stats_path: Path | None = None,
+             restartable: bool = False, resume: bool = False, epoch: int = 0) -> dict:
+    """Open the session, run the node to the end of the run, write its outputs; its stats.
+    ``restartable``: take part in restarts (docs/processes.md), checkpoints in ``out_dir``;
+    ``resume``: this is a restart, from the newest of them, in epoch ``epoch``."""
+    checkpoints = None
+    if restartable or resume:
+        if out_dir is None:
+            raise ConfigError(f"{name}: a restartable node keeps its checkpoints under --out")
+        checkpoints = NodeCheckpoints(out_dir / CHECKPOINT_DIR, name)
     session = connect_session(name, listen, connect, wait_s)
-    node = NODE_CLASSES[name](config, session, clock=clock, wait_s=wait_s)
+    node = NODE_CLASSES[name](config, session, clock=clock, wait_s=wait_s, checkpoints=checkpoints, epoch=epoch)
     try:
+        if resume:
+            node.resume()
+        elif checkpoints is not None and checkpoints.clear():
+            node.log(f"removed its checkpoints of an earlier run in {checkpoints.folder}")
         node.log(f"up ({clock}), waiting for {', '.join(node.peers)}")
         node.run()
         if out_dir is not None:

@@ -62,16 +62,17 @@ def declare_publisher(session, key: str):
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
-def publish(session_or_publisher, message, key: str | None = None, encoder=None) -> None:
+def publish(session_or_publisher, message, key: str | None = None, encoder=None,
+            attachment: bytes | None = None) -> None:
     """Encode a stage message with the codec (``encoder``: the publisher's MessageEncoder, else a
-    one-off one) and put it (on ``key`` for a session, lossless)."""
+    one-off one) and put it (on ``key`` for a session, lossless), with ``attachment`` if any."""
     import zenoh
     from .codec import MessageEncoder
     typename, payload = (encoder or MessageEncoder()).encode(message)
     if key is None:
-        session_or_publisher.put(payload, encoding=typename)
+        session_or_publisher.put(payload, encoding=typename, attachment=attachment)
     else:
-        session_or_publisher.put(key, payload, encoding=typename,
+        session_or_publisher.put(key, payload, encoding=typename, attachment=attachment,
                                  congestion_control=zenoh.CongestionControl.BLOCK)
 
 

@@ -1,0 +1,169 @@
+"""Crash and restart, nothing lost: real node processes killed with SIGKILL under `up --restart
+on-failure`, a `train` process interrupted and killed, checkpoint files cut mid-write."""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+
+import pytest
+import torch
+
+from aec_events.checkpoint import read_checkpoint
+from aec_events.config import TrainConfig
+from aec_events.embedded import EmbeddedTrainer
+from aec_events.launch import up
+from aec_events.messages import TorsionCommand
+from aec_events.policy_file import policy_state
+from aec_events.restart import epoch_attachment
+from aec_events.transport import KEYS, NODES, open_session, publish, sample_message
+
+from helpers import free_endpoint, wait_for
+
+# 28 fixations, a checkpoint every 4 of them
+CONFIG = TrainConfig(iterations=280, n_subspaces=16, threads=1, seed=7, checkpoint_every=40)
+FIXATIONS = 28
+# each node is killed once the rewards of this fixation are out: two or three fixations past
+# its last checkpoint, so the others have work to undo
+KILLS = (("sensor", 6), ("encoder", 14), ("controller", 22))
+STALE_COMMANDS_AT = 24  # then a controller of epoch 0 commands the last fixation: never applied
+
+
+def node_pids(lines) -> dict:
+    """Each node's newest pid, from up's log."""
+    return {name: int(pid) for name, pid in re.findall(r"(\w+) (?:re)?started, pid (\d+)", "\n".join(lines))}
+
+
+def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path):
+    endpoint, lines, result = free_endpoint(), [], {}
+    supervisor = threading.Thread(target=lambda: result.update(code=up(
+        CONFIG, tmp_path, endpoint=endpoint, log=lines.append, restart="on-failure")))
+    supervisor.start()
+    rewarded = set()   # the fixations whose rewards have been out, any epoch
+    session = open_session(connect=[endpoint], mode="client", connect_timeout_s=60)
+    listener = session.declare_subscriber(KEYS["reward"], lambda sample: rewarded.add(
+        sample_message(sample)[0].iteration // CONFIG.iterations_per_fixation))
+    try:
+        for name, fixation in KILLS:
+            assert wait_for(lambda: fixation in rewarded, timeout=180), (name, lines)
+            os.kill(node_pids(lines)[name], signal.SIGKILL)
+            assert wait_for(lambda: f"{name} restarted" in "\n".join(lines), timeout=30), lines
+        assert wait_for(lambda: STALE_COMMANDS_AT in rewarded, timeout=180), lines
+        n, last = CONFIG.iterations_per_fixation, FIXATIONS - 1
+        stale = [TorsionCommand(0, last * n + i, 25.0, -25.0, 25.0, -25.0, last) for i in range(n)]
+        for command in stale:
+            publish(session, command, KEYS["torsion"], attachment=epoch_attachment(0))
+        publish(session, stale[0], KEYS["torsion"])  # and one without an epoch
+        supervisor.join(timeout=300)
+    finally:
+        listener.undeclare()
+        session.close()
+        if supervisor.is_alive():  # a hang: nothing of this test may outlive it
+            for pid in node_pids(lines).values():
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+            supervisor.join(timeout=30)
+    assert result.get("code") == 0, lines
+
+    stats = {name: json.loads((tmp_path / f"{name}_stats.json").read_text()) for name in NODES}
+    every_fixation_once = {str(k): 1 for k in range(FIXATIONS)}
+    for name, _ in KILLS:
+        assert stats[name]["completed"] == every_fixation_once, (name, stats[name]["completed"], stats[name]["restarts"], lines)
+        assert sorted(stats[name]["timeline"], key=int) == list(every_fixation_once), name
+        assert stats[name]["epoch"] == len(KILLS)
+        events = stats[name]["restarts"]
+        assert len(events) == len(KILLS) and sum("resumed" in e for e in events) == 1, events
+    assert sum(sum(s["undone"].values()) for s in stats.values()) > 0  # the others went back
+    assert stats["encoder"]["dropped"].get("stale_epoch", 0) >= CONFIG.iterations_per_fixation
+    assert stats["encoder"]["dropped"].get("no_epoch", 0) >= 1
+
+    uninterrupted = EmbeddedTrainer(CONFIG)   # the same as an uninterrupted `up` in lock-step
+    uninterrupted.train(progress=False)
+    expected, policy = policy_state(uninterrupted), read_checkpoint(tmp_path / "policy.pt")
+    for name, parameters in expected["policies"].items():
+        assert torch.equal(policy["policies"][name], parameters), name
+    assert torch.equal(policy["visited_states"], expected["visited_states"])
+    assert policy["train_stats"]["final_reward"] == expected["train_stats"]["final_reward"]
+    gassoms = read_checkpoint(tmp_path / "encoder.pt")["gassoms"]
+    for scale, gassom in uninterrupted.gassoms.items():
+        assert torch.equal(gassoms[scale]["bases"], gassom.state_dict()["bases"]), scale
+
+
+# the sensor in a thread: a killed run leaves no worker process behind (that one's own test is
+# in test_training.py)
+TRAIN = ["--iterations", "100", "--subspaces", "16", "--threads", "1", "--seed", "2", "--checkpoint-every", "20",
+         "--sensor-worker", "thread"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_train(tmp_path_factory):
+    """The run of TRAIN, never interrupted (in this process: the same as `train`'s)."""
+    from aec_events.cli import build_parser, config_from_args
+    trainer = EmbeddedTrainer(config_from_args(build_parser().parse_args(["train", *TRAIN])))
+    trainer.train(progress=False)
+    return trainer
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
+def test_train_stopped_then_resumed_ends_as_the_uninterrupted_run(tmp_path, sig, uninterrupted_train):
+    with open(tmp_path / "train.err", "w") as err:
+        train = subprocess.Popen([sys.executable, "-m", "aec_events.cli", "train", *TRAIN, "--out", str(tmp_path),
+                                  "--no-progress"], stderr=err)
+    try:
+        assert wait_for(lambda: (tmp_path / "checkpoint.pt").exists(), timeout=120)
+        train.send_signal(sig)
+        train.wait(timeout=60)
+    finally:
+        if train.poll() is None:
+            train.kill()
+    err = (tmp_path / "train.err").read_text()
+    assert train.returncode == (130 if sig == signal.SIGINT else -signal.SIGKILL), err
+    if sig == signal.SIGINT:
+        assert "interrupted" in err
+    resumed = EmbeddedTrainer.resume(tmp_path / "checkpoint.pt")
+    assert 0 < resumed.iteration < resumed.config.iterations  # stopped mid-run
+    resumed.train(progress=False)
+    for name, actor in uninterrupted_train.actors.items():
+        for key, value in actor.state_dict()["net"].items():
+            assert torch.equal(resumed.actors[name].state_dict()["net"][key], value), (name, key)
+        assert torch.equal(resumed.actors[name].average, actor.average), name
+    for scale, gassom in uninterrupted_train.gassoms.items():
+        assert torch.equal(resumed.gassoms[scale].state_dict()["bases"], gassom.state_dict()["bases"]), scale
+    assert resumed.fixation_rewards == uninterrupted_train.fixation_rewards
+
+
+WRITER = """
+import sys
+import torch
+from aec_events.checkpoint import write_checkpoint
+for i in range(10**6):
+    write_checkpoint(sys.argv[1], {"format": "test", "i": i, "data": torch.full((2**23,), float(i))})
+"""
+WHOLE_BYTES = 4 * 2**23  # the tensor alone
+
+
+def test_a_checkpoint_killed_mid_write_leaves_the_previous_one_whole(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    tmp = tmp_path / "checkpoint.pt.tmp"
+
+    def cut_short():
+        try:
+            return path.exists() and 0 < tmp.stat().st_size < WHOLE_BYTES
+        except FileNotFoundError:
+            return False
+    for _ in range(3):
+        writer = subprocess.Popen([sys.executable, "-c", WRITER, str(path)])
+        try:
+            assert wait_for(cut_short, timeout=120)
+            writer.send_signal(signal.SIGKILL)     # in the middle of a write
+            writer.wait(timeout=30)
+        finally:
+            if writer.poll() is None:
+                writer.kill()
+        state = read_checkpoint(path)
+        assert torch.equal(state["data"], torch.full((2**23,), float(state["i"])))
