@@ -19,9 +19,15 @@ result, equals the embedded runner's. ``realtime``: the sensor publishes each me
 sensor time on the wall clock, like a camera; the encoder skips fixations it cannot catch up
 with, the controller drops samples whose rewards never come, all counted.
 
+Restarts (``up --restart on-failure``, aec_events.restart): a restartable node checkpoints at
+fixation boundaries, tags what it publishes with its epoch and takes only its own epoch's
+messages; when a restarted peer announces a newer epoch it goes back to the peer's fixation
+(``Rewind``), so in lock-step the run ends as it would have without the restart.
+
 Bad input never stops a node: a payload that does not decode, a message of the wrong type on a
 key, non-finite angles, ids out of sequence are dropped, counted by reason and logged (the first
-few of each reason). A peer whose token goes away is an error naming it.
+few of each reason). A peer whose token goes away is an error naming it (a restartable node
+waits for it to come back).
 """
 
 from __future__ import annotations
@@ -218,20 +224,21 @@ class Node:
             self.wait_for_peers()
             self.run_from(0)
             return
-        if self.boundary == self.fixations:  # resumed at the end: say so, and stay while needed
-            self._declare_epoch_token(self.fixations)
-            self._await_end(self._alive_now())
-            return
-        self.wait_for_peers()
+        # resumed after its last fixation: its peers may have finished and gone already
+        at_end = self.boundary == self.fixations
+        if not at_end:
+            self.wait_for_peers()
         while True:
             try:
                 self.reached(self.boundary)
-                self._enter_epoch()
+                if not at_end:
+                    self._enter_epoch()
                 self.run_from(self.boundary)
-                self._await_end(set(self.peers))
+                self._await_end(self._alive_now() if at_end else set(self.peers))
                 return
             except Rewind as rewind:
                 self._rewind(rewind)
+                at_end = False
 
     def run_from(self, fixation: int) -> None:
         """This node's part of the fixations from ``fixation`` to the end."""

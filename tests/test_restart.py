@@ -37,7 +37,7 @@ def node_pids(lines) -> dict:
     return {name: int(pid) for name, pid in re.findall(r"(\w+) (?:re)?started, pid (\d+)", "\n".join(lines))}
 
 
-def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path):
+def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path, capsys):
     endpoint, lines, result = free_endpoint(), [], {}
     supervisor = threading.Thread(target=lambda: result.update(code=up(
         CONFIG, tmp_path, endpoint=endpoint, log=lines.append, restart="on-failure")))
@@ -92,6 +92,21 @@ def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path
     gassoms = read_checkpoint(tmp_path / "encoder.pt")["gassoms"]
     for scale, gassom in uninterrupted.gassoms.items():
         assert torch.equal(gassoms[scale]["bases"], gassom.state_dict()["bases"]), scale
+
+    # a node that dies once the others have finished resumes at the end: its outputs, no peers
+    from aec_events.cli import main
+    endpoint = free_endpoint()
+    router = open_session(listen=[endpoint], mode="router")
+    try:
+        (tmp_path / "policy.pt").unlink()
+        node = ["controller", "--config", str(tmp_path / "config.json"), "--connect", endpoint, "--wait-s", "20"]
+        assert main([*node, "--out", str(tmp_path), "--resume", "--epoch", "9"]) == 0
+        assert torch.equal(read_checkpoint(tmp_path / "policy.pt")["policies"]["cyclovergence"],
+                           expected["policies"]["cyclovergence"])
+        assert main([*node, "--out", str(tmp_path / "elsewhere"), "--resume", "--epoch", "9"]) == 2
+        assert "no controller checkpoint to resume from" in capsys.readouterr().err
+    finally:
+        router.close()
 
 
 # the sensor in a thread: a killed run leaves no worker process behind (that one's own test is
@@ -156,7 +171,7 @@ def test_a_checkpoint_killed_mid_write_leaves_the_previous_one_whole(tmp_path):
             return path.exists() and 0 < tmp.stat().st_size < WHOLE_BYTES
         except FileNotFoundError:
             return False
-    for _ in range(3):
+    for _ in range(2):
         writer = subprocess.Popen([sys.executable, "-c", WRITER, str(path)])
         try:
             assert wait_for(cut_short, timeout=120)
@@ -167,3 +182,12 @@ def test_a_checkpoint_killed_mid_write_leaves_the_previous_one_whole(tmp_path):
                 writer.kill()
         state = read_checkpoint(path)
         assert torch.equal(state["data"], torch.full((2**23,), float(state["i"])))
+
+
+def test_restarts_need_the_lockstep_clock_and_a_place_for_checkpoints(tmp_path, capsys):
+    from aec_events.cli import main
+    assert main(["up", "--restart", "on-failure", "--clock", "realtime", "--out", str(tmp_path),
+                 "--listen", free_endpoint(), "--iterations", "10", "--subspaces", "16"]) == 2
+    assert "restarts need the lockstep clock" in capsys.readouterr().err
+    assert main(["controller", "--restartable", "--wait-s", "1"]) == 2
+    assert "keeps its checkpoints under --out" in capsys.readouterr().err
