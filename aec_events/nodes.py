@@ -273,10 +273,13 @@ class Node:
 
     def resume(self) -> None:
         """Start from the newest checkpoint (a new process for a node that died): its stages,
-        its boundary and its counts."""
+        its boundary and its counts. Without one it died before its first, at the start, and
+        its peers cannot have gone on without it: it starts afresh."""
         state = self.checkpoints.newest(self.log)
         if state is None:
-            raise CheckpointError(f"{self.checkpoints.folder}: no {self.name} checkpoint to resume from")
+            self.restarts.append({"resumed": 0, "epoch": self.epoch})
+            self.log(f"no checkpoint in {self.checkpoints.folder} yet: from the start, epoch {self.epoch}")
+            return
         if TrainConfig.from_dict(state["config"]) != self.config:
             raise ConfigError(f"{self.checkpoints.path(state['fixation'])}: a checkpoint of another run")
         self._load(state)

@@ -37,7 +37,7 @@ def node_pids(lines) -> dict:
     return {name: int(pid) for name, pid in re.findall(r"(\w+) (?:re)?started, pid (\d+)", "\n".join(lines))}
 
 
-def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path, capsys):
+def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path):
     endpoint, lines, result = free_endpoint(), [], {}
     supervisor = threading.Thread(target=lambda: result.update(code=up(
         CONFIG, tmp_path, endpoint=endpoint, log=lines.append, restart="on-failure")))
@@ -72,8 +72,8 @@ def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path
 
     stats = {name: json.loads((tmp_path / f"{name}_stats.json").read_text()) for name in NODES}
     every_fixation_once = {str(k): 1 for k in range(FIXATIONS)}
-    for name, _ in KILLS:
-        assert stats[name]["completed"] == every_fixation_once, (name, stats[name]["completed"], stats[name]["restarts"], lines)
+    for name in NODES:  # fixation ids continuous, each fixation done once
+        assert stats[name]["completed"] == every_fixation_once, (name, stats[name]["restarts"])
         assert sorted(stats[name]["timeline"], key=int) == list(every_fixation_once), name
         assert stats[name]["epoch"] == len(KILLS)
         events = stats[name]["restarts"]
@@ -103,8 +103,6 @@ def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path
         assert main([*node, "--out", str(tmp_path), "--resume", "--epoch", "9"]) == 0
         assert torch.equal(read_checkpoint(tmp_path / "policy.pt")["policies"]["cyclovergence"],
                            expected["policies"]["cyclovergence"])
-        assert main([*node, "--out", str(tmp_path / "elsewhere"), "--resume", "--epoch", "9"]) == 2
-        assert "no controller checkpoint to resume from" in capsys.readouterr().err
     finally:
         router.close()
 
