@@ -1,5 +1,5 @@
 """Command line: ``aec-events train | eval | bench | up | sensor | encoder | controller | record |
-replay | import | export | firmware | sweep``."""
+replay | view | import | export | firmware | sweep``."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from pathlib import Path
 
 from .checkpoint import CheckpointError
 from .config import DVS_KEYS, ConfigError, TrainConfig, resolve_sensor_config
+from .fixation_source import SensorWorkerError
 from .recording import RecordingError
 from .transport import WAIT_S, NodeError
 
@@ -119,7 +120,10 @@ def cmd_train(args) -> int:
         trainer = EmbeddedTrainer.resume(Path(args.resume), args.iterations)
         print(f"resumed {args.resume} at iteration {trainer.iteration}", file=sys.stderr)
     else:
-        trainer = EmbeddedTrainer(config_from_args(args), record=Path(args.record) if args.record else None)
+        config = config_from_args(args)
+        if config.textures and not config.recording:
+            warn_sparse_scenes(config, "train")
+        trainer = EmbeddedTrainer(config, record=Path(args.record) if args.record else None)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(trainer.config.to_dict(), indent=2))
     trainer.train(out_dir=out, progress=not args.no_progress)
@@ -136,6 +140,33 @@ def cmd_train(args) -> int:
     print(f"{trainer.iteration} iterations in {trainer.wall_seconds:.0f} s "
           f"({trainer.iteration / max(trainer.wall_seconds, 1e-9):.0f} it/s); "
           f"policy {out / 'policy.pt'}, picture {out / 'policies.png'}")
+    return 0
+
+
+SCENE_CHECK_FIXATIONS = 4  # per texture before a run: about 2 s each
+
+
+def warn_sparse_scenes(config: TrainConfig, command: str) -> None:
+    """A warning line for each texture too sparse to learn torsion from (docs/scenes.md)."""
+    from .scenes import SPARSE_EVENTS_PER_EYE, check_scenes
+    for check in check_scenes(config, SCENE_CHECK_FIXATIONS):
+        if check.sparse:
+            print(f"aec-events {command}: warning: scene {check.name!r} gives {check.events_per_eye:,.0f} "
+                  f"events per eye and fixation, fewer than {SPARSE_EVENTS_PER_EYE:,}: too sparse to "
+                  "learn torsion from (docs/scenes.md; `aec-events scenes` checks a folder)", file=sys.stderr)
+
+
+def cmd_scenes(args) -> int:
+    from .scenes import check_scenes, format_checks
+    config = config_from_args(args)
+
+    def progress(check):
+        print(f"{check.name}: {check.events_per_eye:,.0f} events per eye and fixation", file=sys.stderr)
+    checks = check_scenes(config, args.fixations, progress=None if args.no_progress else progress)
+    print(format_checks(checks))
+    if args.json:
+        Path(args.json).write_text(json.dumps([dataclasses.asdict(c) | {"sparse": c.sparse} for c in checks],
+                                              indent=1) + "\n")
     return 0
 
 
@@ -193,15 +224,25 @@ def cmd_up(args) -> int:
         raise ConfigError("up runs the event camera path; frame input is embedded only (train)")
     out = Path(args.out)
     code = up(config, out, clock=args.clock, endpoint=args.listen, wait_s=args.wait_s,
-              record=Path(args.record) if args.record else None, restart=args.restart)
+              record=Path(args.record) if args.record else None, ros_domain=args.ros_domain,
+              secure=_secure(args), images=args.images, restart=args.restart)
     if code == 0:
         evaluate_run(out)
     return code
 
 
+def _secure(args):
+    """The ``--secure`` config read (``security.SecureConfig``), or None without one."""
+    from .security import SecureConfig
+    if args.secure and getattr(args, "ros_domain", None) is not None:
+        raise ConfigError("--secure and --ros-domain do not go together yet: the access rules "
+                          "are written for the plain aec/... keys, not rmw_zenoh's")
+    return SecureConfig.read(args.secure) if args.secure else None
+
+
 def _session(args, name: str):
     from .nodes import connect_session
-    return connect_session(name, args.listen or (), args.connect or (), args.wait_s)
+    return connect_session(name, args.listen or (), args.connect or (), args.wait_s, _secure(args))
 
 
 def cmd_record(args) -> int:
@@ -211,16 +252,52 @@ def cmd_record(args) -> int:
         summary = record_emulator(args.out, config, args.fixations, progress=not args.no_progress)
     else:
         info = {"endpoints": {"listen": args.listen or [], "connect": args.connect or []}}
+        if args.ros_domain is not None:
+            info["ros_domain"] = args.ros_domain
         if args.config:
             info["config"] = json.loads(Path(args.config).read_text())
         session = _session(args, "record")
         try:
-            summary = record_session(session, args.out, args.duration_s, args.idle_s, info)
+            summary = record_session(session, args.out, args.duration_s, args.idle_s, info,
+                                     ros_domain=args.ros_domain)
         finally:
             session.close()
     total = sum(summary["messages"].values())
-    print(f"{args.out}: {total} messages, {summary['bytes'] / 1e6:.1f} MB of payload"
+    pictures = sum(summary.get("pictures", {}).values())
+    print(f"{args.out}: {total} messages, {pictures} pictures drawn, {summary['bytes'] / 1e6:.1f} MB of payload"
           + (f", {summary['dropped']} malformed not recorded" if summary.get("dropped") else ""))
+    return 0
+
+
+def cmd_view(args) -> int:
+    from . import viewer
+    if args.secure:  # its session would need a role of its own in the access rules
+        raise ConfigError("view does not take --secure yet: run it where the router listens in plain")
+    run = viewer.PolicyFiles(args.run) if args.run else None
+    live = args.recording is None and (args.connect or args.listen or run is None)
+    session = _session(args, "view") if live else None  # first: no viewer for a router that is not there
+    try:
+        stream = viewer.open_stream(Path(args.save) if args.save else None, args.web_port, args.grpc_port,
+                                    log=viewer.log_line)
+        sink = viewer.RerunSink(stream)
+        if args.recording is not None:
+            summary = viewer.view_recording(args.recording, sink, run)
+        elif live:
+            offset = json.loads((Path(args.run) / "config.json").read_text()).get("offset_deg", 0.0) \
+                if run is not None and (Path(args.run) / "config.json").is_file() else 0.0
+            summary = viewer.view_live(session, sink, float(offset), run, args.duration_s, args.idle_s,
+                                       args.ros_domain)
+        else:
+            summary = viewer.view_live_files(sink, run, args.duration_s)
+        viewer.log_line(f"{summary['logged']} items drawn")
+        if args.save:
+            stream.flush()
+            stream.disconnect()
+        else:
+            viewer.serve_forever(viewer.log_line)
+    finally:
+        if session is not None:
+            session.close()
     return 0
 
 
@@ -237,13 +314,14 @@ def cmd_replay(args) -> int:
             changes["iterations"] = args.iterations
         config = dataclasses.replace(config, **changes)  # checked again
         run_node("sensor", config, listen=args.listen or (), connect=args.connect or (),
-                 clock="lockstep", wait_s=args.wait_s)
+                 clock="lockstep", wait_s=args.wait_s, ros_domain=args.ros_domain,
+                 secure=_secure(args))
         return 0
     from .record_replay import replay_paced
     session = _session(args, "replay")
     try:
         summary = replay_paced(args.recording, session, args.start_s, args.end_s, args.speed,
-                               allow_truncated=args.allow_truncated)
+                               allow_truncated=args.allow_truncated, ros_domain=args.ros_domain)
     finally:
         session.close()
     print(f"{args.recording}: {sum(summary['messages'].values())} messages in {summary['wall_s']:.1f} s, "
@@ -323,7 +401,8 @@ def cmd_node(args) -> int:
     config = dataclasses.replace(config, **changes)  # checked again
     run_node(args.command, config, listen=args.listen or (), connect=args.connect or (), clock=args.clock,
              wait_s=args.wait_s, out_dir=Path(args.out) if args.out else None,
-             stats_path=Path(args.stats) if args.stats else None,
+             stats_path=Path(args.stats) if args.stats else None, ros_domain=args.ros_domain,
+             secure=_secure(args), images=args.images,
              restartable=args.restartable, resume=args.resume, epoch=args.epoch)
     return 0
 
@@ -365,15 +444,40 @@ def add_endpoint_options(parser: argparse.ArgumentParser, router: bool = False) 
                             help="route here instead: be the router the others connect to")
     parser.add_argument(ENDPOINT_FLAGS["wait_s"], dest="wait_s", type=float, default=WAIT_S,
                         help=f"how long to wait for the router and the peers (default {WAIT_S:g} s)")
+    parser.add_argument(ENDPOINT_FLAGS["ros_domain"], dest="ros_domain", type=ros_domain_id, metavar="N",
+                        help="speak rmw_zenoh (ROS 2 Jazzy and later) on ROS domain N: its keys, "
+                        "attachments and liveliness tokens instead of the plain aec/... keys (docs/ros2.md)")
+    parser.add_argument(ENDPOINT_FLAGS["secure"], dest="secure", metavar="CONFIG",
+                        help="TLS with certificates and access control by role (docs/security.md)")
 
 
-ENDPOINT_FLAGS = {"connect": "--connect", "listen": "--listen", "wait_s": "--wait-s"}
+def ros_domain_id(text: str) -> int:
+    """--ros-domain's value, refused here where ROS 2 would refuse it."""
+    from .ros_zenoh import DOMAIN_IDS
+    value = int(text)  # argparse names the option of a word that is no number
+    if value not in DOMAIN_IDS:
+        raise argparse.ArgumentTypeError(f"ROS 2 domain ids are 0 to {DOMAIN_IDS[-1]}, not {value}")
+    return value
 
 
-def endpoint_arguments(connect=(), listen=(), wait_s: float = WAIT_S) -> list[str]:
-    """The command-line words of ``add_endpoint_options``' options (for a command to start)."""
+IMAGES_FLAG = "--images"
+IMAGES_HELP = ("also publish pictures (docs/viewing.md): the sensor each eye's events as images with "
+               "its camera info, the controller the head's joint states and TF")
+
+
+ENDPOINT_FLAGS = {"connect": "--connect", "listen": "--listen", "wait_s": "--wait-s", "ros_domain": "--ros-domain",
+                  "secure": "--secure"}
+
+
+def endpoint_arguments(connect=(), listen=(), wait_s: float = WAIT_S, ros_domain: int | None = None,
+                       secure=None) -> list[str]:
+    """The command-line words of ``add_endpoint_options``' options (for a command to start);
+    ``secure``: the ``--secure`` config's path."""
     words = [word for endpoint in connect for word in (ENDPOINT_FLAGS["connect"], endpoint)]
     words += [word for endpoint in listen for word in (ENDPOINT_FLAGS["listen"], endpoint)]
+    if ros_domain is not None:
+        words += [ENDPOINT_FLAGS["ros_domain"], str(ros_domain)]
+    words += [ENDPOINT_FLAGS["secure"], str(secure)] if secure is not None else []
     return words + [ENDPOINT_FLAGS["wait_s"], str(wait_s)]
 
 
@@ -394,6 +498,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-progress", action="store_true", help="a line per checkpoint, no bar")
     # unset, so that --resume can tell a run's own length from one asked for
     t.set_defaults(func=cmd_train, iterations=None)
+
+    sc = sub.add_parser("scenes", help="per texture (--textures FOLDER, default the photographs): "
+                        "the events the learner sees and whether the scene is too sparse to learn from")
+    add_run_options(sc)
+    sc.add_argument("--fixations", type=int, default=6, help="saccades per texture (default 6)")
+    sc.add_argument("--json", metavar="FILE", help="also write the checks as JSON")
+    sc.add_argument("--no-progress", action="store_true")
+    sc.set_defaults(func=cmd_scenes)
 
     e = sub.add_parser("eval", help="the evaluation of a policy or checkpoint: RMSE against "
                        "Listing's law on the gaze grid, the fitted Listing's plane (docs/evaluation.md)")
@@ -445,9 +557,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "paces by the wall clock, late work is counted")
     add_endpoint_options(u, router=True)
     u.add_argument("--record", metavar="MCAP", help="record all aec/** traffic")
+    u.add_argument(IMAGES_FLAG, action="store_true", help=IMAGES_HELP)
     u.add_argument("--restart", choices=RESTARTS, default="no", help="on-failure: a node that "
                    "dies is started again from its last checkpoint (every --checkpoint-every "
-                   "iterations) and the run goes on, lock-step only (docs/processes.md)")
+                   "iterations) and the run goes on, lock-step only, not with --ros-domain "
+                   "(docs/processes.md)")
     u.set_defaults(func=cmd_up)
 
     r = sub.add_parser("record", help="record aec/** traffic (or the emulator alone) to MCAP")
@@ -495,6 +609,22 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--packet-us", type=int, default=10_000, help="event packet length")
     i.set_defaults(func=cmd_import)
 
+    from .viewer import GRPC_PORT, WEB_PORT
+    v = sub.add_parser("view", help="a run in a browser (Rerun's web viewer, served here): both eyes' "
+                       "events, the address filter's windows, torsion commands, rewards, the learned "
+                       "policies (docs/viewing.md)")
+    v.add_argument("recording", nargs="?", metavar="RECORDING.mcap", help="a recording (default: live "
+                   "from zenoh, --connect)")
+    add_endpoint_options(v)
+    v.add_argument("--run", metavar="DIR", help="a run folder: its learned policies as its checkpoint.pt "
+                   "or policy.pt changes (alone: only those, no zenoh)")
+    v.add_argument("--save", metavar="OUT.rrd", help="write a Rerun file instead of serving the viewer")
+    v.add_argument("--web-port", type=int, default=WEB_PORT, help=f"the web viewer's port (default {WEB_PORT})")
+    v.add_argument("--grpc-port", type=int, default=GRPC_PORT, help=f"the viewer's data port (default {GRPC_PORT})")
+    v.add_argument("--duration-s", type=float, help="live: stop drawing after this long (default: Ctrl-C)")
+    v.add_argument("--idle-s", type=float, help="live: stop drawing this long after the last message")
+    v.set_defaults(func=cmd_view)
+
     x = sub.add_parser("export", help="one eye's events of a recording to AEDAT4 (for DV)")
     x.add_argument("recording", metavar="IN.mcap")
     x.add_argument("out", metavar="OUT.aedat4")
@@ -534,6 +664,7 @@ def build_parser() -> argparse.ArgumentParser:
         n.add_argument("--clock", choices=CLOCKS, default="lockstep")
         n.add_argument("--out", metavar="DIR", help="controller: policy.pt; encoder: encoder.pt")
         n.add_argument("--stats", metavar="JSON", help="write counts and per-fixation timings here")
+        n.add_argument(IMAGES_FLAG, action="store_true", help=IMAGES_HELP)
         n.add_argument("--restartable", action="store_true", help="take part in restarts: "
                        "checkpoints under --out, wait for a peer that died to come back, go back "
                        "to the fixation a restarted peer resumes from")
@@ -566,7 +697,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, CheckpointError, FileNotFoundError, NodeError, RecordingError) as exc:
+    except (ConfigError, CheckpointError, FileNotFoundError, NodeError, RecordingError,
+            SensorWorkerError) as exc:
         print(f"aec-events {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except ValueError as exc:  # e.g. a texture folder without images

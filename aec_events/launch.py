@@ -6,7 +6,10 @@ that connects there sees all ``aec/**`` traffic), starts ``sensor``, ``encoder``
 supervises them: when all have finished it exits 0; when one dies it stops the others and exits
 non-zero naming it, or with ``restart="on-failure"`` starts it again from its last checkpoint
 (the nodes' restart protocol, aec_events.restart: every node goes back to the fixation the new
-one resumes from, in a new epoch) up to ``RESTARTS_PER_NODE`` times; Ctrl-C stops all.
+one resumes from, in a new epoch) up to ``RESTARTS_PER_NODE`` times; Ctrl-C stops all. With a
+ROS domain the nodes speak rmw_zenoh and the router stands in for ROS 2's ``rmw_zenohd`` (same
+default port) for ROS 2 nodes too (docs/ros2.md); restarts are refused there
+(``restart.ROS_REFUSED``).
 """
 
 from __future__ import annotations
@@ -18,8 +21,9 @@ import sys
 import time
 from pathlib import Path
 
-from .cli import endpoint_arguments
+from .cli import IMAGES_FLAG, endpoint_arguments
 from .config import ConfigError, TrainConfig
+from .restart import ROS_REFUSED
 from .transport import ALIVE, DEFAULT_ENDPOINT, NODES, WAIT_S, open_session
 
 STOP_GRACE_S = 10.0  # after SIGINT, before SIGKILL
@@ -28,12 +32,18 @@ RESTARTS_PER_NODE = 5  # a node that keeps dying (a fault that comes back) ends 
 
 
 def node_command(name: str, config_path: Path, endpoint: str, clock: str, out_dir: Path,
-                 wait_s: float, restartable: bool = False, epoch: int | None = None) -> list[str]:
-    """The command line of one node, a client of ``up``'s router on ``endpoint``;
-    ``restartable``: it takes part in restarts; ``epoch``: it is a restart, in this epoch."""
+                 wait_s: float, ros_domain: int | None = None, secure=None,
+                 images: bool = False, restartable: bool = False, epoch: int | None = None) -> list[str]:
+    """The command line of one node, a client of ``up``'s router on ``endpoint`` (``secure``:
+    the ``--secure`` config, handed on); ``restartable``: it takes part in restarts; ``epoch``:
+    it is a restart, in this epoch."""
     command = [sys.executable, "-m", "aec_events.cli", name, "--config", str(config_path),
-               *endpoint_arguments(connect=[endpoint], wait_s=wait_s), "--clock", clock,
+               *endpoint_arguments(connect=[endpoint], wait_s=wait_s, ros_domain=ros_domain,
+                                   secure=None if secure is None else secure.path),
+               "--clock", clock,
                "--out", str(out_dir), "--stats", str(out_dir / f"{name}_stats.json")]
+    if images:
+        command.append(IMAGES_FLAG)
     if restartable:
         command.append("--restartable")
     if epoch is not None:
@@ -56,17 +66,23 @@ def stop(processes: dict) -> None:
 
 
 def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: str = DEFAULT_ENDPOINT,
-       wait_s: float = WAIT_S, log=None, record: Path | None = None, restart: str = "no") -> int:
+       wait_s: float = WAIT_S, log=None, record: Path | None = None, ros_domain: int | None = None,
+       secure=None, images: bool = False, restart: str = "no") -> int:
     log = log or (lambda line: print(f"aec-events up: {line}", file=sys.stderr, flush=True))
     if restart not in RESTARTS:
         raise ConfigError(f"unknown restart policy {restart!r}: choose one of {', '.join(RESTARTS)}")
     if restart != "no" and clock != "lockstep":
         raise ConfigError("restarts need the lockstep clock: a real-time sensor does not send a fixation again")
+    if restart != "no" and ros_domain is not None:
+        raise ConfigError(ROS_REFUSED)
     restartable = restart != "no"
+    if secure is not None:  # security.SecureConfig: TLS only, the router enforcing the roles
+        from .security import tls_endpoints
+        endpoint = tls_endpoints([endpoint])[0]
     out_dir.mkdir(parents=True, exist_ok=True)
     config_path = out_dir / "config.json"
     config_path.write_text(json.dumps(config.to_dict(), indent=2))
-    router = open_session(listen=[endpoint], mode="router")
+    router = open_session(listen=[endpoint], mode="router", secure=secure, role="router")
     alive: set[str] = set()
 
     def on_alive(sample):
@@ -79,13 +95,14 @@ def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: st
     if record is not None:
         from .record_replay import ZenohRecorder
         recorder = ZenohRecorder(router, record, {"config": config.to_dict(), "seed": config.seed,
-                                                  "clock": clock, "source": "aec-events up"})
+                                                  "clock": clock, "source": "aec-events up"},
+                                 ros_domain=ros_domain)
     processes: dict[str, subprocess.Popen] = {}
     restarts = dict.fromkeys(NODES, 0)
     try:
         for name in NODES:
             processes[name] = subprocess.Popen(node_command(name, config_path, endpoint, clock, out_dir, wait_s,
-                                                            restartable))
+                                                            ros_domain, secure, images, restartable))
             log(f"{name} started, pid {processes[name].pid}")
         log(f"router on {endpoint}; waiting for {', '.join(NODES)}")
         announced, started = False, time.monotonic()
@@ -102,7 +119,8 @@ def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: st
                     restarts[name] += 1
                     epoch = sum(restarts.values())  # one for each restart: always a new one
                     processes[name] = subprocess.Popen(node_command(name, config_path, endpoint, clock, out_dir,
-                                                                    wait_s, restartable, epoch))
+                                                                    wait_s, ros_domain, secure, images,
+                                                                    restartable, epoch))
                     log(f"node {name!r} died (exit {code}); {name} restarted, pid {processes[name].pid}, "
                         f"epoch {epoch} (restart {restarts[name]} of {RESTARTS_PER_NODE})")
                     continue

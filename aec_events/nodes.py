@@ -4,7 +4,8 @@ stages (docs/processes.md).
 Each node is one process with its own zenoh session. It builds only its own stages from the run
 config (``aec_events.build``: the same objects and seeds as the embedded runner), declares the
 liveliness token ``aec/alive/<node>``, waits for its peers' tokens, and exchanges the stages'
-messages, serialized by the codec, on the keys of ``transport.KEYS``. Per fixation k (iterations k n ... k n + n - 1):
+messages, serialized by the codec, on the keys of ``transport.KEYS`` (with a ROS domain, on
+rmw_zenoh's keys as the ROS 2 node ``/aec/<node>``: ``ros_zenoh``). Per fixation k (iterations k n ... k n + n - 1):
 
     sensor     -> Joints(pre), plan, pre-saccadic packets, onset, saccade packets, offset,
                   Joints(post), post-saccadic packets
@@ -22,12 +23,18 @@ with, the controller drops samples whose rewards never come, all counted.
 Restarts (``up --restart on-failure``, aec_events.restart): a restartable node checkpoints at
 fixation boundaries, tags what it publishes with its epoch and takes only its own epoch's
 messages; when a restarted peer announces a newer epoch it goes back to the peer's fixation
-(``Rewind``), so in lock-step the run ends as it would have without the restart.
+(``Rewind``), so in lock-step the run ends as it would have without the restart. Not with a ROS
+domain: the epoch travels in the zenoh attachment, which rmw_zenoh's format takes for its own.
+
+With ``--images`` the sensor also publishes each eye's events drawn as images (with its camera
+model) and the controller the head's joint states and the eyes' TF (``aec_events.pictures``),
+for the tools people look with (a fixation sent again after a rewind draws its pictures again).
 
 Bad input never stops a node: a payload that does not decode, a message of the wrong type on a
-key, non-finite angles, ids out of sequence are dropped, counted by reason and logged (the first
-few of each reason). A peer whose token goes away is an error naming it (a restartable node
-waits for it to come back).
+key, non-finite angles, ids out of sequence, and torsion commands the ``command_guard`` rejects
+(out of range, from another controller, replayed, stale, for another fixation) are dropped,
+counted by reason and logged (the first few of each reason). A peer whose token goes away is an
+error naming it (a restartable node waits for it to come back).
 """
 
 from __future__ import annotations
@@ -44,30 +51,38 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointError
-from .codec import MessageDecoder, MessageEncoder
+from .codec import TYPES, MessageDecoder, MessageEncoder
+from .command_guard import CONTROLLER_IDENTITY, CommandGuard, CommandNumbering, Rejection
 from .config import ConfigError, TrainConfig
 from .build import (build_address_filter, build_controller, build_encoder, build_event_scoring,
                     build_eyes, build_source, post_window_us, use_threads)
 from .history import TrainingHistory
 from .messages import EYES, EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
 from .recording import message_time_ns
-from .restart import (CHECKPOINT_DIR, CHECKPOINT_FORMAT, EPOCH_TOKENS, NodeCheckpoints, Rewind,
+from .restart import (CHECKPOINT_DIR, CHECKPOINT_FORMAT, EPOCH_TOKENS, ROS_REFUSED, NodeCheckpoints, Rewind,
                       checkpoint_interval, epoch_attachment, epoch_token, parse_epoch_token, sample_epoch)
+from .ros_zenoh import RosNode
 from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, Pacer, declare_publisher,
-                        key_for, open_session, sample_message)
+                        declare_subscriber, key_for, open_session, sample_message)
 
 LOGGED_PER_REASON = 5  # log lines per drop reason; the counts go on
 GONE_GRACE_S = 2.0     # silence after a peer's token is gone before it counts as gone
 
 
-def connect_session(name: str, listen=(), connect=(), wait_s: float = 60.0):
+def connect_session(name: str, listen=(), connect=(), wait_s: float = 60.0, secure=None):
     """The node's session: a router where it listens, else a client of the router at
-    ``connect`` (default: DEFAULT_ENDPOINT), waiting up to ``wait_s`` for it."""
+    ``connect`` (default: DEFAULT_ENDPOINT), waiting up to ``wait_s`` for it. With ``secure``
+    (``security.SecureConfig``): over TLS, with the certificate of the name's role."""
+    from .security import SecurityError, role_of, tls_endpoints
     if listen:
-        return open_session(listen=listen, connect=connect, mode="router")
+        return open_session(listen=listen, connect=connect, mode="router", secure=secure, role=role_of(name))
     connect = list(connect) or [DEFAULT_ENDPOINT]
+    connect = connect if secure is None else tls_endpoints(connect)
     try:
-        return open_session(connect=connect, mode="client", connect_timeout_s=wait_s)
+        return open_session(connect=connect, mode="client", connect_timeout_s=wait_s, secure=secure,
+                            role=role_of(name))
+    except SecurityError:
+        raise
     except Exception as exc:  # zenoh's own error, named
         raise NodeError(f"{name}: no zenoh router at {', '.join(connect)} after {wait_s:.0f} s ({exc})") from None
 
@@ -79,7 +94,8 @@ class Node:
     peers: tuple[str, ...] = ()
 
     def __init__(self, config: TrainConfig, session, clock: str = "lockstep", wait_s: float = 60.0,
-                 log=None, checkpoints: NodeCheckpoints | None = None, epoch: int = 0):
+                 log=None, ros=None, controller_identity: str = CONTROLLER_IDENTITY,
+                 images: bool = False, checkpoints: NodeCheckpoints | None = None, epoch: int = 0):
         if config.input != "events":
             raise ConfigError("the distributed runner carries events; frame input is embedded only")
         if clock not in CLOCKS:
@@ -87,7 +103,11 @@ class Node:
         if checkpoints is not None and clock != "lockstep":
             raise ConfigError("restarts need the lockstep clock: a real-time sensor does not "
                               "send a fixation again")
+        if checkpoints is not None and ros is not None:
+            raise ConfigError(ROS_REFUSED)
         self.config, self.session, self.clock, self.wait_s = config, session, clock, wait_s
+        self.ros = ros  # the ROS 2 node this one appears as (ros_zenoh.RosNode), None: plain keys
+        self.controller_identity = controller_identity  # whose torsion commands count (command_guard)
         self.log = log or (lambda line: print(f"aec-events {self.name}: {line}", file=sys.stderr, flush=True))
         self.n = config.iterations_per_fixation
         self.fixations = math.ceil(config.iterations / self.n)
@@ -108,13 +128,29 @@ class Node:
         self._decoders: dict[int, MessageDecoder] = {}     # epoch -> the decoder of its messages
         self._epoch_token = None
         # subscribers before the token: whoever sees the token finds them declared
-        self._subs = [session.declare_subscriber(key, self._on_sample) for key in self.subscribes]
+        self._subs = [declare_subscriber(session, key, self._on_sample, ros, self.drop) for key in self.subscribes]
         liveliness = session.liveliness()
         self._alive_sub = liveliness.declare_subscriber(f"{ALIVE}/*", self._on_alive, history=True)
         self._epoch_sub = (liveliness.declare_subscriber(EPOCH_TOKENS, self._on_epoch, history=True)
                            if checkpoints is not None else None)
         self._token = liveliness.declare_token(f"{ALIVE}/{self.name}")
         self._publishers: dict[str, object] = {}
+        self.pictures = self.picture_stage() if images else None
+
+    def picture_stage(self):
+        """The stage that draws this node's pictures (``--images``; None: it draws none)."""
+        return None
+
+    def restart_pictures(self) -> None:
+        """A fresh picture stage (after a rewind): the images it had open were of the fixations
+        undone, and those are drawn again as they are sent again."""
+        if self.pictures is not None:
+            self.pictures = self.picture_stage()
+
+    def draw(self, message) -> None:
+        """Publish the pictures of a message, where this node draws them."""
+        for picture in self.pictures.take(message) if self.pictures is not None else ():
+            self.publish(picture)
 
     # --- inputs (zenoh's threads) -----------------------------------------------------------
     def _on_alive(self, sample) -> None:
@@ -137,7 +173,9 @@ class Node:
 
     def _on_sample(self, sample) -> None:
         t0 = time.perf_counter()
-        epoch = sample_epoch(sample)
+        # only a restartable node's peers tag their messages, and never on rmw_zenoh's keys,
+        # whose attachment (``ros_zenoh.TopicSample``'s) is rmw_zenoh's own
+        epoch = sample_epoch(sample) if self.checkpoints is not None else None
         # each epoch's packets decoded on their own: a dead lineage's must not move the
         # clock of the stream that replaces it
         decoder = self.wire_in if epoch is None else self._decoders.setdefault(epoch, MessageDecoder())
@@ -194,7 +232,7 @@ class Node:
         from .transport import publish
         key = key_for(message)
         if key not in self._publishers:
-            self._publishers[key] = declare_publisher(self.session, key)
+            self._publishers[key] = declare_publisher(self.session, key, self.ros, TYPES[type(message)])
         publish(self._publishers[key], message, encoder=self.wire_out,
                 attachment=None if self.checkpoints is None else epoch_attachment(self.epoch))
 
@@ -406,6 +444,7 @@ class SensorNode(Node):
                 if self.clock == "realtime":  # like a camera: when the sensor time comes
                     self.pacer.wait(message_time_ns(message))
                 self.publish(message)
+                self.draw(message)
             self.stamp(k, "last_packet_ns")
             self.stamp(k, "sensor_end_us", int(messages[-1].t_end_us))
             if self.clock == "lockstep":
@@ -414,10 +453,16 @@ class SensorNode(Node):
                 self.reached(k + 1)
             else:
                 self._take_rewards(block=False)
+        for picture in self.pictures.flush() if self.pictures is not None else ():
+            self.publish(picture)  # the images still open
         if self.clock == "realtime":
             self._wait_rewards(self.fixations - 1)
             self.log(f"real time: {self.pacer.late} message(s) published late, at most "
                      f"{self.pacer.late_ns_max / 1e6:.1f} ms")
+
+    def picture_stage(self):
+        from .pictures import EventFrames
+        return EventFrames(latched=False)  # a camera_info with each image, as ROS cameras send
 
     def stage_state(self) -> dict:
         # the wire's packet numbers and clock too: a fixation sent again is the same bytes
@@ -429,6 +474,7 @@ class SensorNode(Node):
         self.source.load_state_dict(state["source"])
         self.wire_out.seq, self.wire_out.end_us = dict(state["wire"]["seq"]), dict(state["wire"]["end_us"])
         self.rewarded.clear()
+        self.restart_pictures()
 
     def close(self) -> None:
         self.source.close()
@@ -473,6 +519,7 @@ class EncoderNode(Node):
         self.scoring = build_event_scoring(self.config, self.encoder)
         self.post_window_us = post_window_us(self.config)
         self.commands: dict[int, dict[int, TorsionCommand]] = {}
+        self.guard = CommandGuard(self.n, self.controller_identity)
         self.ready: dict[int, object] = {}   # fixation -> FixationEvents with its post slices whole
         self._post = None                    # (fixation, end of its post-saccadic window, {eye: reach})
         self.scored = -1
@@ -482,6 +529,8 @@ class EncoderNode(Node):
             t_ns, message = self.next_message()
             if isinstance(message, SaccadeMarker):
                 accepted = self.address_filter.on_marker(message)
+                if accepted:
+                    self.guard.on_announced(message.fixation)
                 if accepted and message.kind == "offset":
                     self._post = (message.fixation, message.t_us + self.post_window_us, dict.fromkeys(EYES, -1))
             elif isinstance(message, EventPacket):
@@ -503,13 +552,9 @@ class EncoderNode(Node):
                 self.stamp(k, "filter_s", time.perf_counter() - t0)
 
     def _on_command(self, command: TorsionCommand) -> None:
-        values = (command.cycloversion, command.cyclovergence, command.pre_cycloversion, command.pre_cyclovergence)
-        if not np.all(np.isfinite(values)):
-            self.drop("non_finite", f"torsion command of iteration {command.iteration}: {values}")
-        elif command.iteration // self.n != command.fixation:
-            self.drop("bad_id", f"iteration {command.iteration} is not in fixation {command.fixation}")
-        elif command.fixation <= self.scored:
-            self.drop("stale", f"torsion command for fixation {command.fixation}, already scored")
+        checked = self.guard.check(command)
+        if isinstance(checked, Rejection):
+            self.drop(checked.reason, checked.detail)
         else:
             self.commands.setdefault(command.fixation, {})[command.iteration] = command
 
@@ -536,6 +581,7 @@ class EncoderNode(Node):
         self.stamp(k, "encode_s", spent["windows"] + spent["encode"])
         self.stamp(k, "gassom_s", spent["gassom"])
         self.scored = k
+        self.guard.on_scored(k)
         self.completed[k] += 1
         self.reached(k + 1)
 
@@ -543,11 +589,17 @@ class EncoderNode(Node):
         return {**super().stats(), "address_filter": self.address_filter.counts()}
 
     def stage_state(self) -> dict:
-        return {**self.encoder.state_dict(), "address_filter": self.address_filter.state_dict()}
+        return {**self.encoder.state_dict(), "address_filter": self.address_filter.state_dict(),
+                "command_guard": {"last_seq": self.guard.last_seq}}
 
     def load_stage_state(self, state: dict) -> None:
         self.encoder.load_state_dict(state)
         self.address_filter.load_state_dict(state["address_filter"])
+        # The guard goes back to the boundary, so that the fixations after it, sent again with
+        # the same ids, are not refused as stale; its newest command number never goes back
+        # (the checkpoint's, or this process's if newer): a controller that rewinds numbers
+        # on, a restarted one from its later start time, so only replays are refused.
+        self.guard.rewind(int(state["fixation"]), int(state["command_guard"]["last_seq"]))
         self.commands.clear()
         self.ready.clear()
         self._post = None
@@ -566,6 +618,8 @@ class ControllerNode(Node):
         super().__init__(*args, **kwargs)
         torch.set_num_threads(1)  # two 3-input MLPs: a thread pool would only add latency
         self.controller = build_controller(self.config)
+        # numbered from the start time (us): a restarted controller's commands are newer
+        self.numbering = CommandNumbering(self.controller_identity, time.time_ns() // 1000)
         self.history = TrainingHistory(self.config)
         self.pre_joints: dict[int, Joints] = {}
         self.waiting: deque = deque()        # post-saccadic Joints not yet commanded
@@ -573,6 +627,10 @@ class ControllerNode(Node):
         self.learned = -1
         self.wall_seconds = 0.0
         self.stage_seconds = {"sample": 0.0, "policy": 0.0}
+
+    def picture_stage(self):
+        from .pictures import HeadPose
+        return HeadPose(self.config.offset_deg, self.config.baseline_mm / 1000, latched=False)
 
     def run_from(self, fixation: int) -> None:
         started = time.perf_counter()
@@ -594,16 +652,19 @@ class ControllerNode(Node):
             self.drop("non_finite", f"joints of fixation {joints.fixation}: {joints.as_array()}")
         elif joints.phase == "pre":
             self.pre_joints[joints.fixation] = joints
+            self.draw(joints)
         elif joints.phase != "post" or joints.fixation not in self.pre_joints:
             self.drop("bad_joints", f"{joints.phase!r} joints of fixation {joints.fixation} "
                                     "without the pre-saccadic ones")
         else:
             self.waiting.append(joints)
+            self.draw(joints)
 
     def _command(self, joints: Joints) -> None:
         t0 = time.perf_counter()
         for command in self.controller.commands(self.pre_joints.pop(joints.fixation), joints):
-            self.publish(command)
+            self.publish(self.numbering.number(command))
+            self.draw(command)
         self.rewards[joints.fixation] = {}
         self.stage_seconds["sample"] += time.perf_counter() - t0
 
@@ -650,6 +711,7 @@ class ControllerNode(Node):
     def load_stage_state(self, state: dict) -> None:
         self.controller.load_state_dict(state)
         self.controller.pending.clear()
+        self.restart_pictures()
         self.history.load_state_dict(state)
         self.stage_seconds.update(state["stage_seconds"])
         self.wall_seconds = float(state["wall_seconds"])
@@ -664,17 +726,25 @@ NODE_CLASSES = {"sensor": SensorNode, "encoder": EncoderNode, "controller": Cont
 
 def run_node(name: str, config: TrainConfig, *, listen=(), connect=(), clock: str = "lockstep",
              wait_s: float = 60.0, out_dir: Path | None = None, stats_path: Path | None = None,
+             ros_domain: int | None = None, secure=None, images: bool = False,
              restartable: bool = False, resume: bool = False, epoch: int = 0) -> dict:
-    """Open the session, run the node to the end of the run, write its outputs; its stats.
-    ``restartable``: take part in restarts (docs/processes.md), checkpoints in ``out_dir``;
-    ``resume``: this is a restart, from the newest of them, in epoch ``epoch``."""
+    """Open the session (``secure``: a ``security.SecureConfig``, for TLS and access control),
+    run the node to the end of the run, write its outputs; its stats. ``ros_domain``: appear as
+    the ROS 2 node /aec/<name> on that domain (rmw_zenoh's format); ``images``: publish its
+    pictures too; ``restartable``: take part in restarts (docs/processes.md), checkpoints in
+    ``out_dir``; ``resume``: this is a restart, from the newest of them, in epoch ``epoch``."""
     checkpoints = None
     if restartable or resume:
         if out_dir is None:
             raise ConfigError(f"{name}: a restartable node keeps its checkpoints under --out")
+        if ros_domain is not None:
+            raise ConfigError(f"{name}: {ROS_REFUSED}")
         checkpoints = NodeCheckpoints(out_dir / CHECKPOINT_DIR, name)
-    session = connect_session(name, listen, connect, wait_s)
-    node = NODE_CLASSES[name](config, session, clock=clock, wait_s=wait_s, checkpoints=checkpoints, epoch=epoch)
+    session = connect_session(name, listen, connect, wait_s, secure)
+    ros = None if ros_domain is None else RosNode(session, ros_domain, name)
+    identity = secure.controller_identity if secure is not None else CONTROLLER_IDENTITY
+    node = NODE_CLASSES[name](config, session, clock=clock, wait_s=wait_s, ros=ros,
+                              controller_identity=identity, images=images, checkpoints=checkpoints, epoch=epoch)
     try:
         if resume:
             node.resume()
@@ -692,6 +762,8 @@ def run_node(name: str, config: TrainConfig, *, listen=(), connect=(), clock: st
         if stats_path is not None:
             node.write_stats(stats_path)
         node.close()
+        if ros is not None:
+            ros.close()
         session.close()
 
 

@@ -31,6 +31,10 @@ CHECKPOINT_DIR = "checkpoints"     # under a node's --out
 EPOCH_TOKENS = f"{ALIVE}/*/*/*"    # every node's epoch token
 _EPOCH_MAGIC = b"aecE"             # an attachment of ours, not some other publisher's bytes
 _EPOCH = struct.Struct("<4sQ")
+# rmw_zenoh owns the attachment of every sample on its keys (33 bytes, exactly: ros_zenoh drops
+# any other size, and rmw_zenoh's subscribers may too), so the epoch has no room there
+ROS_REFUSED = ("restarts do not go with --ros-domain yet: the epoch travels in the zenoh "
+               "attachment, which rmw_zenoh takes for its own (docs/processes.md, Restarts)")
 
 
 class Rewind(Exception):

@@ -8,11 +8,13 @@ import signal
 import subprocess
 import sys
 import threading
+from pathlib import Path
 
 import pytest
 import torch
 
 from aec_events.checkpoint import read_checkpoint
+from aec_events.command_guard import REASONS
 from aec_events.config import TrainConfig
 from aec_events.embedded import EmbeddedTrainer
 from aec_events.launch import up
@@ -23,6 +25,7 @@ from aec_events.transport import KEYS, NODES, open_session, publish, sample_mess
 
 from helpers import free_endpoint, wait_for
 
+ROOT = Path(__file__).resolve().parents[1]
 # 28 fixations, a checkpoint every 4 of them
 CONFIG = TrainConfig(iterations=280, n_subspaces=16, threads=1, seed=7, checkpoint_every=40)
 FIXATIONS = 28
@@ -37,26 +40,29 @@ def node_pids(lines) -> dict:
     return {name: int(pid) for name, pid in re.findall(r"(\w+) (?:re)?started, pid (\d+)", "\n".join(lines))}
 
 
-def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path):
+def up_killing(out, kills, then=None, secure=None, **options) -> tuple[int, list]:
+    """`up --restart on-failure` of CONFIG (in a thread), each node of ``kills`` killed with
+    SIGKILL once the rewards of its fixation are out, then ``then(session, rewarded)``; up's
+    exit code and log lines."""
     endpoint, lines, result = free_endpoint(), [], {}
     supervisor = threading.Thread(target=lambda: result.update(code=up(
-        CONFIG, tmp_path, endpoint=endpoint, log=lines.append, restart="on-failure")))
+        CONFIG, out, endpoint=endpoint, log=lines.append, restart="on-failure", secure=secure, **options)))
     supervisor.start()
     rewarded = set()   # the fixations whose rewards have been out, any epoch
-    session = open_session(connect=[endpoint], mode="client", connect_timeout_s=60)
+    if secure is None:
+        session = open_session(connect=[endpoint], mode="client", connect_timeout_s=60)
+    else:  # the recorder's role may listen to everything and put nothing
+        session = open_session(connect=[endpoint], mode="client", connect_timeout_s=60, secure=secure,
+                               role="recorder")
     listener = session.declare_subscriber(KEYS["reward"], lambda sample: rewarded.add(
         sample_message(sample)[0].iteration // CONFIG.iterations_per_fixation))
     try:
-        for name, fixation in KILLS:
+        for name, fixation in kills:
             assert wait_for(lambda: fixation in rewarded, timeout=180), (name, lines)
             os.kill(node_pids(lines)[name], signal.SIGKILL)
             assert wait_for(lambda: f"{name} restarted" in "\n".join(lines), timeout=30), lines
-        assert wait_for(lambda: STALE_COMMANDS_AT in rewarded, timeout=180), lines
-        n, last = CONFIG.iterations_per_fixation, FIXATIONS - 1
-        stale = [TorsionCommand(0, last * n + i, 25.0, -25.0, 25.0, -25.0, last) for i in range(n)]
-        for command in stale:
-            publish(session, command, KEYS["torsion"], attachment=epoch_attachment(0))
-        publish(session, stale[0], KEYS["torsion"])  # and one without an epoch
+        if then is not None:
+            then(session, rewarded)
         supervisor.join(timeout=300)
     finally:
         listener.undeclare()
@@ -68,30 +74,54 @@ def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path
                 except ProcessLookupError:
                     pass
             supervisor.join(timeout=30)
-    assert result.get("code") == 0, lines
+    return result.get("code"), lines
 
-    stats = {name: json.loads((tmp_path / f"{name}_stats.json").read_text()) for name in NODES}
+
+@pytest.fixture(scope="module")
+def uninterrupted_up():
+    """CONFIG's run, never interrupted: the same as an uninterrupted `up` in lock-step."""
+    trainer = EmbeddedTrainer(CONFIG)
+    trainer.train(progress=False)
+    return trainer
+
+
+def assert_as_uninterrupted(out, kills, uninterrupted) -> dict:
+    """Every node did every fixation once and the run ended as ``uninterrupted``; the stats."""
+    stats = {name: json.loads((out / f"{name}_stats.json").read_text()) for name in NODES}
     every_fixation_once = {str(k): 1 for k in range(FIXATIONS)}
     for name in NODES:  # fixation ids continuous, each fixation done once
         assert stats[name]["completed"] == every_fixation_once, (name, stats[name]["restarts"])
         assert sorted(stats[name]["timeline"], key=int) == list(every_fixation_once), name
-        assert stats[name]["epoch"] == len(KILLS)
+        assert stats[name]["epoch"] == len(kills)
         events = stats[name]["restarts"]
-        assert len(events) == len(KILLS) and sum("resumed" in e for e in events) == 1, events
+        resumed = sum(killed == name for killed, _ in kills)
+        assert len(events) == len(kills) and sum("resumed" in e for e in events) == resumed, events
     assert sum(sum(s["undone"].values()) for s in stats.values()) > 0  # the others went back
-    assert stats["encoder"]["dropped"].get("stale_epoch", 0) >= CONFIG.iterations_per_fixation
-    assert stats["encoder"]["dropped"].get("no_epoch", 0) >= 1
-
-    uninterrupted = EmbeddedTrainer(CONFIG)   # the same as an uninterrupted `up` in lock-step
-    uninterrupted.train(progress=False)
-    expected, policy = policy_state(uninterrupted), read_checkpoint(tmp_path / "policy.pt")
+    expected, policy = policy_state(uninterrupted), read_checkpoint(out / "policy.pt")
     for name, parameters in expected["policies"].items():
         assert torch.equal(policy["policies"][name], parameters), name
     assert torch.equal(policy["visited_states"], expected["visited_states"])
     assert policy["train_stats"]["final_reward"] == expected["train_stats"]["final_reward"]
-    gassoms = read_checkpoint(tmp_path / "encoder.pt")["gassoms"]
+    gassoms = read_checkpoint(out / "encoder.pt")["gassoms"]
     for scale, gassom in uninterrupted.gassoms.items():
         assert torch.equal(gassoms[scale]["bases"], gassom.state_dict()["bases"]), scale
+    return stats
+
+
+def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path, uninterrupted_up):
+    def stale_commands(session, rewarded):
+        assert wait_for(lambda: STALE_COMMANDS_AT in rewarded, timeout=180)
+        n, last = CONFIG.iterations_per_fixation, FIXATIONS - 1
+        stale = [TorsionCommand(0, last * n + i, 25.0, -25.0, 25.0, -25.0, last) for i in range(n)]
+        for command in stale:
+            publish(session, command, KEYS["torsion"], attachment=epoch_attachment(0))
+        publish(session, stale[0], KEYS["torsion"])  # and one without an epoch
+    code, lines = up_killing(tmp_path, KILLS, stale_commands)
+    assert code == 0, lines
+    stats = assert_as_uninterrupted(tmp_path, KILLS, uninterrupted_up)
+    assert stats["encoder"]["dropped"].get("stale_epoch", 0) >= CONFIG.iterations_per_fixation
+    assert stats["encoder"]["dropped"].get("no_epoch", 0) >= 1
+    expected = policy_state(uninterrupted_up)
 
     # a node that dies once the others have finished resumes at the end: its outputs, no peers
     from aec_events.cli import main
@@ -105,6 +135,22 @@ def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path
                            expected["policies"]["cyclovergence"])
     finally:
         router.close()
+
+
+def test_restarts_under_secure_with_images_end_as_the_uninterrupted_run(tmp_path, uninterrupted_up):
+    """--secure: the access rules let each role hold its epoch tokens, and the encoder's command
+    guard takes the fixations sent again (after the controller's restart: a new controller's
+    numbers; after its own: its checkpoint's) and refuses none; --images: the picture stages
+    go back with their nodes."""
+    from aec_events.security import SecureConfig
+    subprocess.run([sys.executable, str(ROOT / "scripts" / "make_dev_ca.py"), str(tmp_path / "pki")], check=True,
+                   capture_output=True, cwd=ROOT)
+    kills = (("controller", 6), ("encoder", 14))
+    code, lines = up_killing(tmp_path / "run", kills, secure=SecureConfig.read(tmp_path / "pki" / "secure.json"),
+                             images=True)
+    assert code == 0, lines
+    stats = assert_as_uninterrupted(tmp_path / "run", kills, uninterrupted_up)
+    assert not set(stats["encoder"]["dropped"]) & set(REASONS), stats["encoder"]["dropped"]
 
 
 # the sensor in a thread: a killed run leaves no worker process behind (that one's own test is
@@ -189,3 +235,9 @@ def test_restarts_need_the_lockstep_clock_and_a_place_for_checkpoints(tmp_path, 
     assert "restarts need the lockstep clock" in capsys.readouterr().err
     assert main(["controller", "--restartable", "--wait-s", "1"]) == 2
     assert "keeps its checkpoints under --out" in capsys.readouterr().err
+    # rmw_zenoh owns the attachment the epoch would travel in
+    assert main(["up", "--restart", "on-failure", "--ros-domain", "0", "--out", str(tmp_path),
+                 "--listen", free_endpoint(), "--iterations", "10", "--subspaces", "16"]) == 2
+    assert "restarts do not go with --ros-domain" in capsys.readouterr().err
+    assert main(["controller", "--restartable", "--ros-domain", "0", "--out", str(tmp_path), "--wait-s", "1"]) == 2
+    assert "restarts do not go with --ros-domain" in capsys.readouterr().err
