@@ -26,6 +26,14 @@ messages; when a restarted peer announces a newer epoch it goes back to the peer
 (``Rewind``), so in lock-step the run ends as it would have without the restart. Not with a ROS
 domain: the epoch travels in the zenoh attachment, which rmw_zenoh's format takes for its own.
 
+Each node's subscribers hand what they hear to its ``inbox`` (``aec_events.inbox``): the small
+messages decoded, the event packets as bytes, which the node's thread decodes as it takes them
+(with the decoder of the epoch the packet's sample carried). The inbox holds at most
+``inbox_mb`` of event packets: beyond, a packet is dropped and counted with its events
+(``inbox_full``), so a storm of events or a stalled node never takes the memory; the small
+messages are kept. A restartable node drops what is of an older epoch than its own before it
+takes any of the budget (``stale_epoch``).
+
 With ``--images`` the sensor also publishes each eye's events drawn as images (with its camera
 model) and the controller the head's joint states and the eyes' TF (``aec_events.pictures``),
 for the tools people look with (a fixation sent again after a rewind draws its pictures again).
@@ -42,6 +50,7 @@ from __future__ import annotations
 import json
 import math
 import queue
+import resource
 import sys
 import time
 from collections import Counter, deque
@@ -57,16 +66,18 @@ from .config import ConfigError, TrainConfig
 from .build import (build_address_filter, build_controller, build_encoder, build_event_scoring,
                     build_eyes, build_source, post_window_us, use_threads)
 from .history import TrainingHistory
+from .inbox import EVENT_PACKET_TYPE, MB, Inbox, PendingPacket
 from .messages import EYES, EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
 from .recording import message_time_ns
 from .restart import (CHECKPOINT_DIR, CHECKPOINT_FORMAT, EPOCH_TOKENS, ROS_REFUSED, NodeCheckpoints, Rewind,
                       checkpoint_interval, epoch_attachment, epoch_token, parse_epoch_token, sample_epoch)
 from .ros_zenoh import RosNode
 from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, Pacer, declare_publisher,
-                        declare_subscriber, key_for, open_session, sample_message)
+                        declare_subscriber, key_for, open_session, payload_message)
 
 LOGGED_PER_REASON = 5  # log lines per drop reason; the counts go on
 GONE_GRACE_S = 2.0     # silence after a peer's token is gone before it counts as gone
+READY_FIXATIONS = 4    # encoder, real time: complete fixations held for their commands (a stalled controller)
 
 
 def connect_session(name: str, listen=(), connect=(), wait_s: float = 60.0, secure=None):
@@ -111,8 +122,10 @@ class Node:
         self.log = log or (lambda line: print(f"aec-events {self.name}: {line}", file=sys.stderr, flush=True))
         self.n = config.iterations_per_fixation
         self.fixations = math.ceil(config.iterations / self.n)
-        self.inbox: queue.Queue = queue.Queue()
+        self.inbox = Inbox(int(config.inbox_mb * MB))
         self.dropped: Counter = Counter()
+        self.published: Counter = Counter()  # event packets, their events, other messages
+        self.peak_rss_mb = None              # the run's, before its outputs are written (run_node)
         self.timeline: dict[int, dict] = {}   # fixation -> monotonic ns stamps and stage seconds
         self.decode_seconds = 0.0
         self.alive: set[str] = set()
@@ -129,11 +142,11 @@ class Node:
         self._epoch_token = None
         # subscribers before the token: whoever sees the token finds them declared
         self._subs = [declare_subscriber(session, key, self._on_sample, ros, self.drop) for key in self.subscribes]
-        liveliness = session.liveliness()
-        self._alive_sub = liveliness.declare_subscriber(f"{ALIVE}/*", self._on_alive, history=True)
-        self._epoch_sub = (liveliness.declare_subscriber(EPOCH_TOKENS, self._on_epoch, history=True)
+        self._liveliness = session.liveliness()
+        self._alive_sub = self._liveliness.declare_subscriber(f"{ALIVE}/*", self._on_alive, history=True)
+        self._epoch_sub = (self._liveliness.declare_subscriber(EPOCH_TOKENS, self._on_epoch, history=True)
                            if checkpoints is not None else None)
-        self._token = liveliness.declare_token(f"{ALIVE}/{self.name}")
+        self._token = None  # declared once the node is built (and resumed) and runs: announce()
         self._publishers: dict[str, object] = {}
         self.pictures = self.picture_stage() if images else None
 
@@ -172,22 +185,60 @@ class Node:
             self.peer_epochs[node] = (epoch, fixation)
 
     def _on_sample(self, sample) -> None:
-        t0 = time.perf_counter()
+        t_ns, key, typename = time.monotonic_ns(), str(sample.key_expr), str(sample.encoding)
         # only a restartable node's peers tag their messages, and never on rmw_zenoh's keys,
         # whose attachment (``ros_zenoh.TopicSample``'s) is rmw_zenoh's own
         epoch = sample_epoch(sample) if self.checkpoints is not None else None
-        # each epoch's packets decoded on their own: a dead lineage's must not move the
-        # clock of the stream that replaces it
-        decoder = self.wire_in if epoch is None else self._decoders.setdefault(epoch, MessageDecoder())
-        message, reason = sample_message(sample, decoder)
+        if epoch is not None and epoch < self.epoch:  # a dead lineage's: not worth the budget
+            self.drop("stale_epoch", f"{key}: of epoch {epoch}, this node's is {self.epoch}")
+            return
+        payload = sample.payload.to_bytes()
+        if typename == EVENT_PACKET_TYPE:  # decoded by the node's thread, when it takes it
+            reason = self.inbox.put_packet(t_ns, key, payload, epoch)
+        else:
+            message = self._checked(key, typename, payload, epoch)
+            reason = None if message is None else self.inbox.put_message(t_ns, message, len(payload), epoch)
+        if reason is not None:
+            self.drop(reason, f"{key}: {len(payload)} B, with {self.inbox.held_event_bytes} B of event "
+                              f"packets held (inbox_mb {self.config.inbox_mb:g})")
+
+    def _checked(self, key: str, typename: str, payload: bytes, epoch: int | None):
+        """The message of a sample's bytes (decoded as of ``epoch``), or None for one dropped
+        (counted) or not this node's."""
+        t0 = time.perf_counter()
+        message, reason = payload_message(key, typename, payload, self._decoder(epoch))
         self.decode_seconds += time.perf_counter() - t0
-        key = str(sample.key_expr)
         if message is None:
             self.drop("malformed", reason)
         elif key_for(message) != key:
             self.drop("wrong_type", f"{key}: a {type(message).__name__} does not belong here")
         elif isinstance(message, self.accepts):  # others on the keys heard are not this node's
-            self.inbox.put((time.monotonic_ns(), message, epoch))
+            return message
+        return None
+
+    def _decoder(self, epoch: int | None) -> MessageDecoder:
+        """Each epoch's packets decoded on their own: a dead lineage's must not move the clock
+        of the stream that replaces it."""
+        return self.wire_in if epoch is None else self._decoders.setdefault(epoch, MessageDecoder())
+
+    def _decoded(self, taken):
+        """(receive time ns, message) of an inbox item (a packet decoded now), or None for one
+        dropped (counted): of another epoch, superseded, or not decoding."""
+        t_ns, item, epoch = taken
+        packet = isinstance(item, PendingPacket)
+        if not self._of_this_epoch("EventPacket" if packet else type(item).__name__, epoch):
+            return None
+        if packet:
+            if self._superseded():
+                self.inbox.discard(item, "superseded")
+                self.drop("superseded", f"{item.key}: {item.events} events of a fixation that will be skipped")
+                return None
+            item = self._checked(item.key, EVENT_PACKET_TYPE, item.payload, epoch)
+        return None if item is None else (t_ns, item)
+
+    def _superseded(self) -> bool:
+        """Whether the event packets taken now need no decoding (see EncoderNode)."""
+        return False
 
     def drop(self, reason: str, detail: str) -> None:
         self.dropped[reason] += 1
@@ -195,7 +246,18 @@ class Node:
             self.log(f"dropped ({reason}): {detail}")
 
     # --- waiting ------------------------------------------------------------------------------
+    def announce(self) -> None:
+        """Declare this node's token ``aec/alive/<node>`` (once). It comes once the node's stages
+        are built and, restarted, resumed from its checkpoint: a sensor that saw it earlier
+        would stream to a node not yet taking (measured: the encoder's first fixations lost,
+        its commands refused as wrong_fixation). A restartable node's epoch token comes later
+        still (``_enter_epoch``)."""
+        if self._token is None:
+            self._token = self._liveliness.declare_token(f"{ALIVE}/{self.name}")
+
     def wait_for_peers(self) -> None:
+        """Announce this node, then wait for its peers' tokens."""
+        self.announce()
         end = time.monotonic() + self.wait_s
         while not set(self.peers) <= self.alive:
             if time.monotonic() > end:
@@ -214,9 +276,9 @@ class Node:
         while True:
             self._check_epoch()
             try:
-                t_ns, message, epoch = self.inbox.get(timeout=0.1)
-                if self._of_this_epoch(message, epoch):
-                    return t_ns, message
+                taken = self._decoded(self.inbox.get(timeout=0.1))
+                if taken is not None:
+                    return taken
             except queue.Empty:
                 gone = sorted((set(self.peers) & self._seen_peers) - self.alive)
                 if gone and self.checkpoints is None:
@@ -227,6 +289,13 @@ class Node:
                     raise NodeError(f"{self.name}: nothing from {', '.join(self.peers)} for "
                                     f"{self.wait_s:.0f} s") from None
 
+    def poll_message(self):
+        """(receive time ns, message) of the next message already in, else queue.Empty."""
+        while True:
+            taken = self._decoded(self.inbox.get_nowait())
+            if taken is not None:
+                return taken
+
     # --- outputs ------------------------------------------------------------------------------
     def publish(self, message) -> None:
         from .transport import publish
@@ -235,13 +304,20 @@ class Node:
             self._publishers[key] = declare_publisher(self.session, key, self.ros, TYPES[type(message)])
         publish(self._publishers[key], message, encoder=self.wire_out,
                 attachment=None if self.checkpoints is None else epoch_attachment(self.epoch))
+        if isinstance(message, EventPacket):
+            self.published["event_packets"] += 1
+            self.published["events"] += len(message.events)
+        else:
+            self.published["messages"] += 1
 
     def stamp(self, fixation: int, what: str, value=None) -> None:
         self.timeline.setdefault(int(fixation), {})[what] = time.monotonic_ns() if value is None else value
 
     def stats(self) -> dict:
         stats = {"node": self.name, "clock": self.clock, "dropped": dict(self.dropped),
-                 "decode_seconds": self.decode_seconds,
+                 "decode_seconds": self.decode_seconds, "inbox": self.inbox.stats(),
+                 "published": dict(self.published),
+                 "peak_rss_mb": self.peak_rss_mb or resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                  "timeline": {str(k): v for k, v in sorted(self.timeline.items())}}
         if self.checkpoints is not None:
             stats.update(epoch=self.epoch, restarts=self.restarts,
@@ -264,6 +340,7 @@ class Node:
             return
         # resumed after its last fixation: its peers may have finished and gone already
         at_end = self.boundary == self.fixations
+        self.announce()
         if not at_end:
             self.wait_for_peers()
         while True:
@@ -347,7 +424,7 @@ class Node:
         self._load(state)
         self.undone.update(undone)
         self.epoch = rewind.epoch
-        for older in [e for e in self._decoders if e < self.epoch]:
+        for older in [e for e in list(self._decoders) if e < self.epoch]:  # list: subscribers add to it
             del self._decoders[older]
         self.restarts.append({"rewound": rewind.fixation, "epoch": self.epoch, "after": rewind.peer,
                               "undone": len(undone)})
@@ -365,14 +442,15 @@ class Node:
             if fixation <= self.boundary or self.checkpoints.has(fixation):
                 raise Rewind(epoch, fixation, peer)
 
-    def _of_this_epoch(self, message, epoch) -> bool:
+    def _of_this_epoch(self, what: str, epoch) -> bool:
+        """Whether an item taken (a ``what``) is of this node's epoch; else dropped, counted."""
         if self.checkpoints is None:
             return True
         if epoch is None:
-            self.drop("no_epoch", f"a {type(message).__name__} without an epoch")
+            self.drop("no_epoch", f"a {what} without an epoch")
         elif epoch != self.epoch:
             self.drop("stale_epoch" if epoch < self.epoch else "future_epoch",
-                      f"a {type(message).__name__} of epoch {epoch}, this node's is {self.epoch}")
+                      f"a {what} of epoch {epoch}, this node's is {self.epoch}")
         return epoch == self.epoch
 
     def _declare_epoch_token(self, fixation: int) -> None:
@@ -417,8 +495,7 @@ class Node:
         for sub in self._subs:
             sub.undeclare()
         self._alive_sub.undeclare()
-        self._token.undeclare()
-        for declared in (self._epoch_sub, self._epoch_token):
+        for declared in (self._token, self._epoch_sub, self._epoch_token):
             if declared is not None:
                 declared.undeclare()
 
@@ -447,6 +524,7 @@ class SensorNode(Node):
                 self.draw(message)
             self.stamp(k, "last_packet_ns")
             self.stamp(k, "sensor_end_us", int(messages[-1].t_end_us))
+            self.stamp(k, "events", sum(len(m.events) for m in messages if isinstance(m, EventPacket)))
             if self.clock == "lockstep":
                 self._wait_rewards(k)
                 self.completed[k] += 1
@@ -486,7 +564,7 @@ class SensorNode(Node):
     def _take_rewards(self, block: bool) -> None:
         while True:
             try:
-                _, reward = self.next_message() if block else self.inbox.get_nowait()[:2]
+                _, reward = self.next_message() if block else self.poll_message()
             except queue.Empty:
                 return
             k = reward.iteration // self.n
@@ -522,6 +600,7 @@ class EncoderNode(Node):
         self.guard = CommandGuard(self.n, self.controller_identity)
         self.ready: dict[int, object] = {}   # fixation -> FixationEvents with its post slices whole
         self._post = None                    # (fixation, end of its post-saccadic window, {eye: reach})
+        self._skipping = -1                  # real time: the fixation whose packets were superseded
         self.scored = -1
 
     def run_from(self, fixation: int) -> None:
@@ -531,6 +610,14 @@ class EncoderNode(Node):
                 accepted = self.address_filter.on_marker(message)
                 if accepted:
                     self.guard.on_announced(message.fixation)
+                if accepted and message.kind == "plan" and self._post is not None:
+                    k = self._post[0]
+                    if k == self._skipping:
+                        self.drop("skipped_late", f"fixation {k}: a newer one was announced (its packets superseded)")
+                    else:
+                        self.drop("incomplete_fixation", f"fixation {k}: post-saccadic packets missing "
+                                                         "(dropped in the inbox)")
+                    self._post = None
                 if accepted and message.kind == "offset":
                     self._post = (message.fixation, message.t_us + self.post_window_us, dict.fromkeys(EYES, -1))
             elif isinstance(message, EventPacket):
@@ -538,6 +625,16 @@ class EncoderNode(Node):
             else:
                 self._on_command(message)
             self._score_ready()
+
+    def _superseded(self) -> bool:
+        """Real time: the fixation the address filter fills is two older than the newest plan
+        heard, so a newer one will be scored instead and its packets are dropped undecoded (a
+        consumer behind its stream catches up by a fixation at a time). One older is not enough:
+        the next plan follows a fixation's last packets at once."""
+        if self.clock == "realtime" and self.inbox.newest_plan >= self.address_filter.fixation + 2:
+            self._skipping = self.address_filter.fixation
+            return True
+        return False
 
     def _on_packet(self, t_ns: int, packet: EventPacket) -> None:
         t0 = time.perf_counter()
@@ -548,6 +645,11 @@ class EncoderNode(Node):
             if min(reach.values()) >= end_us:
                 self.ready[k] = self.address_filter.fixation_events()
                 self._post = None
+                while len(self.ready) > READY_FIXATIONS:  # real time, a stalled controller: the oldest go
+                    old = min(self.ready)
+                    self.ready.pop(old)
+                    self.commands.pop(old, None)
+                    self.drop("skipped_late", f"fixation {old}: {READY_FIXATIONS} newer ones wait for commands")
                 self.stamp(k, "post_received_ns", t_ns)
                 self.stamp(k, "filter_s", time.perf_counter() - t0)
 
@@ -582,6 +684,8 @@ class EncoderNode(Node):
         self.stamp(k, "gassom_s", spent["gassom"])
         self.scored = k
         self.guard.on_scored(k)
+        for older in [j for j in self.commands if j < k]:  # of fixations never complete: not needed
+            self.commands.pop(older)
         self.completed[k] += 1
         self.reached(k + 1)
 
@@ -752,6 +856,7 @@ def run_node(name: str, config: TrainConfig, *, listen=(), connect=(), clock: st
             node.log(f"removed its checkpoints of an earlier run in {checkpoints.folder}")
         node.log(f"up ({clock}), waiting for {', '.join(node.peers)}")
         node.run()
+        node.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
             _write_outputs(node, out_dir)

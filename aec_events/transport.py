@@ -34,6 +34,14 @@ CLOCKS = ("lockstep", "realtime")
 WAIT_S = 60.0                # how long a session waits for its router, a node for its peers
 
 
+def loopback_endpoint() -> str:
+    """A zenoh endpoint on a free loopback port (for a run of its own, as the benches make)."""
+    import socket
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+
+
 class NodeError(RuntimeError):
     """A node cannot go on: a peer is missing or went away, or nothing came for too long."""
 
@@ -141,12 +149,17 @@ def key_types() -> dict[str, str]:
 def sample_message(sample, decoder=None):
     """(message, None) from a zenoh sample, or (None, reason) for a payload that does not decode;
     ``decoder``: the subscriber's MessageDecoder (else a one-off one)."""
+    return payload_message(str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes(), decoder)
+
+
+def payload_message(key: str, typename: str, payload: bytes, decoder=None):
+    """(message, None) from a sample's key, ROS type and CDR bytes, or (None, reason) where they
+    do not decode; ``decoder``: the subscriber's MessageDecoder (else a one-off one)."""
     from .codec import CodecError, MessageDecoder
-    typename = str(sample.encoding)
     try:
-        return (decoder or MessageDecoder()).decode(typename, sample.payload.to_bytes(), str(sample.key_expr)), None
+        return (decoder or MessageDecoder()).decode(typename, payload, key), None
     except CodecError as exc:
-        return None, f"{sample.key_expr}: {exc}"
+        return None, f"{key}: {exc}"
 
 
 class Pacer:

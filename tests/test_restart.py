@@ -17,8 +17,9 @@ from aec_events.checkpoint import read_checkpoint
 from aec_events.command_guard import REASONS
 from aec_events.config import TrainConfig
 from aec_events.embedded import EmbeddedTrainer
+from aec_events.inbox import Inbox, PendingPacket
 from aec_events.launch import up
-from aec_events.messages import TorsionCommand
+from aec_events.messages import Reward, TorsionCommand
 from aec_events.policy_file import policy_state
 from aec_events.restart import epoch_attachment
 from aec_events.transport import KEYS, NODES, open_session, publish, sample_message
@@ -241,3 +242,15 @@ def test_restarts_need_the_lockstep_clock_and_a_place_for_checkpoints(tmp_path, 
     assert "restarts do not go with --ros-domain" in capsys.readouterr().err
     assert main(["controller", "--restartable", "--ros-domain", "0", "--out", str(tmp_path), "--wait-s", "1"]) == 2
     assert "restarts do not go with --ros-domain" in capsys.readouterr().err
+
+
+def test_the_inbox_keeps_the_epoch_of_each_sample_with_its_item():
+    # the node decodes a packet with its epoch's decoder and drops an item of another epoch
+    # when it takes it: both need the epoch the sample came with, untagged ones None
+    inbox = Inbox(1 << 20)
+    assert inbox.put_packet(1, "aec/sensor/left/events", b"\0" * 64, 3) is None
+    assert inbox.put_message(2, Reward(0, 0, 0.0), 60, 2) is None
+    assert inbox.put_message(3, Reward(0, 1, 0.0), 60) is None
+    (t1, packet, e1), (t2, _, e2), (t3, _, e3) = (inbox.get_nowait() for _ in range(3))
+    assert isinstance(packet, PendingPacket) and (t1, e1) == (1, 3)
+    assert (t2, e2, t3, e3) == (2, 2, 3, None)
