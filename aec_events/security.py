@@ -1,6 +1,7 @@
 """``--secure CONFIG``: zenoh's TLS with mutual authentication, and its access control, so that
 only the sensor may publish on ``aec/sensor/**``, only the encoder on ``aec/encoder/**``, only
-the controller on ``aec/controller/**`` (docs/security.md).
+the controller on ``aec/controller/**``, and with ``--images`` the sensor its images and camera
+models, the controller the head's joint states and TF (``PICTURE_KEYS``; docs/security.md).
 
 Every session proves its role with a certificate signed by the run's CA; the common name on
 the certificate is the role (``SecureConfig``). The session that listens (``up``'s router, or a
@@ -23,10 +24,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .command_guard import CONTROLLER_IDENTITY
-from .transport import ALIVE, KEY_PREFIX
+from .transport import ALIVE, KEY_PREFIX, KEYS
 
 ROLES = ("router", "sensor", "encoder", "controller", "recorder")
 PUBLISHERS = ("sensor", "encoder", "controller")      # each publishes under aec/<role>/**
+# the pictures of --images (aec_events.pictures) go on the keys ROS tools know, outside
+# aec/<role>/**: each drawing node may put on its own ones, exactly, and every role hear them
+PICTURE_KEYS = {"sensor": tuple(KEYS[f"{eye}_{what}"] for eye in ("left", "right") for what in ("image", "camera_info")),
+                "controller": (KEYS["joint_states"], KEYS["tf"], KEYS["tf_static"])}
 TOKENS = {"sensor": "sensor", "encoder": "encoder", "controller": "controller", "recorder": "record"}
 SESSION_ROLES = {"record": "recorder", "replay": "sensor"}  # a command's session -> its role
 TLS = "transport/link/tls/"
@@ -141,13 +146,15 @@ def access_control(common_names: dict[str, str]) -> dict:
     """zenoh's ``access_control`` section: everything denied but, for each role's certificate,
     subscribing to and receiving ``aec/**``, its own liveliness token (and those under it: the
     restart protocol's ``aec/alive/<role>/<epoch>/<fixation>``), and (the sensor, the
-    encoder, the controller) putting under its own ``aec/<role>/**``. A session without one of
-    the roles' common names may do nothing."""
-    everything = f"{KEY_PREFIX}/**"
-    rules = [{"id": "receive", "permission": "allow", "flows": ["egress"], "key_exprs": [everything],
+    encoder, the controller) putting under its own ``aec/<role>/**``, the sensor and the
+    controller on their ``PICTURE_KEYS`` too; ``tf`` and ``tf_static``, outside ``aec/**``, may
+    be subscribed to and received as well. A session without one of the roles' common names may
+    do nothing."""
+    everything = [f"{KEY_PREFIX}/**", KEYS["tf"], KEYS["tf_static"]]
+    rules = [{"id": "receive", "permission": "allow", "flows": ["egress"], "key_exprs": everything,
               "messages": ["put", "declare_subscriber", "liveliness_token",
                            "declare_liveliness_subscriber", "liveliness_query"]},
-             {"id": "subscribe", "permission": "allow", "flows": ["ingress"], "key_exprs": [everything],
+             {"id": "subscribe", "permission": "allow", "flows": ["ingress"], "key_exprs": everything,
               "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]}]
     subjects = [{"id": role, "cert_common_names": [name]} for role, name in common_names.items()]
     policies = [{"id": "everyone", "rules": ["receive", "subscribe"], "subjects": list(common_names)}]
@@ -161,7 +168,7 @@ def access_control(common_names: dict[str, str]) -> dict:
             own.append(f"{role}-alive")
         if role in PUBLISHERS:
             rules.append({"id": f"{role}-publish", "permission": "allow", "flows": ["ingress"],
-                          "messages": ["put"], "key_exprs": [f"{KEY_PREFIX}/{role}/**"]})
+                          "messages": ["put"], "key_exprs": [f"{KEY_PREFIX}/{role}/**", *PICTURE_KEYS.get(role, ())]})
             own.append(f"{role}-publish")
         if own:
             policies.append({"id": role, "rules": own, "subjects": [role]})

@@ -96,6 +96,35 @@ def test_each_role_publishes_under_its_own_keys_only(router, pki):
             session.close()
 
 
+def test_the_sensor_and_the_controller_put_their_pictures_on_their_picture_keys_only(router, pki):
+    """--images: the sensor's images and camera models, the controller's joint states and TF pass
+    the router (tf and tf_static outside aec/**); each other role's put on them is dropped."""
+    _, endpoint = router
+    listener = client(pki, endpoint, "recorder")
+    got = []
+    hear = lambda s: got.append((str(s.key_expr), s.payload.to_bytes().decode()))  # noqa: E731
+    subscribers = [listener.declare_subscriber(key, hear) for key in ("aec/view/**", "tf", "tf_static")]
+    roles = ("sensor", "encoder", "controller", "recorder")
+    sessions = {role: client(pki, endpoint, role) for role in roles}
+    keys = [KEYS[name] for name in ("left_image", "right_camera_info", "joint_states", "tf", "tf_static")]
+    try:
+        publishers = {(role, key): sessions[role].declare_publisher(key) for role in roles for key in keys}
+        assert wait_for(lambda: all(p.matching_status.matching for p in publishers.values()), timeout=10)
+        for (role, key), publisher in publishers.items():
+            publisher.put(role.encode())
+        allowed = {(KEYS["left_image"], "sensor"), (KEYS["right_camera_info"], "sensor"),
+                   (KEYS["joint_states"], "controller"), (KEYS["tf"], "controller"),
+                   (KEYS["tf_static"], "controller")}
+        assert wait_for(lambda: allowed <= set(got), timeout=10)
+        time.sleep(0.5)  # what else was put had as long to come as what came
+        assert sorted(got) == sorted(allowed)
+    finally:
+        for subscriber in subscribers:
+            subscriber.undeclare()
+        for session in (*sessions.values(), listener):
+            session.close()
+
+
 def test_a_role_cannot_declare_another_nodes_liveliness(router, pki):
     session, endpoint = router
     sensor = client(pki, endpoint, "sensor")
