@@ -82,6 +82,17 @@ class CommandGuard:
     def on_scored(self, fixation: int) -> None:
         self.scored = max(self.scored, int(fixation))
 
+    def rewind(self, fixation: int, last_seq: int = 0) -> None:
+        """Back to the boundary before ``fixation`` (a restart, aec_events.restart): the
+        fixations before it scored, none after announced, their commands spent. The newest
+        accepted number stays where it is unless ``last_seq`` is newer: numbers only grow (a
+        controller that goes back numbers on; a restarted one starts from its later start
+        time), so a command accepted before the rewind, replayed, is still refused."""
+        fixation = int(fixation)
+        self.last_seq = max(self.last_seq, int(last_seq))
+        self.last_iteration = fixation * self.n - 1
+        self.announced = self.scored = fixation - 1
+
     def check(self, command: TorsionCommand) -> TorsionCommand | Rejection:
         rejection = self._rejection(command)
         if rejection is not None:

@@ -20,6 +20,9 @@ reason, and the rest waits, in the order it came.
   real-time clock, those of a fixation two older than the newest plan the inbox has heard
   (``superseded``: it will be skipped, so they are not decoded; ``newest_plan``).
 
+Each item keeps the epoch its sample was tagged with (``aec_events.restart``; None untagged), so
+the node's thread decodes a packet with that epoch's decoder and drops what is of another epoch.
+
 Memory held is at most ``event_bytes + small_messages * small_message_bytes``.
 """
 
@@ -51,7 +54,7 @@ class PendingPacket:
 
 class Inbox:
     """A first-in first-out queue within a budget of ``PendingPacket``s and decoded messages,
-    each with its receive time; thread-safe (``put_*`` from the subscribers' threads, ``get``
+    each with its receive time and epoch; thread-safe (``put_*`` from the subscribers' threads, ``get``
     from the node's)."""
 
     def __init__(self, event_bytes: int, max_packet_bytes: int = MAX_PACKET_BYTES,
@@ -59,7 +62,7 @@ class Inbox:
         self.event_bytes = int(event_bytes)
         self.max_packet_bytes = min(int(max_packet_bytes), self.event_bytes)
         self.small_messages, self.small_message_bytes = int(small_messages), int(small_message_bytes)
-        self._items: deque = deque()   # (receive time ns, PendingPacket or message)
+        self._items: deque = deque()   # (receive time ns, PendingPacket or message, epoch or None)
         self._ready = threading.Condition()
         self.held_event_bytes = 0
         self.held_small = 0
@@ -71,7 +74,7 @@ class Inbox:
         self.dropped = {reason: {"event_packets": 0, "events": 0, "bytes": 0, "messages": 0}
                         for reason in DROP_REASONS}
 
-    def put_packet(self, t_ns: int, key: str, payload: bytes) -> str | None:
+    def put_packet(self, t_ns: int, key: str, payload: bytes, epoch: int | None = None) -> str | None:
         """Hold an event packet's CDR bytes; None if held, else the reason it was dropped
         (counted, with its events)."""
         size, events = len(payload), packet_event_count(payload)
@@ -85,7 +88,7 @@ class Inbox:
                 self.largest_packet_bytes = max(self.largest_packet_bytes, size)
                 self.held_event_bytes += size
                 self.peak_event_bytes = max(self.peak_event_bytes, self.held_event_bytes)
-                self._hold(t_ns, PendingPacket(key, payload, events))
+                self._hold(t_ns, PendingPacket(key, payload, events), epoch)
         return reason
 
     def discard(self, packet: PendingPacket, reason: str) -> None:
@@ -99,7 +102,7 @@ class Inbox:
         counts["events"] += events
         counts["bytes"] += size
 
-    def put_message(self, t_ns: int, message, size: int) -> str | None:
+    def put_message(self, t_ns: int, message, size: int, epoch: int | None = None) -> str | None:
         """Hold a decoded message of ``size`` bytes of CDR; None if held, else the reason it
         was dropped (counted)."""
         with self._ready:
@@ -113,25 +116,25 @@ class Inbox:
                     self.newest_plan = max(self.newest_plan, message.fixation)
                 self.held_small += 1
                 self.peak_small = max(self.peak_small, self.held_small)
-                self._hold(t_ns, message)
+                self._hold(t_ns, message, epoch)
         return reason
 
-    def _hold(self, t_ns: int, item) -> None:
-        self._items.append((t_ns, item))
+    def _hold(self, t_ns: int, item, epoch: int | None) -> None:
+        self._items.append((t_ns, item, epoch))
         self._ready.notify()
 
     def get(self, timeout: float | None = None) -> tuple:
-        """(receive time ns, PendingPacket or message) of the oldest item, waiting up to
+        """(receive time ns, PendingPacket or message, epoch) of the oldest item, waiting up to
         ``timeout`` s for one (None: for ever); queue.Empty if none came."""
         with self._ready:
             if not self._ready.wait_for(lambda: self._items, timeout):
                 raise queue.Empty
-            t_ns, item = self._items.popleft()
+            t_ns, item, epoch = self._items.popleft()
             if isinstance(item, PendingPacket):
                 self.held_event_bytes -= len(item.payload)
             else:
                 self.held_small -= 1
-            return t_ns, item
+            return t_ns, item, epoch
 
     def get_nowait(self) -> tuple:
         return self.get(timeout=0)

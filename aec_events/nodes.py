@@ -20,21 +20,29 @@ result, equals the embedded runner's. ``realtime``: the sensor publishes each me
 sensor time on the wall clock, like a camera; the encoder skips fixations it cannot catch up
 with, the controller drops samples whose rewards never come, all counted.
 
+Restarts (``up --restart on-failure``, aec_events.restart): a restartable node checkpoints at
+fixation boundaries, tags what it publishes with its epoch and takes only its own epoch's
+messages; when a restarted peer announces a newer epoch it goes back to the peer's fixation
+(``Rewind``), so in lock-step the run ends as it would have without the restart. Not with a ROS
+domain: the epoch travels in the zenoh attachment, which rmw_zenoh's format takes for its own.
+
 Each node's subscribers hand what they hear to its ``inbox`` (``aec_events.inbox``): the small
-messages decoded, the event packets as bytes, which the node's thread decodes as it takes them.
-The inbox holds at most ``inbox_mb`` of event packets: beyond, a packet is dropped and counted
-with its events (``inbox_full``), so a storm of events or a stalled node never takes the memory;
-the small messages are kept.
+messages decoded, the event packets as bytes, which the node's thread decodes as it takes them
+(with the decoder of the epoch the packet's sample carried). The inbox holds at most
+``inbox_mb`` of event packets: beyond, a packet is dropped and counted with its events
+(``inbox_full``), so a storm of events or a stalled node never takes the memory; the small
+messages are kept. A restartable node drops what is of an older epoch than its own before it
+takes any of the budget (``stale_epoch``).
 
 With ``--images`` the sensor also publishes each eye's events drawn as images (with its camera
 model) and the controller the head's joint states and the eyes' TF (``aec_events.pictures``),
-for the tools people look with.
+for the tools people look with (a fixation sent again after a rewind draws its pictures again).
 
 Bad input never stops a node: a payload that does not decode, a message of the wrong type on a
 key, non-finite angles, ids out of sequence, and torsion commands the ``command_guard`` rejects
 (out of range, from another controller, replayed, stale, for another fixation) are dropped,
 counted by reason and logged (the first few of each reason). A peer whose token goes away is an
-error naming it.
+error naming it (a restartable node waits for it to come back).
 """
 
 from __future__ import annotations
@@ -51,6 +59,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .checkpoint import CheckpointError
 from .codec import TYPES, MessageDecoder, MessageEncoder
 from .command_guard import CONTROLLER_IDENTITY, CommandGuard, CommandNumbering, Rejection
 from .config import ConfigError, TrainConfig
@@ -60,6 +69,8 @@ from .history import TrainingHistory
 from .inbox import EVENT_PACKET_TYPE, MB, Inbox, PendingPacket
 from .messages import EYES, EventPacket, Joints, Reward, SaccadeMarker, TorsionCommand
 from .recording import message_time_ns
+from .restart import (CHECKPOINT_DIR, CHECKPOINT_FORMAT, EPOCH_TOKENS, ROS_REFUSED, NodeCheckpoints, Rewind,
+                      checkpoint_interval, epoch_attachment, epoch_token, parse_epoch_token, sample_epoch)
 from .ros_zenoh import RosNode
 from .transport import (ALIVE, CLOCKS, DEFAULT_ENDPOINT, KEYS, NodeError, Pacer, declare_publisher,
                         declare_subscriber, key_for, open_session, payload_message)
@@ -95,11 +106,16 @@ class Node:
 
     def __init__(self, config: TrainConfig, session, clock: str = "lockstep", wait_s: float = 60.0,
                  log=None, ros=None, controller_identity: str = CONTROLLER_IDENTITY,
-                 images: bool = False):
+                 images: bool = False, checkpoints: NodeCheckpoints | None = None, epoch: int = 0):
         if config.input != "events":
             raise ConfigError("the distributed runner carries events; frame input is embedded only")
         if clock not in CLOCKS:
             raise ConfigError(f"unknown clock {clock!r}: choose one of {', '.join(CLOCKS)}")
+        if checkpoints is not None and clock != "lockstep":
+            raise ConfigError("restarts need the lockstep clock: a real-time sensor does not "
+                              "send a fixation again")
+        if checkpoints is not None and ros is not None:
+            raise ConfigError(ROS_REFUSED)
         self.config, self.session, self.clock, self.wait_s = config, session, clock, wait_s
         self.ros = ros  # the ROS 2 node this one appears as (ros_zenoh.RosNode), None: plain keys
         self.controller_identity = controller_identity  # whose torsion commands count (command_guard)
@@ -115,17 +131,34 @@ class Node:
         self.alive: set[str] = set()
         self._seen_peers: set[str] = set()
         self.wire_in, self.wire_out = MessageDecoder(), MessageEncoder()  # one per node: per-topic state
+        # restarts (aec_events.restart): None, or where this node's checkpoints go
+        self.checkpoints, self.epoch = checkpoints, int(epoch)
+        self.boundary = 0                    # the fixations before it are done here
+        self.completed: Counter = Counter()  # fixation -> times done in this run's lineage
+        self.undone: Counter = Counter()     # fixation -> times a rewind undid it
+        self.restarts: list[dict] = []       # this node's resumes and rewinds, in order
+        self.peer_epochs: dict[str, tuple[int, int]] = {}  # peer -> (epoch, fixation) of its token
+        self._decoders: dict[int, MessageDecoder] = {}     # epoch -> the decoder of its messages
+        self._epoch_token = None
         # subscribers before the token: whoever sees the token finds them declared
         self._subs = [declare_subscriber(session, key, self._on_sample, ros, self.drop) for key in self.subscribes]
         self._liveliness = session.liveliness()
         self._alive_sub = self._liveliness.declare_subscriber(f"{ALIVE}/*", self._on_alive, history=True)
-        self._token = None  # declared once the node is built and runs (wait_for_peers)
+        self._epoch_sub = (self._liveliness.declare_subscriber(EPOCH_TOKENS, self._on_epoch, history=True)
+                           if checkpoints is not None else None)
+        self._token = None  # declared once the node is built (and resumed) and runs: announce()
         self._publishers: dict[str, object] = {}
         self.pictures = self.picture_stage() if images else None
 
     def picture_stage(self):
         """The stage that draws this node's pictures (``--images``; None: it draws none)."""
         return None
+
+    def restart_pictures(self) -> None:
+        """A fresh picture stage (after a rewind): the images it had open were of the fixations
+        undone, and those are drawn again as they are sent again."""
+        if self.pictures is not None:
+            self.pictures = self.picture_stage()
 
     def draw(self, message) -> None:
         """Publish the pictures of a message, where this node draws them."""
@@ -142,22 +175,38 @@ class Node:
         else:
             self.alive.discard(name)
 
+    def _on_epoch(self, sample) -> None:
+        import zenoh
+        token = parse_epoch_token(str(sample.key_expr))
+        if token is None or token[0] == self.name or sample.kind != zenoh.SampleKind.PUT:
+            return  # a token withdrawn: its node's last word stands (a finished one's included)
+        node, epoch, fixation = token
+        if epoch >= self.peer_epochs.get(node, (-1, 0))[0]:
+            self.peer_epochs[node] = (epoch, fixation)
+
     def _on_sample(self, sample) -> None:
         t_ns, key, typename = time.monotonic_ns(), str(sample.key_expr), str(sample.encoding)
+        # only a restartable node's peers tag their messages, and never on rmw_zenoh's keys,
+        # whose attachment (``ros_zenoh.TopicSample``'s) is rmw_zenoh's own
+        epoch = sample_epoch(sample) if self.checkpoints is not None else None
+        if epoch is not None and epoch < self.epoch:  # a dead lineage's: not worth the budget
+            self.drop("stale_epoch", f"{key}: of epoch {epoch}, this node's is {self.epoch}")
+            return
         payload = sample.payload.to_bytes()
         if typename == EVENT_PACKET_TYPE:  # decoded by the node's thread, when it takes it
-            reason = self.inbox.put_packet(t_ns, key, payload)
+            reason = self.inbox.put_packet(t_ns, key, payload, epoch)
         else:
-            message = self._checked(key, typename, payload)
-            reason = None if message is None else self.inbox.put_message(t_ns, message, len(payload))
+            message = self._checked(key, typename, payload, epoch)
+            reason = None if message is None else self.inbox.put_message(t_ns, message, len(payload), epoch)
         if reason is not None:
             self.drop(reason, f"{key}: {len(payload)} B, with {self.inbox.held_event_bytes} B of event "
                               f"packets held (inbox_mb {self.config.inbox_mb:g})")
 
-    def _checked(self, key: str, typename: str, payload: bytes):
-        """The message of a sample's bytes, or None for one dropped (counted) or not this node's."""
+    def _checked(self, key: str, typename: str, payload: bytes, epoch: int | None):
+        """The message of a sample's bytes (decoded as of ``epoch``), or None for one dropped
+        (counted) or not this node's."""
         t0 = time.perf_counter()
-        message, reason = payload_message(key, typename, payload, self.wire_in)
+        message, reason = payload_message(key, typename, payload, self._decoder(epoch))
         self.decode_seconds += time.perf_counter() - t0
         if message is None:
             self.drop("malformed", reason)
@@ -167,15 +216,24 @@ class Node:
             return message
         return None
 
+    def _decoder(self, epoch: int | None) -> MessageDecoder:
+        """Each epoch's packets decoded on their own: a dead lineage's must not move the clock
+        of the stream that replaces it."""
+        return self.wire_in if epoch is None else self._decoders.setdefault(epoch, MessageDecoder())
+
     def _decoded(self, taken):
-        """(receive time ns, message) of an inbox item (a packet decoded now), or None."""
-        t_ns, item = taken
-        if isinstance(item, PendingPacket):
+        """(receive time ns, message) of an inbox item (a packet decoded now), or None for one
+        dropped (counted): of another epoch, superseded, or not decoding."""
+        t_ns, item, epoch = taken
+        packet = isinstance(item, PendingPacket)
+        if not self._of_this_epoch("EventPacket" if packet else type(item).__name__, epoch):
+            return None
+        if packet:
             if self._superseded():
                 self.inbox.discard(item, "superseded")
                 self.drop("superseded", f"{item.key}: {item.events} events of a fixation that will be skipped")
                 return None
-            item = self._checked(item.key, EVENT_PACKET_TYPE, item.payload)
+            item = self._checked(item.key, EVENT_PACKET_TYPE, item.payload, epoch)
         return None if item is None else (t_ns, item)
 
     def _superseded(self) -> bool:
@@ -188,12 +246,18 @@ class Node:
             self.log(f"dropped ({reason}): {detail}")
 
     # --- waiting ------------------------------------------------------------------------------
-    def wait_for_peers(self) -> None:
-        """Declare this node's token, then wait for its peers'. The token comes once the node's
-        stages are built: a sensor that saw it earlier would stream to a node not yet taking
-        (measured: the encoder's first fixations lost, its commands refused as wrong_fixation)."""
+    def announce(self) -> None:
+        """Declare this node's token ``aec/alive/<node>`` (once). It comes once the node's stages
+        are built and, restarted, resumed from its checkpoint: a sensor that saw it earlier
+        would stream to a node not yet taking (measured: the encoder's first fixations lost,
+        its commands refused as wrong_fixation). A restartable node's epoch token comes later
+        still (``_enter_epoch``)."""
         if self._token is None:
             self._token = self._liveliness.declare_token(f"{ALIVE}/{self.name}")
+
+    def wait_for_peers(self) -> None:
+        """Announce this node, then wait for its peers' tokens."""
+        self.announce()
         end = time.monotonic() + self.wait_s
         while not set(self.peers) <= self.alive:
             if time.monotonic() > end:
@@ -204,17 +268,20 @@ class Node:
     def next_message(self, timeout_s: float | None = None):
         """(receive time ns, message); a peer that went away is a NodeError naming it, once
         nothing more has come for ``GONE_GRACE_S`` (a peer's last messages may arrive after
-        its liveliness token is withdrawn: they travel by another route)."""
+        its liveliness token is withdrawn: they travel by another route). A restartable node
+        waits for it to come back instead, takes only messages of its own epoch, and raises
+        ``Rewind`` when a peer has started a newer one."""
         end = time.monotonic() + (self.wait_s if timeout_s is None else timeout_s)
         gone_since = None
         while True:
+            self._check_epoch()
             try:
                 taken = self._decoded(self.inbox.get(timeout=0.1))
                 if taken is not None:
                     return taken
             except queue.Empty:
                 gone = sorted((set(self.peers) & self._seen_peers) - self.alive)
-                if gone:
+                if gone and self.checkpoints is None:
                     gone_since = gone_since or time.monotonic()
                     if time.monotonic() - gone_since > GONE_GRACE_S:
                         raise NodeError(f"{self.name}: {', '.join(gone)} went away") from None
@@ -235,7 +302,8 @@ class Node:
         key = key_for(message)
         if key not in self._publishers:
             self._publishers[key] = declare_publisher(self.session, key, self.ros, TYPES[type(message)])
-        publish(self._publishers[key], message, encoder=self.wire_out)
+        publish(self._publishers[key], message, encoder=self.wire_out,
+                attachment=None if self.checkpoints is None else epoch_attachment(self.epoch))
         if isinstance(message, EventPacket):
             self.published["event_packets"] += 1
             self.published["events"] += len(message.events)
@@ -246,21 +314,190 @@ class Node:
         self.timeline.setdefault(int(fixation), {})[what] = time.monotonic_ns() if value is None else value
 
     def stats(self) -> dict:
-        return {"node": self.name, "clock": self.clock, "dropped": dict(self.dropped),
-                "decode_seconds": self.decode_seconds, "inbox": self.inbox.stats(),
-                "published": dict(self.published),
-                "peak_rss_mb": self.peak_rss_mb or resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                "timeline": {str(k): v for k, v in sorted(self.timeline.items())}}
+        stats = {"node": self.name, "clock": self.clock, "dropped": dict(self.dropped),
+                 "decode_seconds": self.decode_seconds, "inbox": self.inbox.stats(),
+                 "published": dict(self.published),
+                 "peak_rss_mb": self.peak_rss_mb or resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                 "timeline": {str(k): v for k, v in sorted(self.timeline.items())}}
+        if self.checkpoints is not None:
+            stats.update(epoch=self.epoch, restarts=self.restarts,
+                         completed={str(k): v for k, v in sorted(self.completed.items())},
+                         undone={str(k): v for k, v in sorted(self.undone.items())})
+        return stats
 
     def write_stats(self, path) -> None:
         Path(path).write_text(json.dumps(self.stats(), indent=1))
+
+    # --- the run, and restarts (aec_events.restart, docs/processes.md) ------------------------
+    def run(self) -> None:
+        """Wait for the peers, then do this node's part of every fixation. A restartable node
+        enters its epoch first (its token, then its peers in the same epoch), and after the
+        last fixation waits until every peer has finished too (until then one may die and need
+        this one to go back); a ``Rewind`` on the way sends it back to a peer's fixation."""
+        if self.checkpoints is None:
+            self.wait_for_peers()
+            self.run_from(0)
+            return
+        # resumed after its last fixation: its peers may have finished and gone already
+        at_end = self.boundary == self.fixations
+        self.announce()
+        if not at_end:
+            self.wait_for_peers()
+        while True:
+            try:
+                self.reached(self.boundary)
+                if not at_end:
+                    self._enter_epoch()
+                self.run_from(self.boundary)
+                self._await_end(self._alive_now() if at_end else set(self.peers))
+                return
+            except Rewind as rewind:
+                self._rewind(rewind)
+                at_end = False
+
+    def run_from(self, fixation: int) -> None:
+        """This node's part of the fixations from ``fixation`` to the end."""
+        raise NotImplementedError
+
+    def reached(self, boundary: int) -> None:
+        """The fixations before ``boundary`` are done here and all their messages sent: a
+        restartable node checkpoints if one is due, then takes a rewind that waited for it."""
+        self.boundary = boundary
+        if self.checkpoints is None:
+            return
+        interval = checkpoint_interval(self.config.checkpoint_every, self.n)
+        if boundary % interval == 0 or boundary == self.fixations:
+            self.checkpoints.write(self.checkpoint())
+        self._check_epoch()
+
+    def checkpoint(self) -> dict:
+        """This node's state at its boundary (``stage_state``) and its counts so far."""
+        return {"format": CHECKPOINT_FORMAT, "node": self.name, "fixation": self.boundary,
+                "epoch": self.epoch, "config": self.config.to_dict(),
+                "counts": {"dropped": dict(self.dropped), "timeline": self.timeline,
+                           "completed": dict(self.completed), "undone": dict(self.undone),
+                           "restarts": list(self.restarts)},
+                **self.stage_state()}
+
+    def stage_state(self) -> dict:
+        raise NotImplementedError
+
+    def load_stage_state(self, state: dict) -> None:
+        """The stages as ``stage_state`` held them, the messages of a fixation begun forgotten."""
+        raise NotImplementedError
+
+    def resume(self) -> None:
+        """Start from the newest checkpoint (a new process for a node that died): its stages,
+        its boundary and its counts. Without one it died before its first, at the start, and
+        its peers cannot have gone on without it: it starts afresh."""
+        state = self.checkpoints.newest(self.log)
+        if state is None:
+            self.restarts.append({"resumed": 0, "epoch": self.epoch})
+            self.log(f"no checkpoint in {self.checkpoints.folder} yet: from the start, epoch {self.epoch}")
+            return
+        if TrainConfig.from_dict(state["config"]) != self.config:
+            raise ConfigError(f"{self.checkpoints.path(state['fixation'])}: a checkpoint of another run")
+        self._load(state)
+        counts = state["counts"]
+        self.dropped.update(counts["dropped"])
+        self.timeline.update(counts["timeline"])
+        self.undone.update(counts["undone"])
+        self.restarts = [*counts["restarts"], {"resumed": self.boundary, "epoch": self.epoch}]
+        self.log(f"resumed from its checkpoint at fixation {self.boundary}, epoch {self.epoch}")
+
+    def _load(self, state: dict) -> None:
+        try:
+            self.load_stage_state(state)
+        except (KeyError, IndexError, AttributeError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"{self.checkpoints.path(state['fixation'])}: damaged checkpoint "
+                                  f"({type(exc).__name__}: {str(exc)[:200]})") from None
+        self.boundary = int(state["fixation"])
+        self.completed = Counter(state["counts"]["completed"])
+
+    def _rewind(self, rewind: Rewind) -> None:
+        """Go to the state at ``rewind.fixation`` (back, or ahead to a checkpoint held) in its epoch."""
+        undone = sorted(k for k in self.completed if k >= rewind.fixation)
+        try:
+            state = self.checkpoints.read(rewind.fixation)
+        except CheckpointError as exc:
+            raise NodeError(f"{self.name}: cannot follow {rewind} ({exc})") from None
+        self._load(state)
+        self.undone.update(undone)
+        self.epoch = rewind.epoch
+        for older in [e for e in list(self._decoders) if e < self.epoch]:  # list: subscribers add to it
+            del self._decoders[older]
+        self.restarts.append({"rewound": rewind.fixation, "epoch": self.epoch, "after": rewind.peer,
+                              "undone": len(undone)})
+        self.log(f"{rewind}: back to fixation {rewind.fixation}, {len(undone)} fixation(s) undone")
+
+    def _check_epoch(self) -> None:
+        """Raise ``Rewind`` when a peer has started a newer epoch from a fixation this node can
+        go to: one it has passed, or one it holds a checkpoint of. From a later one, it first
+        finishes the fixations before it (their messages are still on their way)."""
+        if self.checkpoints is None:
+            return
+        newer = [(e, k, p) for p, (e, k) in list(self.peer_epochs.items()) if e > self.epoch]
+        if newer:
+            epoch, fixation, peer = max(newer)
+            if fixation <= self.boundary or self.checkpoints.has(fixation):
+                raise Rewind(epoch, fixation, peer)
+
+    def _of_this_epoch(self, what: str, epoch) -> bool:
+        """Whether an item taken (a ``what``) is of this node's epoch; else dropped, counted."""
+        if self.checkpoints is None:
+            return True
+        if epoch is None:
+            self.drop("no_epoch", f"a {what} without an epoch")
+        elif epoch != self.epoch:
+            self.drop("stale_epoch" if epoch < self.epoch else "future_epoch",
+                      f"a {what} of epoch {epoch}, this node's is {self.epoch}")
+        return epoch == self.epoch
+
+    def _declare_epoch_token(self, fixation: int) -> None:
+        if self._epoch_token is not None:
+            self._epoch_token.undeclare()
+        self._epoch_token = self.session.liveliness().declare_token(epoch_token(self.name, self.epoch, fixation))
+
+    def _enter_epoch(self) -> None:
+        """Say this node's epoch and fixation, then wait until every peer is in the same epoch
+        (a restarted one from the start, the others once they have gone back)."""
+        self._declare_epoch_token(self.boundary)
+        self._wait_for_peer_epochs(lambda epoch, fixation: epoch == self.epoch, set(self.peers), "enter")
+
+    def _await_end(self, peers: set) -> None:
+        """Say this node has finished, then wait until ``peers`` have too."""
+        self._declare_epoch_token(self.fixations)
+        self._wait_for_peer_epochs(lambda epoch, fixation: (epoch, fixation) == (self.epoch, self.fixations),
+                                   peers, "finish")
+
+    def _wait_for_peer_epochs(self, holds, peers: set, what: str) -> None:
+        """Until ``holds(epoch, fixation)`` of the last token of each of ``peers``."""
+        end = time.monotonic() + self.wait_s
+        while True:
+            self._check_epoch()
+            waiting = {p for p in peers if not holds(*self.peer_epochs.get(p, (-1, -1)))}
+            if not waiting:
+                return
+            if any(e > self.epoch for e, _ in self.peer_epochs.values()):
+                raise NodeError(f"{self.name}: a peer started a newer epoch from a fixation this "
+                                f"node neither reached nor holds ({self.peer_epochs})")
+            if time.monotonic() > end:
+                raise NodeError(f"{self.name}: {', '.join(sorted(waiting))} not at epoch {self.epoch} "
+                                f"after {self.wait_s:.0f} s (to {what})")
+            time.sleep(0.02)
+
+    def _alive_now(self) -> set:
+        """The peers whose liveliness tokens are up now (asked of the router)."""
+        return {str(reply.ok.key_expr).rsplit("/", 1)[-1] for reply in self.session.liveliness().get(f"{ALIVE}/*")
+                if reply.ok is not None} & set(self.peers)
 
     def close(self) -> None:
         for sub in self._subs:
             sub.undeclare()
         self._alive_sub.undeclare()
-        if self._token is not None:
-            self._token.undeclare()
+        for declared in (self._token, self._epoch_sub, self._epoch_token):
+            if declared is not None:
+                declared.undeclare()
 
 
 class SensorNode(Node):
@@ -274,38 +511,52 @@ class SensorNode(Node):
         super().__init__(*args, **kwargs)
         self.rewarded: dict[int, set] = {}
         self.pacer = Pacer()
-
-    def run(self) -> None:
         _, eyes = build_eyes(self.config)
-        source = build_source(self.config, eyes, worker="thread")  # beside zenoh's own threads
-        self.wait_for_peers()
-        try:
-            for k in range(self.fixations):
-                messages = source.next().messages
-                for message in messages:
-                    if self.clock == "realtime":  # like a camera: when the sensor time comes
-                        self.pacer.wait(message_time_ns(message))
-                    self.publish(message)
-                    self.draw(message)
-                self.stamp(k, "last_packet_ns")
-                self.stamp(k, "sensor_end_us", int(messages[-1].t_end_us))
-                self.stamp(k, "events", sum(len(m.events) for m in messages if isinstance(m, EventPacket)))
-                if self.clock == "lockstep":
-                    self._wait_rewards(k)
-                else:
-                    self._take_rewards(block=False)
-            for picture in self.pictures.flush() if self.pictures is not None else ():
-                self.publish(picture)  # the images still open
-            self._wait_rewards(self.fixations - 1)
-        finally:
-            source.close()
+        self.source = build_source(self.config, eyes, worker="thread")  # beside zenoh's own threads
+
+    def run_from(self, fixation: int) -> None:
+        for k in range(fixation, self.fixations):
+            messages = self.source.next().messages
+            for message in messages:
+                if self.clock == "realtime":  # like a camera: when the sensor time comes
+                    self.pacer.wait(message_time_ns(message))
+                self.publish(message)
+                self.draw(message)
+            self.stamp(k, "last_packet_ns")
+            self.stamp(k, "sensor_end_us", int(messages[-1].t_end_us))
+            self.stamp(k, "events", sum(len(m.events) for m in messages if isinstance(m, EventPacket)))
+            if self.clock == "lockstep":
+                self._wait_rewards(k)
+                self.completed[k] += 1
+                self.reached(k + 1)
+            else:
+                self._take_rewards(block=False)
+        for picture in self.pictures.flush() if self.pictures is not None else ():
+            self.publish(picture)  # the images still open
         if self.clock == "realtime":
+            self._wait_rewards(self.fixations - 1)
             self.log(f"real time: {self.pacer.late} message(s) published late, at most "
                      f"{self.pacer.late_ns_max / 1e6:.1f} ms")
 
     def picture_stage(self):
         from .pictures import EventFrames
         return EventFrames(latched=False)  # a camera_info with each image, as ROS cameras send
+
+    def stage_state(self) -> dict:
+        # the wire's packet numbers and clock too: a fixation sent again is the same bytes
+        return {"source": self.source.state_dict(),
+                "wire": {"seq": dict(self.wire_out.seq), "end_us": dict(self.wire_out.end_us)}}
+
+    def load_stage_state(self, state: dict) -> None:
+        self.source.close()  # the fixations it made ahead are of the lineage left
+        self.source.load_state_dict(state["source"])
+        self.wire_out.seq, self.wire_out.end_us = dict(state["wire"]["seq"]), dict(state["wire"]["end_us"])
+        self.rewarded.clear()
+        self.restart_pictures()
+
+    def close(self) -> None:
+        self.source.close()
+        super().close()
 
     def stats(self) -> dict:
         return {**super().stats(), "late_messages": self.pacer.late, "late_ms_max": self.pacer.late_ns_max / 1e6}
@@ -352,8 +603,7 @@ class EncoderNode(Node):
         self._skipping = -1                  # real time: the fixation whose packets were superseded
         self.scored = -1
 
-    def run(self) -> None:
-        self.wait_for_peers()
+    def run_from(self, fixation: int) -> None:
         while self.scored < self.fixations - 1:
             t_ns, message = self.next_message()
             if isinstance(message, SaccadeMarker):
@@ -436,9 +686,28 @@ class EncoderNode(Node):
         self.guard.on_scored(k)
         for older in [j for j in self.commands if j < k]:  # of fixations never complete: not needed
             self.commands.pop(older)
+        self.completed[k] += 1
+        self.reached(k + 1)
 
     def stats(self) -> dict:
         return {**super().stats(), "address_filter": self.address_filter.counts()}
+
+    def stage_state(self) -> dict:
+        return {**self.encoder.state_dict(), "address_filter": self.address_filter.state_dict(),
+                "command_guard": {"last_seq": self.guard.last_seq}}
+
+    def load_stage_state(self, state: dict) -> None:
+        self.encoder.load_state_dict(state)
+        self.address_filter.load_state_dict(state["address_filter"])
+        # The guard goes back to the boundary, so that the fixations after it, sent again with
+        # the same ids, are not refused as stale; its newest command number never goes back
+        # (the checkpoint's, or this process's if newer): a controller that rewinds numbers
+        # on, a restarted one from its later start time, so only replays are refused.
+        self.guard.rewind(int(state["fixation"]), int(state["command_guard"]["last_seq"]))
+        self.commands.clear()
+        self.ready.clear()
+        self._post = None
+        self.scored = int(state["fixation"]) - 1
 
 
 class ControllerNode(Node):
@@ -467,19 +736,20 @@ class ControllerNode(Node):
         from .pictures import HeadPose
         return HeadPose(self.config.offset_deg, self.config.baseline_mm / 1000, latched=False)
 
-    def run(self) -> None:
-        self.wait_for_peers()
+    def run_from(self, fixation: int) -> None:
         started = time.perf_counter()
-        while self.learned < self.fixations - 1:
-            _, message = self.next_message()
-            if isinstance(message, Joints):
-                self._on_joints(message)
-            else:
-                self._on_reward(message)
-            # lock-step: command k + 1 only after learning k, as the embedded loop does
-            while self.waiting and (self.clock == "realtime" or not self.controller.pending):
-                self._command(self.waiting.popleft())
-        self.wall_seconds = time.perf_counter() - started
+        try:
+            while self.learned < self.fixations - 1:
+                _, message = self.next_message()
+                if isinstance(message, Joints):
+                    self._on_joints(message)
+                else:
+                    self._on_reward(message)
+                # lock-step: command k + 1 only after learning k, as the embedded loop does
+                while self.waiting and (self.clock == "realtime" or not self.controller.pending):
+                    self._command(self.waiting.popleft())
+        finally:
+            self.wall_seconds += time.perf_counter() - started
 
     def _on_joints(self, joints: Joints) -> None:
         if not np.all(np.isfinite(joints.as_array())):
@@ -528,6 +798,8 @@ class ControllerNode(Node):
         for older in self.controller.forget(before=k):  # real time: their rewards were skipped
             self.drop("unrewarded", f"fixation {older}: the encoder skipped it")
             self.rewards.pop(older, None)
+        self.completed[k] += 1
+        self.reached(k + 1)
 
     def state_dict(self) -> dict:
         """As the embedded trainer's, less the stages this node does not run."""
@@ -535,23 +807,53 @@ class ControllerNode(Node):
                 **self.controller.state_dict(), **self.history.state_dict(),
                 "stage_seconds": dict(self.stage_seconds), "wall_seconds": self.wall_seconds}
 
+    def stage_state(self) -> dict:
+        state = self.state_dict()
+        del state["format"], state["config"]  # the checkpoint's own
+        return state
+
+    def load_stage_state(self, state: dict) -> None:
+        self.controller.load_state_dict(state)
+        self.controller.pending.clear()
+        self.restart_pictures()
+        self.history.load_state_dict(state)
+        self.stage_seconds.update(state["stage_seconds"])
+        self.wall_seconds = float(state["wall_seconds"])
+        self.pre_joints.clear()
+        self.waiting.clear()
+        self.rewards.clear()
+        self.learned = int(state["fixation"]) - 1
+
 
 NODE_CLASSES = {"sensor": SensorNode, "encoder": EncoderNode, "controller": ControllerNode}
 
 
 def run_node(name: str, config: TrainConfig, *, listen=(), connect=(), clock: str = "lockstep",
              wait_s: float = 60.0, out_dir: Path | None = None, stats_path: Path | None = None,
-             ros_domain: int | None = None, secure=None, images: bool = False) -> dict:
+             ros_domain: int | None = None, secure=None, images: bool = False,
+             restartable: bool = False, resume: bool = False, epoch: int = 0) -> dict:
     """Open the session (``secure``: a ``security.SecureConfig``, for TLS and access control),
     run the node to the end of the run, write its outputs; its stats. ``ros_domain``: appear as
     the ROS 2 node /aec/<name> on that domain (rmw_zenoh's format); ``images``: publish its
-    pictures too."""
+    pictures too; ``restartable``: take part in restarts (docs/processes.md), checkpoints in
+    ``out_dir``; ``resume``: this is a restart, from the newest of them, in epoch ``epoch``."""
+    checkpoints = None
+    if restartable or resume:
+        if out_dir is None:
+            raise ConfigError(f"{name}: a restartable node keeps its checkpoints under --out")
+        if ros_domain is not None:
+            raise ConfigError(f"{name}: {ROS_REFUSED}")
+        checkpoints = NodeCheckpoints(out_dir / CHECKPOINT_DIR, name)
     session = connect_session(name, listen, connect, wait_s, secure)
     ros = None if ros_domain is None else RosNode(session, ros_domain, name)
     identity = secure.controller_identity if secure is not None else CONTROLLER_IDENTITY
     node = NODE_CLASSES[name](config, session, clock=clock, wait_s=wait_s, ros=ros,
-                              controller_identity=identity, images=images)
+                              controller_identity=identity, images=images, checkpoints=checkpoints, epoch=epoch)
     try:
+        if resume:
+            node.resume()
+        elif checkpoints is not None and checkpoints.clear():
+            node.log(f"removed its checkpoints of an earlier run in {checkpoints.folder}")
         node.log(f"up ({clock}), waiting for {', '.join(node.peers)}")
         node.run()
         node.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -105,17 +105,20 @@ def declare_subscriber(session, key_expr: str, callback, ros=None, on_dropped=No
     return ros.subscribe(key_expr, topics, callback, on_dropped)
 
 
-def publish(session_or_publisher, message, key: str | None = None, encoder=None) -> None:
+def publish(session_or_publisher, message, key: str | None = None, encoder=None,
+            attachment: bytes | None = None) -> None:
     """Encode a stage message with the codec (``encoder``: the publisher's MessageEncoder, else a
-    one-off one) and put it (on ``key`` for a session, lossless)."""
+    one-off one) and put it (on ``key`` for a session, lossless), with ``attachment`` if any
+    (a ``ros_zenoh.RosPublisher`` attaches rmw_zenoh's own and takes none)."""
     import zenoh
     from .codec import MessageEncoder
     typename, payload = (encoder or MessageEncoder()).encode(message)
+    extra = {} if attachment is None else {"attachment": attachment}
     if key is None:
-        session_or_publisher.put(payload, encoding=typename)
+        session_or_publisher.put(payload, encoding=typename, **extra)
     else:
-        session_or_publisher.put(key, payload, encoding=typename,
-                                 congestion_control=zenoh.CongestionControl.BLOCK)
+        session_or_publisher.put(key, payload, encoding=typename, congestion_control=zenoh.CongestionControl.BLOCK,
+                                 **extra)
 
 
 def key_for(message) -> str:

@@ -96,14 +96,46 @@ def test_each_role_publishes_under_its_own_keys_only(router, pki):
             session.close()
 
 
+def test_the_sensor_and_the_controller_put_their_pictures_on_their_picture_keys_only(router, pki):
+    """--images: the sensor's images and camera models, the controller's joint states and TF pass
+    the router (tf and tf_static outside aec/**); each other role's put on them is dropped."""
+    _, endpoint = router
+    listener = client(pki, endpoint, "recorder")
+    got = []
+    hear = lambda s: got.append((str(s.key_expr), s.payload.to_bytes().decode()))  # noqa: E731
+    subscribers = [listener.declare_subscriber(key, hear) for key in ("aec/view/**", "tf", "tf_static")]
+    roles = ("sensor", "encoder", "controller", "recorder")
+    sessions = {role: client(pki, endpoint, role) for role in roles}
+    keys = [KEYS[name] for name in ("left_image", "right_camera_info", "joint_states", "tf", "tf_static")]
+    try:
+        publishers = {(role, key): sessions[role].declare_publisher(key) for role in roles for key in keys}
+        assert wait_for(lambda: all(p.matching_status.matching for p in publishers.values()), timeout=10)
+        for (role, key), publisher in publishers.items():
+            publisher.put(role.encode())
+        allowed = {(KEYS["left_image"], "sensor"), (KEYS["right_camera_info"], "sensor"),
+                   (KEYS["joint_states"], "controller"), (KEYS["tf"], "controller"),
+                   (KEYS["tf_static"], "controller")}
+        assert wait_for(lambda: allowed <= set(got), timeout=10)
+        time.sleep(0.5)  # what else was put had as long to come as what came
+        assert sorted(got) == sorted(allowed)
+    finally:
+        for subscriber in subscribers:
+            subscriber.undeclare()
+        for session in (*sessions.values(), listener):
+            session.close()
+
+
 def test_a_role_cannot_declare_another_nodes_liveliness(router, pki):
     session, endpoint = router
     sensor = client(pki, endpoint, "sensor")
     try:
-        tokens = [sensor.liveliness().declare_token(f"aec/alive/{name}") for name in ("controller", "sensor")]
-        alive = lambda: {str(r.ok.key_expr) for r in session.liveliness().get("aec/alive/*") if r.ok}  # noqa: E731
-        assert wait_for(lambda: "aec/alive/sensor" in alive(), timeout=10)
-        assert alive() == {"aec/alive/sensor"}
+        # its own and, under it, its restart epoch tokens (aec_events.restart); no other node's
+        tokens = [sensor.liveliness().declare_token(f"aec/alive/{name}{tail}")
+                  for name in ("controller", "sensor") for tail in ("", "/1/4")]
+        alive = lambda: {str(r.ok.key_expr) for r in session.liveliness().get("aec/alive/**") if r.ok}  # noqa: E731
+        assert wait_for(lambda: {"aec/alive/sensor", "aec/alive/sensor/1/4"} <= alive(), timeout=10)
+        time.sleep(0.5)  # the refused tokens had as long to come
+        assert alive() == {"aec/alive/sensor", "aec/alive/sensor/1/4"}
         for token in tokens:
             token.undeclare()
     finally:
@@ -188,6 +220,30 @@ def test_a_command_for_a_scored_fixation_is_stale():
     guard.on_scored(0)
     assert guard.check(command(5, seq=1)).reason == "stale"
     assert guard.check(command(N, seq=1)) == command(N, seq=1)
+
+
+def test_the_guard_goes_back_with_a_rewind_and_its_numbers_do_not():
+    """A restart sends fixations 1 and 2 again with the same ids: the guard, back at the
+    boundary of fixation 1, takes them from a controller numbering on, and still refuses a
+    command it applied before the rewind."""
+    guard = CommandGuard(N)
+    for k in range(3):
+        guard.on_announced(k)
+        for i in range(N):
+            assert guard.check(command(k * N + i, seq=100 + k * N + i)) == command(k * N + i, seq=100 + k * N + i)
+        guard.on_scored(k)
+    assert guard.check(command(N, seq=500)).reason == "stale"  # without the rewind
+    guard.rewind(1, last_seq=105)  # the checkpoint's number is older than the guard's: it stays
+    assert guard.last_seq == 100 + 3 * N - 1
+    assert guard.check(command(N, seq=100 + N)).reason == "replayed"  # applied before, replayed
+    assert guard.check(command(2 * N, seq=500)).reason == "wrong_fixation"  # fixation 1 not announced yet
+    guard.on_announced(1)
+    assert guard.check(command(N, seq=500)) == command(N, seq=500)
+    fresh = CommandGuard(N)  # a restarted encoder: the number from its checkpoint
+    fresh.rewind(1, last_seq=100 + N - 1)
+    assert fresh.check(command(N, seq=100 + N - 1)).reason == "replayed"
+    fresh.on_announced(1)
+    assert fresh.check(command(N, seq=100 + N)) == command(N, seq=100 + N)
 
 
 def test_the_controller_numbers_its_commands_from_its_first_number():
