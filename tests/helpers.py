@@ -1,6 +1,5 @@
 """Helpers that several test modules share (conftest.py puts this folder on the path)."""
 
-import socket
 import time
 
 import numpy as np
@@ -10,9 +9,8 @@ from emulator.scene import Scene
 
 def free_endpoint() -> str:
     """A zenoh endpoint on a free loopback port."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    from aec_events.transport import loopback_endpoint
+    return loopback_endpoint()
 
 
 def wait_for(condition, timeout=5.0) -> bool:
