@@ -685,7 +685,7 @@ def bench_fuzz(examples: int = 100_000, decoders=None, seed: int = 0, workdir=No
     if unknown:
         from .config import ConfigError
         raise ConfigError(f"--decoder {', '.join(unknown)}: choose from {', '.join(fuzz.TARGETS)}")
-    with tempfile.TemporaryDirectory(prefix="aec-fuzz-", dir=workdir) as scratch:
+    with tempfile.TemporaryDirectory(prefix="aec-fuzz-", dir=workdir or _memory_folder()) as scratch:
         names, results = list(decoders or fuzz.TARGETS), []
         log = log or (lambda line: print(f"aec-events bench fuzz: {line}", file=sys.stderr, flush=True))
         for i, name in enumerate(names):
@@ -696,6 +696,15 @@ def bench_fuzz(examples: int = 100_000, decoders=None, seed: int = 0, workdir=No
               "decoders": results, "crashes": sum(r["crashes"] for r in results)}
     result["table"] = fuzz_table(result)
     return result
+
+
+def _memory_folder() -> str | None:
+    """/dev/shm where it is a writable folder: every input is written to a file and the journal
+    rewritten before it, which costs ~2.5 ms an open on a disk-backed /tmp and 0.02 ms in
+    memory (docs/reliability.md); None (the system's temporary folder) elsewhere."""
+    import os
+    shm = "/dev/shm"
+    return shm if os.path.isdir(shm) and os.access(shm, os.W_OK | os.X_OK) else None
 
 
 def _fuzz_in_child(fuzz, name: str, examples: int, seed: int, scratch) -> dict:
@@ -724,7 +733,8 @@ def _fuzz_in_child(fuzz, name: str, examples: int, seed: int, scratch) -> dict:
             last = journal.read_text() if journal.exists() else "before the first input"
             return {"decoder": name, "what": fuzz.TARGETS[name].what, "examples": 0, "rejected": 0,
                     "accepted": 0, "crashes": 1, "slowest_cpu_s": float("nan"), "peak_rss_mb": float("nan"),
-                    "rss_growth_mb": float("nan"), "memory_blowup": False,
+                    "rss_growth_mb": float("nan"), "rss_growth_after_first_mb": float("nan"),
+                    "memory_blowup": False,
                     "crash_reports": [f"{name}: {why}; {last}"]}
     result = receive.recv()
     process.join()
@@ -735,10 +745,11 @@ def fuzz_table(result: dict) -> str:
     rows = [f"hostile input, {result['examples_per_decoder']} examples per decoder, seed {result['seed']}, "
             f"{result['machine']}",
             f"  {'decoder':<20}{'examples':>9}{'rejected':>9}{'accepted':>9}{'crashes':>8}{'slowest s':>10}"
-            f"{'peak RSS MB':>12}{'growth MB':>10}"]
+            f"{'peak RSS MB':>12}{'growth MB':>10}{'after 1st':>10}"]
     for r in result["decoders"]:
         rows.append(f"  {r['decoder']:<20}{r['examples']:>9}{r['rejected']:>9}{r['accepted']:>9}{r['crashes']:>8}"
                     f"{r['slowest_cpu_s']:>10.3f}{r['peak_rss_mb']:>12.0f}{r['rss_growth_mb']:>10.0f}"
+                    f"{r['rss_growth_after_first_mb']:>10.0f}"
                     + ("  MEMORY" if r["memory_blowup"] else ""))
     for r in result["decoders"]:
         rows += [f"crash in {r['decoder']}: {report}" for report in r["crash_reports"]]

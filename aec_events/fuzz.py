@@ -47,6 +47,10 @@ EXAMPLE_LIMIT_S = 2.0   # CPU seconds one input may take, plus MESSAGE_S for eac
 MESSAGE_S = 1e-4        # an import writes one packet a --packet-us, empty ones too (at most 10^6)
 HANG_S = 60.0           # wall seconds after which an input counts as hung
 MEMORY_LIMIT_MB = 512   # growth of the peak RSS over one target's run that counts as a blow-up
+# Inputs per hypothesis run: its record of the choices it has made grows with the inputs drawn
+# (some 145 MB over 5 000 with a decoder that does nothing, 295 MB over 20 000), so a long run is
+# drawn as several, and what grows beyond the first is the decoder's.
+CHUNK_EXAMPLES = 5_000
 
 
 class Crash(Exception):
@@ -1063,13 +1067,22 @@ def _stderr_silenced(quiet: bool):
         os.close(saved)
 
 
+def chunk_seed(seed: int, chunk: int) -> int | str:
+    """The hypothesis seed of a run's ``chunk``-th draw of ``CHUNK_EXAMPLES`` inputs: ``seed`` for
+    the first, so a short run draws the same inputs however long a run it starts; "seed/chunk"
+    (a text: no other run's seed) for the others."""
+    return seed if chunk == 0 else f"{seed}/{chunk}"
+
+
 def run_target(target: Target, examples: int, workdir: Path, seed: int = 0, derandomize: bool = False,
                raise_crashes: bool = False, keep: int = 5, quiet: bool = False, journal: Path | None = None) -> dict:
-    """Draw ``examples`` inputs of ``target`` (hypothesis, reproducible from ``seed``) and count
-    them: rejected, accepted, crashes (the first ``keep`` described). With ``raise_crashes`` the
-    first crash fails the run, shrunk by hypothesis to a minimal input; ``quiet``: what native
-    code writes to stderr is dropped; ``journal``: each input is described there before it
-    runs (what killed a process, if one dies)."""
+    """Draw ``examples`` inputs of ``target`` (hypothesis, reproducible from ``seed``, in draws
+    of ``CHUNK_EXAMPLES``) and count them: rejected, accepted, crashes (the first ``keep``
+    described). With ``raise_crashes`` the first crash fails the run, shrunk by hypothesis to a
+    minimal input; ``quiet``: what native code writes to stderr is dropped; ``journal``: each
+    input is described there before it runs (what killed a process, if one dies).
+    ``rss_growth_mb`` is the peak RSS's growth over the run, ``rss_growth_after_first_mb`` its
+    growth after the first draw: the decoder's, not hypothesis's own record."""
     workdir.mkdir(parents=True, exist_ok=True)
     path = workdir / f"input{target.suffix}"
     counts: Counter = Counter()
@@ -1078,10 +1091,6 @@ def run_target(target: Target, examples: int, workdir: Path, seed: int = 0, dera
     strategy = target.strategy()  # its seed files read before the memory is measured
     rss0 = peak_rss_mb()
 
-    @settings(max_examples=examples, database=None, deadline=None, derandomize=derandomize,
-              phases=(Phase.generate, Phase.shrink) if raise_crashes else (Phase.generate,),
-              suppress_health_check=list(HealthCheck), print_blob=False)
-    @given(strategy)
     def draw(example):
         if journal is not None:
             journal.write_text(f"{sum(counts.values())} inputs done; then {_describe(example)}")
@@ -1101,16 +1110,25 @@ def run_target(target: Target, examples: int, workdir: Path, seed: int = 0, dera
         if peak_rss_mb() - before > jump[0]:
             jump[:] = [peak_rss_mb() - before, _describe(example)[:120]]
 
-    wall0 = time.perf_counter()
+    wall0, rss_first = time.perf_counter(), None
     with warnings.catch_warnings(), _stderr_silenced(quiet):  # hostile input warns by design
         warnings.simplefilter("ignore")
-        (draw if derandomize else hypothesis_seed(seed)(draw))()
+        per_draw = examples if derandomize else CHUNK_EXAMPLES  # (derandomized draws would repeat)
+        for chunk, start in enumerate(range(0, examples, per_draw)):
+            draws = settings(max_examples=min(per_draw, examples - start), database=None, deadline=None,
+                             derandomize=derandomize, print_blob=False, suppress_health_check=list(HealthCheck),
+                             phases=(Phase.generate, Phase.shrink) if raise_crashes else (Phase.generate,)
+                             )(given(strategy)(draw))
+            (draws if derandomize else hypothesis_seed(chunk_seed(seed, chunk))(draws))()
+            rss_first = peak_rss_mb() if rss_first is None else rss_first
     rss1 = peak_rss_mb()
     result = {"decoder": target.name, "what": target.what,
               "examples": sum(counts[k] for k in ("rejected", "accepted", "crashes")),
               "rejected": counts["rejected"], "accepted": counts["accepted"], "crashes": counts["crashes"],
               "slowest_cpu_s": slowest[0], "slowest_input": slowest[1], "wall_s": time.perf_counter() - wall0,
-              "peak_rss_mb": rss1, "rss_growth_mb": rss1 - rss0, "largest_rss_step_mb": jump[0],
+              "peak_rss_mb": rss1, "rss_growth_mb": rss1 - rss0,
+              "rss_growth_after_first_mb": rss1 - (rss_first if rss_first is not None else rss0),
+              "largest_rss_step_mb": jump[0],
               "largest_rss_step_input": jump[1], "crash_reports": crashes}
     result["memory_blowup"] = result["rss_growth_mb"] > MEMORY_LIMIT_MB
     return result

@@ -46,6 +46,24 @@ def test_the_fuzz_counts_an_uncaught_error_and_an_unnamed_rejection_as_crashes(t
         assert ("IndexError" if run is index_error else "does not name input") in result["crash_reports"][0]
 
 
+def test_a_long_run_is_drawn_in_chunks_that_start_as_a_short_run_does(tmp_path, monkeypatch):
+    monkeypatch.setattr(fuzz, "CHUNK_EXAMPLES", 7)  # hypothesis's own record is bounded by a chunk
+
+    def drawn(examples):
+        seen = []
+        target = fuzz.Target("probe", "probe", lambda: fuzz.st.integers(0, 2 ** 60),
+                             lambda example, path: seen.append(example), (RecordingError,))
+        result = fuzz.run_target(target, examples, tmp_path, seed=3)
+        assert result["examples"] == result["accepted"] == len(seen) == examples
+        assert result["rss_growth_after_first_mb"] <= result["rss_growth_mb"]
+        return seen
+
+    long = drawn(20)
+    assert long[:7] == drawn(7)                       # the first chunk is seed 3's own draw
+    assert long[7:14] != long[:7] and long[14:] != long[7:13]  # later chunks draw anew
+    assert fuzz.chunk_seed(3, 0) == 3 and len({fuzz.chunk_seed(s, c) for s in range(3) for c in range(3)}) == 9
+
+
 def test_the_bench_prints_the_counts_of_each_decoder(capsys):
     assert main(["bench", "fuzz", "--examples", "30", "--decoder", "blob", "--decoder", "evt3"]) == 0
     out = capsys.readouterr().out
