@@ -32,6 +32,12 @@ ALIVE = "aec/alive"          # + "/<node>": each node's liveliness token
 NODES = ("sensor", "encoder", "controller")
 CLOCKS = ("lockstep", "realtime")
 WAIT_S = 60.0                # how long a session waits for its router, a node for its peers
+# How long a link may go silent (its peer stopped: a debugger, swapping, SIGSTOP) or stay full
+# (a consumer that takes nothing) before zenoh closes it. zenoh's own limits, a 10 s lease and
+# 5 s blocked, closed the link of a node stopped for longer and lost what was queued for it
+# uncounted, so the run hung; with the nodes' own wait, a peer that is gone for longer ends the
+# run by the nodes' rule (``NodeError``, or a restart) first.
+LINK_STALL_S = WAIT_S
 
 
 def loopback_endpoint() -> str:
@@ -51,7 +57,8 @@ MODES = ("peer", "client", "router")
 
 def session_config(listen=(), connect=(), mode: str = "peer", connect_timeout_s: float | None = None,
                    secure=None, role: str | None = None):
-    """A zenoh Config: the mode, the given endpoints, no multicast scouting. A client waits up
+    """A zenoh Config: the mode, the given endpoints, no multicast scouting, links kept through
+    a stall of up to ``LINK_STALL_S``. A client waits up
     to ``connect_timeout_s`` for its router (None: forever). With ``secure`` (a
     ``security.SecureConfig``) the session speaks TLS only, with ``role``'s certificate, and
     one that listens enforces the access control."""
@@ -66,6 +73,9 @@ def session_config(listen=(), connect=(), mode: str = "peer", connect_timeout_s:
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("transport/link/tx/lease", json.dumps(int(LINK_STALL_S * 1000)))  # ms
+    config.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
+                        json.dumps(int(LINK_STALL_S * 1e6)))  # us
     if connect:
         timeout_ms = -1 if connect_timeout_s is None else int(connect_timeout_s * 1000)
         config.insert_json5("connect/timeout_ms", json.dumps(timeout_ms))

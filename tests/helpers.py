@@ -1,5 +1,6 @@
 """Helpers that several test modules share (conftest.py puts this folder on the path)."""
 
+import re
 import time
 
 import numpy as np
@@ -21,6 +22,11 @@ def wait_for(condition, timeout=5.0) -> bool:
             return True
         time.sleep(0.02)
     return False
+
+
+def node_pids(lines) -> dict:
+    """Each node's newest pid, from `up`'s log lines."""
+    return {name: int(pid) for name, pid in re.findall(r"(\w+) (?:re)?started, pid (\d+)", "\n".join(lines))}
 
 
 def dot_scene(depth=0.8, size=401, dot=(230.0, 160.0)):

@@ -3,7 +3,6 @@ on-failure`, a `train` process interrupted and killed, checkpoint files cut mid-
 
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -24,7 +23,7 @@ from aec_events.policy_file import policy_state
 from aec_events.restart import epoch_attachment
 from aec_events.transport import KEYS, NODES, open_session, publish, sample_message
 
-from helpers import free_endpoint, wait_for
+from helpers import free_endpoint, node_pids, wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
 # 28 fixations, a checkpoint every 4 of them
@@ -34,11 +33,6 @@ FIXATIONS = 28
 # its last checkpoint, so the others have work to undo
 KILLS = (("sensor", 6), ("encoder", 14), ("controller", 22))
 STALE_COMMANDS_AT = 24  # then a controller of epoch 0 commands the last fixation: never applied
-
-
-def node_pids(lines) -> dict:
-    """Each node's newest pid, from up's log."""
-    return {name: int(pid) for name, pid in re.findall(r"(\w+) (?:re)?started, pid (\d+)", "\n".join(lines))}
 
 
 def up_killing(out, kills, then=None, secure=None, **options) -> tuple[int, list]:

@@ -1,21 +1,34 @@
 """Event storms and slow consumers (docs/reliability.md): the storm in the event camera, the
-node's bounded inbox, and a shortened storm with a stalled encoder in a real-time run."""
+node's bounded inbox, a shortened storm with a stalled encoder in a real-time run, and a node
+stopped past zenoh's own link limits in a lock-step run."""
 
+import os
 import queue
+import signal
+import threading
+import time
 
 import numpy as np
 import pytest
+import torch
 
 from aec_events.build import build_eyes
 from aec_events.codec import MessageEncoder, decode_evt3, evt3_event_count
+from aec_events.checkpoint import read_checkpoint
 from aec_events.config import TrainConfig
+from aec_events.embedded import EmbeddedTrainer
 from aec_events.events import make_events
 from aec_events.geometry import SENSOR_HEIGHT, SENSOR_WIDTH
 from aec_events.inbox import MB, Inbox
+from aec_events.launch import up
 from aec_events.messages import EventPacket, Reward, SaccadeMarker
+from aec_events.policy_file import policy_state
 from aec_events.storm_bench import (RECOVERY_RUN, bench_storm, fixation_phases, latencies_ms,
                                     recovery_fixations)
+from aec_events.transport import KEYS, open_session, sample_message
 from emulator.storm import EventStorm
+
+from helpers import free_endpoint, node_pids, wait_for
 
 STORM = {"storm_rate_hz": 2e5, "storm_start_us": 100_000, "storm_duration_us": 350_000}
 
@@ -159,3 +172,40 @@ def test_a_storm_and_a_stalled_encoder_keep_memory_bounded_drops_counted_and_lat
                               {int(k): v[1] for k, v in result["latency_by_fixation"].items() if v[1] is not None},
                               threshold)
     assert back is not None and back <= 3
+
+
+# longer than zenoh's own limits (a 10 s lease, 5 s blocked), which closed the stopped node's link
+STOPPED_S = 12.0
+
+
+def test_a_node_stopped_past_zenohs_own_link_limits_holds_a_lockstep_run_up_and_loses_nothing(tmp_path):
+    config = TrainConfig(iterations=100, n_subspaces=16, threads=1, seed=7)
+    endpoint, lines, result = free_endpoint(), [], {}
+    runner = threading.Thread(target=lambda: result.update(code=up(config, tmp_path, endpoint=endpoint,
+                                                                   log=lines.append)))
+    runner.start()
+    rewarded = set()
+    session = open_session(connect=[endpoint], mode="client", connect_timeout_s=60)
+    listener = session.declare_subscriber(KEYS["reward"], lambda sample: rewarded.add(
+        sample_message(sample)[0].iteration // config.iterations_per_fixation))
+    try:
+        assert wait_for(lambda: 3 in rewarded, timeout=180), lines
+        encoder = node_pids(lines)["encoder"]
+        os.kill(encoder, signal.SIGSTOP)   # the sensor's next fixation queues up on its link
+        time.sleep(STOPPED_S)
+        os.kill(encoder, signal.SIGCONT)
+        runner.join(timeout=300)
+    finally:
+        listener.undeclare()
+        session.close()
+        if runner.is_alive():
+            for pid in node_pids(lines).values():
+                os.kill(pid, signal.SIGKILL)
+            runner.join(timeout=30)
+    assert result.get("code") == 0, lines
+    assert len(rewarded) == config.iterations // config.iterations_per_fixation
+    embedded = EmbeddedTrainer(config)
+    embedded.train(progress=False)
+    distributed = read_checkpoint(tmp_path / "policy.pt")
+    for name, parameters in policy_state(embedded)["policies"].items():
+        assert torch.equal(distributed["policies"][name], parameters), name  # nothing lost on the way
