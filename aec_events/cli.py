@@ -253,7 +253,7 @@ def _session(args, name: str):
 
 
 def cmd_record(args) -> int:
-    from .record_replay import record_emulator, record_session
+    from .record_replay import not_written_line, record_emulator, record_session
     if args.emulator:
         config = config_from_args(args)
         summary = record_emulator(args.out, config, args.fixations, progress=not args.no_progress)
@@ -272,7 +272,9 @@ def cmd_record(args) -> int:
     total = sum(summary["messages"].values())
     pictures = sum(summary.get("pictures", {}).values())
     print(f"{args.out}: {total} messages, {pictures} pictures drawn, {summary['bytes'] / 1e6:.1f} MB of payload"
-          + (f", {summary['dropped']} malformed not recorded" if summary.get("dropped") else ""))
+          + (f", {summary['dropped']} malformed not recorded" if summary.get("dropped") else "")
+          + (f"; of restarts not written: {not_written_line(summary['not_written'])}"
+             if summary.get("not_written") else ""))
     return 0
 
 

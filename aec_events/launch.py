@@ -93,7 +93,7 @@ def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: st
     watcher = router.liveliness().declare_subscriber(f"{ALIVE}/*", on_alive, history=True)
     recorder = None
     if record is not None:
-        from .record_replay import ZenohRecorder
+        from .record_replay import ZenohRecorder, not_written_line
         recorder = ZenohRecorder(router, record, {"config": config.to_dict(), "seed": config.seed,
                                                   "clock": clock, "source": "aec-events up"},
                                  ros_domain=ros_domain)
@@ -147,6 +147,8 @@ def up(config: TrainConfig, out_dir: Path, clock: str = "lockstep", endpoint: st
         if recorder is not None:
             time.sleep(0.2)  # the last rewards, still on their way from the router
             summary = recorder.close()
-            log(f"recorded {sum(summary['messages'].values())} messages to {record}")
+            log(f"recorded {sum(summary['messages'].values())} messages to {record}"
+                + (f"; of restarts not written: {not_written_line(summary['not_written'])}"
+                   if summary["not_written"] else ""))
         watcher.undeclare()
         router.close()

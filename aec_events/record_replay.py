@@ -3,6 +3,7 @@
 - ``ZenohRecorder``: every sample on ``aec/**`` into a recording, the CDR bytes as they came
   (a payload that does not decode is counted, not written: a recording always replays), and
   the pictures the writer draws of them (pictures published by nodes are not written twice).
+  Of a run with restarts, the run as it was learned: each fixation once (``FixationLog``).
 - ``record_emulator``: the event camera's messages for a number of saccades, no agent.
 - ``replay_paced``: a recording's messages on zenoh at the recorded pace (any recording,
   imported ones too). Lock-step replay, as fast as the consumers go, is the sensor node fed
@@ -17,10 +18,63 @@ import time
 
 from .codec import MessageDecoder
 from .config import TrainConfig
-from .messages import PICTURES
+from .messages import PICTURES, Joints, SaccadeMarker
 from .recording import RecordingReader, RecordingWriter, message_time_ns
+from .restart import sample_epoch
 from .ros_zenoh import RosNode
 from .transport import ALIVE, Pacer, declare_publisher, declare_subscriber, sample_message
+
+
+class FixationLog:
+    """What a recorder writes of a run whose nodes tag their messages with an epoch (``up
+    --restart``): in lock-step every message of fixation k comes after the sensor's first of k
+    (its pre-saccadic joints) and before its first of k + 1, so the messages are held a
+    fixation at a time and written when the next one begins. A newer epoch means the nodes went back to a checkpoint: the fixation held
+    is dropped (``undone``: it is sent again whole), and the fixations sent again that were
+    written already are not written twice (``resent``: the sensor's and encoder's bytes are
+    the same, the commands the same but for their numbers). A message of an older epoch than
+    the newest, or of none, is dropped (``stale_epoch``, ``no_epoch``) as the nodes drop it."""
+
+    def __init__(self, write):
+        self._write = write          # (sample's key, encoding, payload, time ns, message) -> None
+        self.epoch = None            # the newest epoch heard
+        self.held: list[tuple] = []  # the current fixation's messages
+        self.fixation = None         # the current fixation, from its plan (None: before one)
+        self.written_through = -1    # the last fixation written whole
+        self.dropped: dict[str, int] = {}
+
+    def put(self, epoch: int | None, item: tuple) -> None:
+        message = item[-1]
+        if epoch is None or (self.epoch is not None and epoch < self.epoch):
+            self._drop("no_epoch" if epoch is None else "stale_epoch")
+            return
+        if self.epoch is not None and epoch > self.epoch:  # gone back: what is held comes again
+            self._drop("undone", len(self.held))
+            self.held, self.fixation = [], None
+        self.epoch = epoch
+        if isinstance(message, (Joints, SaccadeMarker)) and message.fixation != self.fixation:
+            self.flush()  # the sensor's first message of a fixation: its pre-saccadic joints
+            self.fixation = message.fixation
+        if self.fixation is not None and self.fixation <= self.written_through:
+            self._drop("resent")
+            return
+        self.held.append(item)
+
+    def flush(self) -> None:
+        for item in self.held:
+            self._write(*item)
+        if self.held and self.fixation is not None:
+            self.written_through = max(self.written_through, self.fixation)
+        self.held = []
+
+    def _drop(self, reason: str, n: int = 1) -> None:
+        if n:
+            self.dropped[reason] = self.dropped.get(reason, 0) + n
+
+
+def not_written_line(counts: dict) -> str:
+    """A recorder's ``not_written`` counts, for a person."""
+    return ", ".join(f"{n} {reason}" for reason, n in sorted(counts.items()))
 
 
 class ZenohRecorder:
@@ -32,6 +86,7 @@ class ZenohRecorder:
         self.writer = RecordingWriter(path, {"source": "zenoh", **(info or {})})
         self._decoder = MessageDecoder()  # one EVT 3.0 decoder per key, as the samples come
         self.dropped = 0
+        self.fixations: FixationLog | None = None  # once a sample carries an epoch (a restartable run)
         self.last_message = None  # monotonic time of the last sample
         self._lock = threading.Lock()
         self._log = log or (lambda line: print(f"aec-events record: {line}", file=sys.stderr, flush=True))
@@ -48,9 +103,19 @@ class ZenohRecorder:
             self.last_message = time.monotonic()
             if self.writer is None or (self.writer.pictures is not None and isinstance(message, PICTURES)):
                 return  # the writer draws its own, from the events (nodes run with --images publish them too)
-            self.writer.write_payload(str(sample.key_expr), str(sample.encoding),
-                                      sample.payload.to_bytes(), message_time_ns(message))
-            self.writer.draw(message)
+            item = (str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes(),
+                    message_time_ns(message), message)
+            epoch = sample_epoch(sample) if self._ros is None else None  # (rmw_zenoh owns the attachment)
+            if epoch is not None and self.fixations is None:
+                self.fixations = FixationLog(self._write)
+            if self.fixations is None:
+                self._write(*item)
+            else:
+                self.fixations.put(epoch, item)
+
+    def _write(self, key: str, encoding: str, payload: bytes, t_ns: int, message) -> None:
+        self.writer.write_payload(key, encoding, payload, t_ns)
+        self.writer.draw(message)
 
     def _not_recorded(self, reason: str, detail: str) -> None:
         with self._lock:
@@ -69,10 +134,13 @@ class ZenohRecorder:
         if self._ros is not None:
             self._ros.close()
         with self._lock:
+            if self.fixations is not None:
+                self.fixations.flush()
             writer, self.writer = self.writer, None
         writer.close()
         return {"messages": dict(writer.counts), "pictures": dict(writer.picture_counts),
-                "bytes": writer.bytes_written, "dropped": self.dropped}
+                "bytes": writer.bytes_written, "dropped": self.dropped,
+                "not_written": {} if self.fixations is None else dict(self.fixations.dropped)}
 
 
 def record_session(session, path, duration_s: float | None = None, idle_s: float | None = None,

@@ -9,6 +9,7 @@ import sys
 import threading
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -18,7 +19,9 @@ from aec_events.config import TrainConfig
 from aec_events.embedded import EmbeddedTrainer
 from aec_events.inbox import Inbox, PendingPacket
 from aec_events.launch import up
-from aec_events.messages import Reward, TorsionCommand
+from aec_events.messages import Joints, Reward, SaccadeMarker, TorsionCommand
+from aec_events.record_replay import FixationLog
+from aec_events.recording import RecordingReader
 from aec_events.policy_file import policy_state
 from aec_events.restart import epoch_attachment
 from aec_events.transport import KEYS, NODES, open_session, publish, sample_message
@@ -111,9 +114,24 @@ def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path
         for command in stale:
             publish(session, command, KEYS["torsion"], attachment=epoch_attachment(0))
         publish(session, stale[0], KEYS["torsion"])  # and one without an epoch
-    code, lines = up_killing(tmp_path, KILLS, stale_commands)
+    code, lines = up_killing(tmp_path, KILLS, stale_commands, record=tmp_path / "run.mcap")
     assert code == 0, lines
     stats = assert_as_uninterrupted(tmp_path, KILLS, uninterrupted_up)
+    # the recording holds the run as it was learned: each fixation once, the rewards of the
+    # uninterrupted run, none of the stale commands
+    reader = RecordingReader(tmp_path / "run.mcap")
+    messages = [message for _, message, _ in reader.messages()]
+    reader.close()
+    plans = [m.fixation for m in messages if isinstance(m, SaccadeMarker) and m.kind == "plan"]
+    assert plans == list(range(FIXATIONS))
+    rewards = [m for m in messages if isinstance(m, Reward)]
+    assert [r.iteration for r in rewards] == list(range(CONFIG.iterations))
+    n = CONFIG.iterations_per_fixation
+    assert [float(np.mean([r.reward for r in rewards[k * n:(k + 1) * n]])) for k in range(FIXATIONS)] == \
+        uninterrupted_up.history.fixation_rewards
+    commands = [m for m in messages if isinstance(m, TorsionCommand)]
+    assert [c.iteration for c in commands] == list(range(CONFIG.iterations))
+    assert all(abs(c.cycloversion) < 25.0 for c in commands)  # not the stale ones
     assert stats["encoder"]["dropped"].get("stale_epoch", 0) >= CONFIG.iterations_per_fixation
     assert stats["encoder"]["dropped"].get("no_epoch", 0) >= 1
     expected = policy_state(uninterrupted_up)
@@ -130,6 +148,34 @@ def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path
                            expected["policies"]["cyclovergence"])
     finally:
         router.close()
+
+
+def test_a_recording_of_restarts_keeps_each_fixation_once_and_drops_the_stale():
+    written = []
+    log = FixationLog(lambda *item: written.append(item))
+
+    def fixation(k, epoch, parts=("pre", "plan", "events", "reward"), tag=""):
+        made = {"pre": Joints(k, 0.0, 0.0, 5.0, k, "pre"), "plan": SaccadeMarker("plan", k, k),
+                "events": f"events {k}{tag}", "reward": Reward(k, k, -1.0)}
+        for part in parts:
+            log.put(epoch, (part, "", b"", k, made[part]))
+
+    fixation(0, 0)
+    fixation(1, 0)
+    fixation(2, 0, ("pre", "plan", "events"))  # killed here; the others go back to fixation 1
+    log.put(0, ("late", "", b"", 2, Reward(2, 2, -1.0)))  # before the new epoch: held, then undone
+    fixation(1, 1, tag=" again")
+    log.put(0, ("stale", "", b"", 1, Reward(1, 1, -1.0)))
+    log.put(None, ("bare", "", b"", 1, Reward(1, 1, -1.0)))
+    fixation(2, 1, tag=" again")
+    fixation(3, 1)
+    log.flush()
+    assert [(item[0], item[-1] if isinstance(item[-1], str) else item[3]) for item in written] == [
+        ("pre", 0), ("plan", 0), ("events", "events 0"), ("reward", 0),
+        ("pre", 1), ("plan", 1), ("events", "events 1"), ("reward", 1),
+        ("pre", 2), ("plan", 2), ("events", "events 2 again"), ("reward", 2),
+        ("pre", 3), ("plan", 3), ("events", "events 3"), ("reward", 3)]
+    assert log.dropped == {"undone": 4, "stale_epoch": 1, "no_epoch": 1, "resent": 4}
 
 
 def test_restarts_under_secure_with_images_end_as_the_uninterrupted_run(tmp_path, uninterrupted_up):
