@@ -55,10 +55,13 @@ def up_killing(out, kills, then=None, secure=None, **options) -> tuple[int, list
     listener = session.declare_subscriber(KEYS["reward"], lambda sample: rewarded.add(
         sample_message(sample)[0].iteration // CONFIG.iterations_per_fixation))
     try:
-        for name, fixation in kills:
-            assert wait_for(lambda: fixation in rewarded, timeout=180), (name, lines)
-            os.kill(node_pids(lines)[name], signal.SIGKILL)
-            assert wait_for(lambda: f"{name} restarted" in "\n".join(lines), timeout=30), lines
+        for names, fixation in kills:  # "a+b": both at once
+            assert wait_for(lambda: fixation in rewarded, timeout=180), (names, lines)
+            pids = node_pids(lines)
+            for name in names.split("+"):
+                os.kill(pids[name], signal.SIGKILL)
+            for name in names.split("+"):
+                assert wait_for(lambda: f"{name} restarted" in "\n".join(lines), timeout=30), lines
         if then is not None:
             then(session, rewarded)
         supervisor.join(timeout=300)
@@ -148,6 +151,21 @@ def test_up_restarts_each_killed_node_and_ends_as_the_uninterrupted_run(tmp_path
                            expected["policies"]["cyclovergence"])
     finally:
         router.close()
+
+
+def test_two_nodes_killed_at_once_restart_and_the_run_ends_as_the_uninterrupted_one(tmp_path, uninterrupted_up):
+    code, lines = up_killing(tmp_path, (("encoder+controller", 14),))
+    assert code == 0, lines
+    stats = {name: json.loads((tmp_path / f"{name}_stats.json").read_text()) for name in NODES}
+    for name in NODES:
+        assert stats[name]["completed"] == {str(k): 1 for k in range(FIXATIONS)}, name
+        assert stats[name]["epoch"] == 2   # each killed node restarted in an epoch of its own
+    expected, policy = policy_state(uninterrupted_up), read_checkpoint(tmp_path / "policy.pt")
+    for name, parameters in expected["policies"].items():
+        assert torch.equal(policy["policies"][name], parameters), name
+    gassoms = read_checkpoint(tmp_path / "encoder.pt")["gassoms"]
+    for scale, gassom in uninterrupted_up.gassoms.items():
+        assert torch.equal(gassoms[scale]["bases"], gassom.state_dict()["bases"]), scale
 
 
 def test_a_recording_of_restarts_keeps_each_fixation_once_and_drops_the_stale():
