@@ -90,6 +90,7 @@ def load_run(source, grid: int = 100) -> Run:
             config.update(json.loads(config_file.read_text()))
         except json.JSONDecodeError as exc:
             raise ReportError(f"{config_file}: not JSON ({exc})") from None
+    config = resolved_config(config)
     evaluation = read_evaluation(source_path / "eval.json", policy_file) if config_file is not None else None
     how = "eval.json"
     if evaluation is None:
@@ -97,6 +98,16 @@ def load_run(source, grid: int = 100) -> Run:
     done = int(state["iteration"]) if state and "iteration" in state else policy.train_stats.get("iterations")
     return Run(source_path if source_path.exists() else policy_file, config, policy,
                state.get("gassoms") if state else None, evaluation, how, done)
+
+
+def resolved_config(config: dict) -> dict:
+    """A run's config with the fields a file of an older release lacks at the values its run
+    had (``TrainConfig.from_dict``), so that runs of two releases compare field by field; as
+    it is when it is no config of ours."""
+    try:
+        return TrainConfig.from_dict(config).to_dict()
+    except (ConfigError, TypeError, ValueError):
+        return config
 
 
 def read_evaluation(eval_file: Path, policy_file: Path) -> dict | None:

@@ -21,7 +21,8 @@ from aec_events.input_vectors import input_vectors
 from aec_events.metrics import evaluate
 from aec_events.policy_file import load_policy, save_policy
 from aec_events.report import (ReportError, basis_components, change_markers, component_orientations,
-                               offset_schedule, orientation_differences, sweep_series, varying_keys)
+                               offset_schedule, orientation_differences, resolved_config, sweep_series,
+                               varying_keys)
 from emulator import Gaze, Scene, eye_poses, render_window
 
 RUN_PNGS = ("fig03-bases", "fig05-06-orientations", "fig07-policies", "fig08-rmse", "fig09-actions",
@@ -70,6 +71,11 @@ def test_series_of_a_sweep_and_changes_of_a_run():
     configs = [{"seed": s, "motor_noise_deg": n, "offset_deg": o, "threads": t}
                for s, n, o, t in ((0, 0.0, 0.0, 1), (1, 0.0, 0.0, 2), (0, 1.0, 15.0, 1))]
     assert varying_keys(configs) == ["offset_deg"]
+    # a config of an older release, without the fields added since, is the same setting
+    now = TrainConfig(seed=1).to_dict()
+    older = {k: v for k, v in TrainConfig(seed=0).to_dict().items() if k not in ("inbox_mb", "encoder", "baseline_mm")}
+    assert varying_keys([resolved_config(older), resolved_config(now)]) == []
+    assert resolved_config({"not": "ours"}) == {"not": "ours"}
     assert change_markers({"offset_change": [5000, 10.0], "baseline_change": None}) == [(5000, "offset changed to 10 deg")]
     assert offset_schedule({"offset_deg": 15.0, "offset_change": [5000, 0.0]}) == [(0, 15.0), (5000, 0.0)]
     # a change takes effect at the first fixation that starts at or after its iteration
