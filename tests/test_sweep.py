@@ -223,3 +223,22 @@ def test_the_shipped_sweep_specs_read_and_name_their_runs(tmp_path):
         assert len({r.name for r in runs}) == len(runs) > 1, path
     noise = Spec.read(specs[[p.stem for p in specs].index("motor-noise")]).runs(tmp_path)
     assert len(noise) == 21 and {r.config.motor_noise_deg for r in noise} == {0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0}
+
+
+def test_results_over_the_seeds_give_mean_sd_the_worst_seed_and_the_bars():
+    from aec_events.sweep import over_seeds
+
+    def done(offset, seed, cs, cs_f, cg=0.2, cg_f=0.5):
+        meets = cs <= 0.5 and cg <= 0.5 and -0.6 <= cs_f <= -0.4 and 0.4 <= cg_f <= 0.6
+        return {"offset_deg": offset, "seed": seed, "status": "done", "cs_rmse_deg": cs, "cs_f": cs_f,
+                "cg_rmse_deg": cg, "cg_f": cg_f, "bars": "yes" if meets else "no"}
+
+    rows = [done(0, 0, 0.3, -0.5), done(0, 1, 0.5, -0.38), done(0, 2, 0.4, -0.55),
+            done(15, 0, 0.2, -0.45, cg=0.7), {"offset_deg": 15, "seed": 1, "status": "failed"}]
+    lines = over_seeds(rows, ["offset_deg", "seed"])
+    cells = {line.split(" | ")[0].strip("| "): line.split(" | ") for line in lines if line.startswith("| ") and "---" not in line}
+    zero, fifteen = cells["0"], cells["15"]
+    assert zero[1] == "3 of 3" and zero[2] == "0.400 +- 0.100" and zero[3] == "0.500 (seed 1)"
+    assert zero[5] == "-0.380 (seed 1)" and zero[-1].strip(" |") == "2 of 3"   # seed 1: f outside the band
+    assert fifteen[1] == "1 of 2" and fifteen[2] == "0.200" and fifteen[-1].strip(" |") == "0 of 1"
+    assert over_seeds(rows, ["offset_deg"]) == []
