@@ -719,7 +719,13 @@ def _fuzz_in_child(fuzz, name: str, examples: int, seed: int, scratch) -> dict:
         import faulthandler
         faulthandler.disable()  # its death is reported by the parent, with the input
         torch.set_num_threads(1)  # tiny inputs: more threads only contend
-        send.send(fuzz.run_target(fuzz.TARGETS[name], examples, scratch, seed=seed, quiet=True, journal=journal))
+        def progress(done, total, wall_s):
+            if done < total:  # the last is the parent's line
+                print(f"aec-events bench fuzz: {name}: {done} of {total} inputs, "
+                      f"{wall_s / 60:.0f} min, about {wall_s * (total - done) / done / 60:.0f} min to go",
+                      file=sys.stderr, flush=True)
+        send.send(fuzz.run_target(fuzz.TARGETS[name], examples, scratch, seed=seed, quiet=True, journal=journal,
+                                  progress=progress))
 
     process = multiprocessing.get_context("fork").Process(target=child, daemon=True)
     process.start()

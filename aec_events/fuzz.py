@@ -1075,12 +1075,14 @@ def chunk_seed(seed: int, chunk: int) -> int | str:
 
 
 def run_target(target: Target, examples: int, workdir: Path, seed: int = 0, derandomize: bool = False,
-               raise_crashes: bool = False, keep: int = 5, quiet: bool = False, journal: Path | None = None) -> dict:
+               raise_crashes: bool = False, keep: int = 5, quiet: bool = False, journal: Path | None = None,
+               progress=None) -> dict:
     """Draw ``examples`` inputs of ``target`` (hypothesis, reproducible from ``seed``, in draws
     of ``CHUNK_EXAMPLES``) and count them: rejected, accepted, crashes (the first ``keep``
     described). With ``raise_crashes`` the first crash fails the run, shrunk by hypothesis to a
     minimal input; ``quiet``: what native code writes to stderr is dropped; ``journal``: each
-    input is described there before it runs (what killed a process, if one dies).
+    input is described there before it runs (what killed a process, if one dies);
+    ``progress(done, examples, wall s)`` is called after each draw.
     ``rss_growth_mb`` is the peak RSS's growth over the run, ``rss_growth_after_first_mb`` its
     growth after the first draw: the decoder's, not hypothesis's own record."""
     workdir.mkdir(parents=True, exist_ok=True)
@@ -1111,16 +1113,18 @@ def run_target(target: Target, examples: int, workdir: Path, seed: int = 0, dera
             jump[:] = [peak_rss_mb() - before, _describe(example)[:120]]
 
     wall0, rss_first = time.perf_counter(), None
-    with warnings.catch_warnings(), _stderr_silenced(quiet):  # hostile input warns by design
-        warnings.simplefilter("ignore")
-        per_draw = examples if derandomize else CHUNK_EXAMPLES  # (derandomized draws would repeat)
-        for chunk, start in enumerate(range(0, examples, per_draw)):
-            draws = settings(max_examples=min(per_draw, examples - start), database=None, deadline=None,
-                             derandomize=derandomize, print_blob=False, suppress_health_check=list(HealthCheck),
-                             phases=(Phase.generate, Phase.shrink) if raise_crashes else (Phase.generate,)
-                             )(given(strategy)(draw))
+    per_draw = examples if derandomize else CHUNK_EXAMPLES  # (derandomized draws would repeat)
+    for chunk, start in enumerate(range(0, examples, per_draw)):
+        draws = settings(max_examples=min(per_draw, examples - start), database=None, deadline=None,
+                         derandomize=derandomize, print_blob=False, suppress_health_check=list(HealthCheck),
+                         phases=(Phase.generate, Phase.shrink) if raise_crashes else (Phase.generate,)
+                         )(given(strategy)(draw))
+        with warnings.catch_warnings(), _stderr_silenced(quiet):  # hostile input warns by design
+            warnings.simplefilter("ignore")
             (draws if derandomize else hypothesis_seed(chunk_seed(seed, chunk))(draws))()
-            rss_first = peak_rss_mb() if rss_first is None else rss_first
+        rss_first = peak_rss_mb() if rss_first is None else rss_first
+        if progress is not None:
+            progress(sum(counts.values()), examples, time.perf_counter() - wall0)
     rss1 = peak_rss_mb()
     result = {"decoder": target.name, "what": target.what,
               "examples": sum(counts[k] for k in ("rejected", "accepted", "crashes")),

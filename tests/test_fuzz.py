@@ -50,11 +50,13 @@ def test_a_long_run_is_drawn_in_chunks_that_start_as_a_short_run_does(tmp_path, 
     monkeypatch.setattr(fuzz, "CHUNK_EXAMPLES", 7)  # hypothesis's own record is bounded by a chunk
 
     def drawn(examples):
-        seen = []
+        seen, progress = [], []
         target = fuzz.Target("probe", "probe", lambda: fuzz.st.integers(0, 2 ** 60),
                              lambda example, path: seen.append(example), (RecordingError,))
-        result = fuzz.run_target(target, examples, tmp_path, seed=3)
+        result = fuzz.run_target(target, examples, tmp_path, seed=3,
+                                 progress=lambda done, total, wall_s: progress.append((done, total)))
         assert result["examples"] == result["accepted"] == len(seen) == examples
+        assert progress == [(min(k, examples), examples) for k in range(7, examples + 7, 7)]  # after each draw
         assert result["rss_growth_after_first_mb"] <= result["rss_growth_mb"]
         return seen
 
