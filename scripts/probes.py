@@ -1,6 +1,8 @@
 """What the probe scripts share: a checkpoint's stages with its code frozen, and the reward of
 chosen torsions on a fixation, made by the same functions training uses."""
 
+import copy
+
 import numpy as np
 
 from aec_events.embedded import EmbeddedTrainer
@@ -27,7 +29,12 @@ def commands(post, pre=None) -> list:
 
 def rewards(run, encoder, delivery, torsion_commands, interpolation=None, post_slice_us=None) -> np.ndarray:
     """The reward of each command on one delivered fixation, under the frozen code: rendered with
-    its torsion (frames) or the fixation's events remapped by it (events)."""
+    its torsion (frames) or the fixation's events remapped by it (events); a run of an
+    event-driven encoder (``--encoder event|firmware``) is scored by a copy of it (scoring it
+    learns), its firings and all, and ``encoder`` is not used."""
+    if delivery.events is not None and run.config.encoder != "dense":
+        scoring = copy.deepcopy(run.event_scoring)
+        return np.array([r.reward for r in scoring.score(delivery.events, torsion_commands)])
     if delivery.events is None:
         windows = render_fixation_windows(run.head, delivery.fixation, torsion_commands)
     else:
