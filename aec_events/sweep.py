@@ -295,7 +295,9 @@ def train_run(directory: str, argv: list[str]) -> dict:
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
-    with open(d / LOG_FILE, "a") as log, _output_to(log):
+    # line by line, so the log shows each checkpoint as it comes (block-buffered, a run's
+    # lines came at its end)
+    with open(d / LOG_FILE, "a", buffering=1) as log, _output_to(log):
         print(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} on {socket.gethostname()}: aec-events "
               f"{shlex.join(argv)}", flush=True)
         try:
