@@ -418,7 +418,7 @@ def cmd_node(args) -> int:
 
 def cmd_sweep(args) -> int:
     """A grid of train runs on Ray (docs/sweeps.md); exit status 1 if any failed."""
-    from .sweep import SPEC_FILE, Spec, parse_grid, run_sweep
+    from .sweep import SPEC_FILE, Spec, parse_grid, run_sweep, sweep_status
     out = Path(args.out)
     if args.spec:
         spec = Spec.read(Path(args.spec))
@@ -432,7 +432,11 @@ def cmd_sweep(args) -> int:
             fixed[name] = parse_overrides(fixed[name], name)
     if args.sensor or args.dvs:
         fixed["sensor"] = sensor_overrides(args.sensor, args.dvs)
-    failed = run_sweep(spec.merged(fixed, parse_grid(args.grid)), out, args.workers, args.address)
+    spec = spec.merged(fixed, parse_grid(args.grid))
+    if args.status:
+        print(sweep_status(spec, out), end="")
+        return 0
+    failed = run_sweep(spec, out, args.workers, args.address)
     return 1 if failed else 0
 
 
@@ -717,6 +721,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--grid", nargs="+", action="extend", metavar="KEY=V1,V2",
                    help="a grid axis, over the spec's (KEY: a run option, e.g. offset=-15,0,15)")
     w.add_argument("--out", default="runs/sweep", metavar="SWEEP_DIR")
+    w.add_argument("--status", action="store_true", help="write and print the results as they stand "
+                   "(finished runs, and how far the others got), starting nothing")
     w.add_argument("--workers", type=int, help="CPUs for the runs, a run taking its threads "
                    "(default: this machine's CPUs; with --address the cluster's)")
     w.add_argument("--address", metavar="RAY_ADDRESS", help="join this running Ray cluster "

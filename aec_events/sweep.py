@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .checkpoint import CheckpointError
+from .checkpoint import CheckpointError, read_checkpoint
 from .config import ConfigError, TrainConfig
 from .pretrained import bars_met
 
@@ -460,6 +460,11 @@ def result_row(run: Run) -> dict:
         failed = (d / ERROR_FILE).is_file()
         row.update(status="failed" if failed else "unfinished",
                    error=last_lines(d / ERROR_FILE, 1) if failed else "")
+        if (d / "checkpoint.pt").is_file():  # how far it got
+            try:
+                row["iterations"] = int(read_checkpoint(d / "checkpoint.pt")["iteration"])
+            except (CheckpointError, KeyError, TypeError, ValueError):
+                pass
     return row
 
 
@@ -524,6 +529,18 @@ def call_report(out: Path, log=print) -> None:
         log(f"report: {write_report(out)}")
     except (ReportError, CheckpointError) as exc:
         log(f"report: failed ({exc}); the results are written")
+
+
+def sweep_status(spec: Spec, out: Path) -> str:
+    """The results of ``spec``'s runs in ``out`` as they stand (results.csv and results.md
+    written anew; an unfinished run's iterations those of its checkpoint), starting nothing:
+    the Markdown."""
+    out = Path(out)
+    if not out.is_dir():
+        raise SweepError(f"{out}: no sweep there")
+    rows = [result_row(run) for run in spec.runs(out)]
+    write_results(rows, list(spec.grid), out)
+    return (out / "results.md").read_text()
 
 
 def run_sweep(spec: Spec, out: Path, workers: int | None = None, address: str | None = None,

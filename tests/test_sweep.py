@@ -242,3 +242,20 @@ def test_results_over_the_seeds_give_mean_sd_the_worst_seed_and_the_bars():
     assert zero[5] == "-0.380 (seed 1)" and zero[-1].strip(" |") == "2 of 3"   # seed 1: f outside the band
     assert fifteen[1] == "1 of 2" and fifteen[2] == "0.200" and fifteen[-1].strip(" |") == "0 of 1"
     assert over_seeds(rows, ["offset_deg"]) == []
+
+
+def test_status_writes_the_results_as_they_stand_and_starts_nothing(tmp_path, capsys):
+    spec = tmp_path / "spec.toml"
+    spec.write_text('[base]\ninput = "frames"\niterations = 20\nsubspaces = 16\nthreads = 1\n[grid]\nseed = [1, 2]\n')
+    out = tmp_path / "sweep"
+    run = Spec.read(spec).runs(out)[0]
+    words = train_argv(run)   # the first run, stopped halfway
+    assert main(words[:-3] + ["--iterations", "10", "--out", str(run.directory), "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["sweep", str(spec), "--out", str(out), "--status"]) == 0
+    table = capsys.readouterr().out
+    assert f"| {run.name} | 1 | unfinished | 10 |" in table and "| seed2 | 2 | unfinished |  |" in table
+    assert "Over the seeds" in table and "| 0 of 2 |" in table
+    assert (out / "results.md").read_text() == table and not (out / "seed2").exists()
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "none"), "--status"]) == 2
+    assert "no sweep there" in capsys.readouterr().err
