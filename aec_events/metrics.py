@@ -151,3 +151,38 @@ def format_table(result: dict) -> str:
             f" deg seed={cfg['seed']} iterations={cfg['iterations']}  (RMSE in deg; fit in rad, "
             f"Listing: f = -0.5 / +0.5)")
     return "\n".join([head] + rows)
+
+
+# --- results over seeds (a sweep's table, the report's page) ------------------------------------
+OVER_SEEDS = ("Over the seeds (mean +- sd of the finished runs; worst: the largest RMSE, the f farthest "
+              "from Listing's -0.5 / +0.5; the bars: RMSE <= 0.5 deg, f in [-0.6, -0.4] / [0.4, 0.6])")
+
+
+def over_seeds(rows: list[dict], keys: list[str]) -> list[dict]:
+    """Per setting of ``keys`` (the grid's fields but the seed), of result rows (``result_row``:
+    seed, status, cs_/cg_rmse_deg, cs_/cg_f, bars): the seeds done, each policy's RMSE and fit
+    f as mean +- sd over the finished runs, the worst seed of each (the largest RMSE; the f
+    farthest from Listing's -0.5 / +0.5) and how many meet the bars; a dict per setting."""
+    cells: dict = {}
+    for row in rows:
+        cells.setdefault(tuple(row.get(k) for k in keys), []).append(row)
+    out = []
+    for setting, cell in cells.items():
+        done = [r for r in cell if r["status"] == "done"]
+        summary = {**dict(zip(keys, setting)), "seeds done": f"{len(done)} of {len(cell)}"}
+        for metric, label, worst in (
+                ("cs_rmse_deg", "Cs RMSE (deg)", lambda r: r["cs_rmse_deg"]),
+                ("cs_f", "Cs f", lambda r: abs(r["cs_f"] + 0.5)),
+                ("cg_rmse_deg", "Cg RMSE (deg)", lambda r: r["cg_rmse_deg"]),
+                ("cg_f", "Cg f", lambda r: abs(r["cg_f"] - 0.5))):
+            values = [r[metric] for r in done]
+            if not values:
+                summary[label] = summary[f"worst {label}"] = "-"
+                continue
+            bad = max(done, key=worst)
+            summary[label] = (f"{np.mean(values):.3f} +- {np.std(values, ddof=1):.3f}" if len(values) > 1
+                              else f"{values[0]:.3f}")
+            summary[f"worst {label}"] = f"{bad[metric]:.3f} (seed {bad['seed']})"
+        summary["bars met"] = f"{sum(r['bars'] == 'yes' for r in done)} of {len(done)}"
+        out.append(summary)
+    return out

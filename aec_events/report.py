@@ -24,8 +24,9 @@ from .config import ConfigError, TrainConfig, change_starts
 from .controller import POLICIES
 from .geometry import PRINCIPAL_POINT, listing_l2
 from .input_vectors import PATCH_PX, SCALES
-from .metrics import FIT_TERMS, evaluate, evaluation_grid, rmse_history
+from .metrics import FIT_TERMS, OVER_SEEDS, evaluate, evaluation_grid, over_seeds, rmse_history
 from .policy_file import Policy, _net, load_policy, net_means, policy_path
+from .pretrained import bars_met
 
 RUN_FILES = ("checkpoint.pt", "policy.pt")
 PARTS = ("left pre", "left post", "right pre", "right post")  # input_vectors' order, Eq. 2
@@ -298,6 +299,26 @@ def run_row(run: Run) -> dict:
         row[f"{name}_zero_torsion_rmse_deg"] = e[name]["zero_torsion_rmse_deg"]
         row.update({f"{name}_{t}": e[name]["fit"][t] for t in FIT_TERMS})
     return row
+
+
+def over_seeds_table(runs: list[Run]) -> str:
+    """The runs over their seeds (``metrics.over_seeds``), per value of the fields that vary
+    between them (motor noise included), as HTML; empty when no two runs differ by seed alone."""
+    keys = varying_keys([r.config for r in runs])
+    if len({float(r.config.get(SWEEP_X, 0.0) or 0.0) for r in runs}) > 1:
+        keys.append(SWEEP_X)
+    rows = []
+    for run in runs:
+        c, e = run.config, run.evaluation
+        rows.append({"seed": c.get("seed"), **{k: _short(c.get(k)) for k in keys},
+                     "status": "done" if run.iterations_done in (None, c.get("iterations")) else "unfinished",
+                     "cs_rmse_deg": e["cycloversion"]["rmse_deg"], "cs_f": e["cycloversion"]["fit"]["f"],
+                     "cg_rmse_deg": e["cyclovergence"]["rmse_deg"], "cg_f": e["cyclovergence"]["fit"]["f"],
+                     "bars": "yes" if bars_met(run.path.name, e) else "no"})
+    cells = over_seeds(rows, keys)
+    if len(cells) == len(rows):
+        return ""
+    return f"<h2>{html.escape(OVER_SEEDS)}</h2>" + table_html(cells)
 
 
 def sweep_series(runs: list[Run]) -> dict:
@@ -745,7 +766,8 @@ def write_report(source, out: Path | None = None, grid: int = 100) -> Path:
             Figure("11-12", "a sweep against motor noise", omitted="no run of the sweep has a policy yet")]
         return write_html(out / "index.html", f"aec-events sweep report: {path}",
                           f"{len(members)} runs in {path}; evaluation of each run: its eval.json, "
-                          "else evaluate() here.", figures, table_html(rows + missing))
+                          "else evaluate() here.", figures,
+                          (over_seeds_table(runs) if runs else "") + table_html(rows + missing))
     run = load_run(path if path.exists() else source, grid)
     out = Path(out) if out else (path / "report" if path.is_dir() else Path(f"report-{Path(str(source)).stem}"))
     out.mkdir(parents=True, exist_ok=True)

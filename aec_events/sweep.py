@@ -31,10 +31,9 @@ import tomllib
 import traceback
 from pathlib import Path
 
-import numpy as np
-
 from .checkpoint import CheckpointError, read_checkpoint
 from .config import ConfigError, TrainConfig
+from .metrics import OVER_SEEDS, over_seeds
 from .pretrained import bars_met
 
 SPEC_FILE = "sweep.json"
@@ -468,37 +467,10 @@ def result_row(run: Run) -> dict:
     return row
 
 
-def over_seeds(rows: list[dict], grid: list[str]) -> list[str]:
-    """Markdown lines: per setting of the grid's other keys, the finished runs' RMSE and fit f
-    of each policy as mean +- sd over the seeds, the worst seed (largest RMSE; f farthest from
-    Listing's +-0.5) and how many meet the bars. Empty without a seed axis."""
-    if "seed" not in grid:
-        return []
-    keys = [k for k in grid if k != "seed"]
-    cells: dict = {}
-    for row in rows:
-        cells.setdefault(tuple(row[k] for k in keys), []).append(row)
-    head = [*keys, "seeds done", "Cs RMSE (deg)", "worst", "Cs f", "worst", "Cg RMSE (deg)", "worst", "Cg f",
-            "worst", "bars met"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for setting, cell in cells.items():
-        done = [r for r in cell if r["status"] == "done"]
-        shown = [str(v) for v in setting] + [f"{len(done)} of {len(cell)}"]
-        for metric, worst in (("cs_rmse_deg", lambda r: r["cs_rmse_deg"]), ("cs_f", lambda r: abs(r["cs_f"] + 0.5)),
-                              ("cg_rmse_deg", lambda r: r["cg_rmse_deg"]), ("cg_f", lambda r: abs(r["cg_f"] - 0.5))):
-            values = [r[metric] for r in done]
-            if not values:
-                shown += ["-", "-"]
-                continue
-            sd = float(np.std(values, ddof=1)) if len(values) > 1 else float("nan")
-            bad = max(done, key=worst)
-            shown += [f"{np.mean(values):.3f} +- {sd:.3f}" if len(values) > 1 else f"{values[0]:.3f}",
-                      f"{bad[metric]:.3f} (seed {bad['seed']})"]
-        shown.append(f"{sum(r['bars'] == 'yes' for r in done)} of {len(done)}")
-        lines.append("| " + " | ".join(shown) + " |")
-    return ["", "Over the seeds (mean +- sd of the finished runs; worst: the largest RMSE, the f farthest "
-            "from Listing's -0.5 / +0.5; the bars: RMSE <= 0.5 deg, f in [-0.6, -0.4] / [0.4, 0.6]):", "",
-            *lines]
+def markdown_table(rows: list[dict]) -> list[str]:
+    keys = list(dict.fromkeys(k for row in rows for k in row))
+    return ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys),
+            *("| " + " | ".join(str(row.get(k, "")) for k in keys) + " |" for row in rows)]
 
 
 def write_results(rows: list[dict], grid: list[str], out: Path) -> None:
@@ -514,7 +486,8 @@ def write_results(rows: list[dict], grid: list[str], out: Path) -> None:
     for row in rows:
         lines.append("| " + " | ".join(f"{row[c]:.3f}" if isinstance(row.get(c), float) and c in METRICS
                                        else str(row.get(c, "")) for c in shown) + " |")
-    lines += over_seeds(rows, grid)
+    if "seed" in grid:
+        lines += ["", OVER_SEEDS + ":", "", *markdown_table(over_seeds(rows, [k for k in grid if k != "seed"]))]
     failed = [row for row in rows if row["status"] == "failed"]
     if failed:
         lines += ["", "Failed (the last lines of the error in each run's error.txt):", ""]

@@ -171,7 +171,10 @@ def test_a_sweep_report_puts_its_runs_against_motor_noise(sweep, tmp_path):
     for stem in ("fig11-noise-rmse", "fig12-noise-fit"):
         assert png_pixels(tmp_path / f"{stem}.png").std() > 0.05
     assert_self_contained(page, 2)
-    assert page.count("<tr>") == 1 + 4  # the head, the three runs and the one not started
+    # over the seeds: the head, motor noise 0 (seeds 0 and 1) and 1 (seed 0); then the runs: the
+    # head, the three runs and the one not started
+    assert page.count("<tr>") == (1 + 2) + (1 + 4)
+    assert "Over the seeds" in page and "<td>2 of 2</td>" in page and "<td>1 of 1</td>" in page
     assert "not-started" in page and "notes" not in page
     assert "evaluated here on a 11^3 grid" in page and "eval.json" in page
     from aec_events.report import load_run

@@ -226,7 +226,7 @@ def test_the_shipped_sweep_specs_read_and_name_their_runs(tmp_path):
 
 
 def test_results_over_the_seeds_give_mean_sd_the_worst_seed_and_the_bars():
-    from aec_events.sweep import over_seeds
+    from aec_events.metrics import over_seeds
 
     def done(offset, seed, cs, cs_f, cg=0.2, cg_f=0.5):
         meets = cs <= 0.5 and cg <= 0.5 and -0.6 <= cs_f <= -0.4 and 0.4 <= cg_f <= 0.6
@@ -235,13 +235,11 @@ def test_results_over_the_seeds_give_mean_sd_the_worst_seed_and_the_bars():
 
     rows = [done(0, 0, 0.3, -0.5), done(0, 1, 0.5, -0.38), done(0, 2, 0.4, -0.55),
             done(15, 0, 0.2, -0.45, cg=0.7), {"offset_deg": 15, "seed": 1, "status": "failed"}]
-    lines = over_seeds(rows, ["offset_deg", "seed"])
-    cells = {line.split(" | ")[0].strip("| "): line.split(" | ") for line in lines if line.startswith("| ") and "---" not in line}
-    zero, fifteen = cells["0"], cells["15"]
-    assert zero[1] == "3 of 3" and zero[2] == "0.400 +- 0.100" and zero[3] == "0.500 (seed 1)"
-    assert zero[5] == "-0.380 (seed 1)" and zero[-1].strip(" |") == "2 of 3"   # seed 1: f outside the band
-    assert fifteen[1] == "1 of 2" and fifteen[2] == "0.200" and fifteen[-1].strip(" |") == "0 of 1"
-    assert over_seeds(rows, ["offset_deg"]) == []
+    zero, fifteen = over_seeds(rows, ["offset_deg"])
+    assert zero["offset_deg"] == 0 and zero["seeds done"] == "3 of 3"
+    assert zero["Cs RMSE (deg)"] == "0.400 +- 0.100" and zero["worst Cs RMSE (deg)"] == "0.500 (seed 1)"
+    assert zero["worst Cs f"] == "-0.380 (seed 1)" and zero["bars met"] == "2 of 3"   # seed 1: f outside the band
+    assert fifteen["seeds done"] == "1 of 2" and fifteen["Cs RMSE (deg)"] == "0.200" and fifteen["bars met"] == "0 of 1"
 
 
 def test_status_writes_the_results_as_they_stand_and_starts_nothing(tmp_path, capsys):
@@ -255,7 +253,7 @@ def test_status_writes_the_results_as_they_stand_and_starts_nothing(tmp_path, ca
     assert main(["sweep", str(spec), "--out", str(out), "--status"]) == 0
     table = capsys.readouterr().out
     assert f"| {run.name} | 1 | unfinished | 10 |" in table and "| seed2 | 2 | unfinished |  |" in table
-    assert "Over the seeds" in table and "| 0 of 2 |" in table
+    assert "Over the seeds" in table and "| 0 of 2 | - |" in table
     assert (out / "results.md").read_text() == table and not (out / "seed2").exists()
     assert main(["sweep", str(spec), "--out", str(tmp_path / "none"), "--status"]) == 2
     assert "no sweep there" in capsys.readouterr().err
