@@ -532,8 +532,7 @@ def run_sweep(spec: Spec, out: Path, workers: int | None = None, address: str | 
         if todo:
             failed = run_all(todo, len(runs), workers, address, log)
     finally:
-        rows = [result_row(run) for run in runs]
-        write_results(rows, list(spec.grid), out)
+        sweep_status(spec, out)
         log(f"sweep: results in {out / 'results.csv'} and {out / 'results.md'}")
     call_report(out, log)
     return failed
