@@ -1,9 +1,12 @@
-"""The learner alone on a synthetic reward with known optimum: R = -k (a_s - Cs*)^2 - k (a_g - Cg*)^2
-+ fixation nuisance + sample noise, states drawn like training. Shows whether the actor can
-learn Listing-shaped policies at the reward's real scale (k ~ 2e-3 per deg^2), and
-how well the fits' f settle (the RMSE and f of the averaged policies along the run).
-    python scripts/synthetic_learner.py [fixations=N] [offset=O] [seed=S] [k=..] [noise=..]
-                                        [ACTOR_KEY=VALUE ...]   (as --actor of train)"""
+"""The learner alone on a synthetic reward with known optimum:
+R = -k_cs (a_s - Cs*)^2 - k_cg (a_g - Cg*)^2 + fixation nuisance + sample noise, states drawn
+like training. Shows whether the actor can learn Listing-shaped policies at the reward's real
+scale (k ~ 1-2e-3 per deg^2, as probe_reward.py measures), and how well the fits' f settle (the
+RMSE and f of the averaged policies along the run). ``ramp=F`` models a code that matures
+during training: both curvatures grow linearly from 0 to their values over the first F
+fixations (a GASSOM that learns slowly gives a weak torsion signal early on).
+    python scripts/synthetic_learner.py [fixations=N] [offset=O] [seed=S] [k=..] [k_cs=..]
+                 [k_cg=..] [noise=..] [ramp=F] [ACTOR_KEY=VALUE ...]   (as --actor of train)"""
 import sys
 import numpy as np
 import torch
@@ -25,6 +28,9 @@ def _value(k, v):
 
 overrides = {k: _value(k, v) for k, v in overrides.items()}
 k_curv = float(overrides.pop("k", 2e-3))
+k_cs = float(overrides.pop("k_cs", k_curv))
+k_cg = float(overrides.pop("k_cg", k_curv))
+ramp = float(overrides.pop("ramp", 0))
 noise = float(overrides.pop("noise", 3e-3))
 fixations = int(overrides.pop("fixations", 3000))
 o = float(overrides.pop("offset", 0.0))
@@ -38,7 +44,9 @@ for f in range(fixations):
     s = np.array([rng.uniform(-25, 25), rng.uniform(-25, 25), rng.uniform(3, 15)])
     target = listing_l2(*s, o)
     samples = {n: actors[n].sample(s, 10, gen) for n in POLICIES}
-    r = -k_curv * sum((samples[n].actions - float(t)) ** 2 for n, t in zip(POLICIES, target))
+    maturity = min(1.0, (f + 1) / ramp) if ramp > 0 else 1.0
+    r = -maturity * sum(k * (samples[n].actions - float(t)) ** 2
+                        for n, t, k in zip(POLICIES, target, (k_cs, k_cg)))
     r = r + noise * rng.normal(size=10) + 0.1 * rng.normal()
     natural_gradient_update([actors[n] for n in POLICIES], s, [samples[n].mean for n in POLICIES],
                             [samples[n].actions for n in POLICIES], fixation_advantages(r))
