@@ -107,12 +107,18 @@ class EventEncoderParams:
     # codes its own remapped events since the block's previous firing, so that all samples code
     # the same time intervals (paired as the dense path's windows are).
     firing: str = "own"
+    # Firings per sample (on average over the fixation's samples) below which a fixation is
+    # too quiet to score: every sample then gets the samples' mean reward, so the learner sees
+    # no advantage either way. 0: every fixation is scored.
+    min_firings: int = 0
 
     def __post_init__(self):
         if self.deposit not in DEPOSITS:
             raise ValueError(f"deposit must be one of {', '.join(DEPOSITS)}, got {self.deposit!r}")
         if self.firing not in FIRINGS:
             raise ValueError(f"firing must be one of {', '.join(FIRINGS)}, got {self.firing!r}")
+        if not (isinstance(self.min_firings, int) and self.min_firings >= 0):
+            raise ValueError(f"min_firings must be an int >= 0, got {self.min_firings}")
         for name in ("threshold", "decay_us", "stay_decay_us"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -547,17 +553,23 @@ def forward_filter(gassom: Gassom, params: EventEncoderParams, energies: torch.T
     return posterior.argmax(-1)
 
 
-def sample_rewards(errors: np.ndarray, sample: np.ndarray, scale: np.ndarray, n: int):
+def sample_rewards(errors: np.ndarray, sample: np.ndarray, scale: np.ndarray, n: int,
+                   min_firings: int = 0):
     """(rewards (n,), scale errors (n, 2)): minus the mean error over each sample's firings. A
     sample without firings gets the mean reward of the samples with firings (no advantage
-    either way: it carries no information), 0 if none fired; a scale likewise."""
+    either way: it carries no information), 0 if none fired; a scale likewise. With fewer than
+    ``min_firings`` firings per sample on average, every sample gets the mean of the samples'
+    rewards (and of their scale errors)."""
     def means(mask_scale):
         count = np.bincount(sample[mask_scale], minlength=n)
         total = np.bincount(sample[mask_scale], weights=errors[mask_scale], minlength=n)
         value = np.divide(total, count, out=np.zeros(n), where=count > 0)
         return np.where(count > 0, value, value[count > 0].mean() if (count > 0).any() else 0.0)
     every = np.ones(len(errors), bool)
-    return -means(every), np.stack([means(scale == i) for i in range(len(SCALES))], 1)
+    rewards, scale_errors = -means(every), np.stack([means(scale == i) for i in range(len(SCALES))], 1)
+    if len(errors) < min_firings * n:
+        rewards, scale_errors = np.full(n, rewards.mean()), np.broadcast_to(scale_errors.mean(0), (n, len(SCALES))).copy()
+    return rewards, scale_errors
 
 
 # --- the stage -------------------------------------------------------------------------------
@@ -603,7 +615,7 @@ class EventEncoder:
             self.last_winners[mine] = winners.numpy()
             self._queue(name, xs, winners, firings.t_us[mine], firings.unit[mine])
             self.state.firings[name] += len(mine)
-        rewards, scale_errors = sample_rewards(errors, sample, scale, n)
+        rewards, scale_errors = sample_rewards(errors, sample, scale, n, self.params.min_firings)
         self.state.fixations += 1
         self.state.samples += n
         self.state.events += len(streams[2]) + len(streams[3])

@@ -68,6 +68,7 @@ class BlockTables:
     age_low: np.ndarray       # (2^AGE_LOW_BITS,) int32 Q15: exp(-k TICK_US / decay_us)
     deposit: tuple            # per scale (10, 10 S) int16 Q8
     threshold: int            # the firing sum, in units of the event weight (EVENT_WEIGHT)
+    min_firings: int = 0      # firings per sample under which a fixation is too quiet to score
 
     @classmethod
     def of(cls, params: EventEncoderParams) -> "BlockTables":
@@ -97,7 +98,8 @@ class BlockTables:
                         for s in range(2))
         return cls(growth.astype(np.int32), int(round((1 << F.EPOCH_DECAY_FRAC_BITS)
                                                        * np.exp(-F.EPOCH_TICKS / tau_ticks))),
-                   age_high.astype(np.int32), age_low.astype(np.int32), deposit, threshold)
+                   age_high.astype(np.int32), age_low.astype(np.int32), deposit, threshold,
+                   params.min_firings)
 
 
 # --- exact integer arithmetic ---------------------------------------------------------------

@@ -35,10 +35,12 @@ REQUANTIZE_EVERY = 10
 WORK = ("stream", "firing", "fixation")
 
 
-def sample_rewards_q(errors: np.ndarray, sample: np.ndarray, scale: np.ndarray, n: int):
+def sample_rewards_q(errors: np.ndarray, sample: np.ndarray, scale: np.ndarray, n: int,
+                     min_firings: int = 0):
     """(rewards (n,), scale errors (n, 2)) as integers in Q24: minus the mean error over each
     sample's firings (an integer division); a sample without firings gets the mean of the
-    others' means, 0 if none fired; a scale likewise (``event_encoder.sample_rewards``)."""
+    others' means, 0 if none fired; a scale likewise; with fewer than ``min_firings`` firings
+    per sample on average, every sample gets the samples' mean (``event_encoder.sample_rewards``)."""
     def means(mask):
         count = np.bincount(sample[mask], minlength=n)
         total = np.zeros(n, np.int64)
@@ -47,7 +49,11 @@ def sample_rewards_q(errors: np.ndarray, sample: np.ndarray, scale: np.ndarray, 
         fill = int(value[count > 0].sum() // (count > 0).sum()) if (count > 0).any() else 0
         return np.where(count > 0, value, fill)
     every = np.ones(len(errors), bool)
-    return -means(every), np.stack([means(scale == i) for i in range(len(SCALES))], 1)
+    rewards, scale_errors = -means(every), np.stack([means(scale == i) for i in range(len(SCALES))], 1)
+    if len(errors) < min_firings * n:   # too quiet to score
+        rewards = np.full(n, rewards.sum() // n)
+        scale_errors = np.broadcast_to(scale_errors.sum(0) // n, scale_errors.shape).copy()
+    return rewards, scale_errors
 
 
 def encode_fixation(tables: BlockTables, quantized: dict, pre_left, pre_right, post_left, post_right,
@@ -73,7 +79,7 @@ def encode_fixation(tables: BlockTables, quantized: dict, pre_left, pre_right, p
             errors[mine] = qgassom.reconstruction_errors(x[mine], energies, counts=ops["firing"])
             winners[mine] = qgassom.forward_filter(q, energies, firings.unit[mine], firings.tick[mine],
                                                    counts=ops["firing"])
-    rewards, scale_errors = sample_rewards_q(errors, sample, scale, n)
+    rewards, scale_errors = sample_rewards_q(errors, sample, scale, n, tables.min_firings)
     return {"unit": firings.unit, "tick": firings.tick, "post": firings.post, "x": x, "winner": winners,
             "error": errors, "reward": rewards, "scale_error": scale_errors}
 

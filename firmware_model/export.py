@@ -163,6 +163,7 @@ def encoder_constants(quantized: dict, tables) -> dict[str, int]:
     f = formats
     out = {"tick_shift": f.TICK_SHIFT, "epoch_ticks": f.EPOCH_TICKS, "age_low_bits": f.AGE_LOW_BITS,
            "epoch_decay_q16": tables.epoch_decay, "threshold": tables.threshold,
+           "min_firings": tables.min_firings,
            "event_weight_coarse": f.EVENT_WEIGHT[0], "event_weight_fine": f.EVENT_WEIGHT[1],
            "address_frac_bits": f.ADDRESS_FRAC_BITS, "angle_frac_bits": f.ANGLE_FRAC_BITS,
            "trig_frac_bits": f.TRIG_FRAC_BITS, "bin_shift": f.BIN_SHIFT, "x_frac_bits": f.X_FRAC_BITS,

@@ -82,7 +82,7 @@ def run_golden(inputs: dict) -> dict:
                          age_high=inputs["table_age_high"].astype(np.int32),
                          age_low=inputs["table_age_low"].astype(np.int32),
                          deposit=(inputs["deposit_coarse"].astype(np.int16), inputs["deposit_fine"].astype(np.int16)),
-                         threshold=int(inputs["table_threshold"]))
+                         threshold=int(inputs["table_threshold"]), min_firings=int(inputs["table_min_firings"]))
     quantized = {}
     for scale in SCALES:
         bits = int(inputs[f"{scale}_bits"])

@@ -28,12 +28,15 @@ if overrides:
         own, **{k: types[k](v) for k, v in overrides.items()})
 controller = run.controller
 names = [f"post {p}" for p in controller.learned] + [f"pre {p}" for p in controller.explored_pre]
-effects, spreads, residuals = [], [], []
+effects, spreads, residuals, events, firings = [], [], [], [], []
 for _ in range(n_fix):
     delivery = run.source.next()
     samples = controller.sample(delivery.joints_post.fixation, delivery.joints_pre.as_array(),
                                 delivery.joints_post.as_array())
-    r = rewards(run, frozen, delivery, torsion_commands(samples, delivery.joints_post.t_us))
+    r = rewards(run, frozen, delivery, torsion_commands(samples, delivery.joints_post.t_us),
+                firings=firings)
+    if delivery.events is not None:
+        events.append(len(delivery.events.post_left) + len(delivery.events.post_right))
     delta = fixation_advantages(r)
     z = np.stack([(samples.post[p].actions - samples.post[p].mean) / controller.actors[p].params.sigma_deg
                   for p in controller.learned]
@@ -51,3 +54,13 @@ for name, col in zip(names, effects.T * 1e3):
     print(f"  {name}: effect per sd {col.mean():+.2f} +- {col.std() / np.sqrt(len(col)):.2f} (sd over fixations {col.std():.2f})")
 print(f"  advantages' sd per fixation: median {np.median(spreads) * 1e3:.2f}")
 print(f"  left by the fit (per sample): median {np.median(residuals) * 1e3:.2f}")
+if firings:
+    print("  firings per sample, quantiles 10 25 50 75 90 %:",
+          " ".join(f"{q:.0f}" for q in np.percentile(firings, [10, 25, 50, 75, 90])))
+if events:  # the noise against the fixation's post-saccadic events, by tercile
+    order = np.argsort(events)
+    for part in np.array_split(order, 3):
+        print(f"  fixations with {min(np.take(events, part))}-{max(np.take(events, part))} post events: "
+              f"effects' sd {', '.join(f'{c:.2f}' for c in effects[part].std(0) * 1e3)}; "
+              f"left by the fit {np.median(np.take(residuals, part)) * 1e3:.2f}"
+              + (f"; firings per sample, median {np.median(np.take(firings, part)):.0f}" if firings else ""))

@@ -27,14 +27,19 @@ def commands(post, pre=None) -> list:
             for i, ((cs, cg), (pcs, pcg)) in enumerate(zip(post, pre))]
 
 
-def rewards(run, encoder, delivery, torsion_commands, interpolation=None, post_slice_us=None) -> np.ndarray:
+def rewards(run, encoder, delivery, torsion_commands, interpolation=None, post_slice_us=None,
+            firings: list | None = None) -> np.ndarray:
     """The reward of each command on one delivered fixation, under the frozen code: rendered with
     its torsion (frames) or the fixation's events remapped by it (events); a run of an
     event-driven encoder (``--encoder event|firmware``) is scored by a copy of it (scoring it
-    learns), its firings and all, and ``encoder`` is not used."""
+    learns), its firings and all, and ``encoder`` is not used; then ``firings``, if given, gets
+    the fixation's firings per sample appended."""
     if delivery.events is not None and run.config.encoder != "dense":
         scoring = copy.deepcopy(run.event_scoring)
-        return np.array([r.reward for r in scoring.score(delivery.events, torsion_commands)])
+        scored = np.array([r.reward for r in scoring.score(delivery.events, torsion_commands)])
+        if firings is not None:
+            firings.append(len(scoring.encoder.last_firings.unit) / len(torsion_commands))
+        return scored
     if delivery.events is None:
         windows = render_fixation_windows(run.head, delivery.fixation, torsion_commands)
     else:

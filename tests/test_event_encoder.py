@@ -257,6 +257,17 @@ def test_a_sample_without_firings_gets_no_advantage_and_a_too_long_window_is_an_
     assert rewards[0] == pytest.approx(-0.3) and rewards[2] == pytest.approx(-0.35)
     assert rewards[1] == pytest.approx(rewards[[0, 2]].mean())   # no firing: the others' mean
     assert scale_errors[1].tolist() == pytest.approx([0.4, 0.25])
+    # 4 firings over 3 samples: at 2 per sample the fixation is too quiet, at 1 it is not
+    assert sample_rewards(errors, sample, scale, 3, min_firings=1)[0].tolist() == rewards.tolist()
+    quiet, quiet_scales = sample_rewards(errors, sample, scale, 3, min_firings=2)
+    assert quiet.tolist() == pytest.approx([rewards.mean()] * 3)
+    assert np.allclose(quiet_scales, scale_errors.mean(0))
+    from firmware_model.encoder import sample_rewards_q   # the chip's integers, the same rule
+    q, q_scales = sample_rewards_q(np.rint(errors * 2 ** 24).astype(np.int64), sample, scale, 3, min_firings=2)
+    assert np.allclose(q / 2 ** 24, quiet, atol=1e-6) and np.allclose(q_scales / 2 ** 24, quiet_scales, atol=1e-6)
+    for bad in (-1, 1.5):
+        with pytest.raises(ValueError, match="min_firings"):
+            EventEncoderParams(min_firings=bad)
     with pytest.raises(ValueError, match="decay times"):
         post_firings(EventEncoderParams(decay_us=1.0), fixations[0].post_left, fixations[0].post_right,
                      (np.zeros(1), np.zeros(1)))
