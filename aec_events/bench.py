@@ -707,9 +707,21 @@ def _memory_folder() -> str | None:
     return shm if os.path.isdir(shm) and os.access(shm, os.W_OK | os.X_OK) else None
 
 
+def _cpu_seconds(pid: int) -> float | None:
+    """A process's CPU time (user + system) from /proc; None where there is no /proc."""
+    import os
+    try:
+        fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def _fuzz_in_child(fuzz, name: str, examples: int, seed: int, scratch) -> dict:
-    """``fuzz.run_target`` in a forked process; its death (a signal, or silence past twice
-    the hang limit) is a crash of the input its journal names."""
+    """``fuzz.run_target`` in a forked process; its death (a signal, or silence: twice the hang
+    limit of CPU time without a new input, or ``WALL_HANG_FACTOR`` times that of wall time) is a
+    crash of the input its journal names. Silence is counted in CPU time so that a child starved
+    by other work on the machine is not taken for a hung one."""
     import multiprocessing
     scratch.mkdir(parents=True)
     journal = scratch / "journal.txt"
@@ -729,13 +741,22 @@ def _fuzz_in_child(fuzz, name: str, examples: int, seed: int, scratch) -> dict:
 
     process = multiprocessing.get_context("fork").Process(target=child, daemon=True)
     process.start()
+    limit_s = 2 * fuzz.HANG_S
+    wall_limit_s = getattr(fuzz, "WALL_HANG_FACTOR", 20) * limit_s
+    progress_at, progress_cpu = time.time(), 0.0   # the last new input: wall time and child CPU
     while not receive.poll(1):
-        silent_s = time.time() - (journal.stat().st_mtime if journal.exists() else time.time())
-        if not process.is_alive() or silent_s > 2 * fuzz.HANG_S:
+        mtime = journal.stat().st_mtime if journal.exists() else progress_at
+        cpu = _cpu_seconds(process.pid)
+        if mtime > progress_at:
+            progress_at, progress_cpu = mtime, cpu or 0.0
+        silent_s, silent_cpu_s = time.time() - progress_at, (cpu - progress_cpu if cpu is not None else None)
+        hung = silent_s > (wall_limit_s if silent_cpu_s is not None else limit_s) or \
+            (silent_cpu_s is not None and silent_cpu_s > limit_s)
+        if not process.is_alive() or hung:
             process.kill()
             process.join()
-            why = f"the process died (exit {process.exitcode})" if silent_s <= 2 * fuzz.HANG_S else \
-                f"no progress for {silent_s:.0f} s"
+            why = f"the process died (exit {process.exitcode})" if not hung else \
+                f"no progress for {silent_s:.0f} s" + (f" ({silent_cpu_s:.0f} CPU s)" if silent_cpu_s is not None else "")
             last = journal.read_text() if journal.exists() else "before the first input"
             return {"decoder": name, "what": fuzz.TARGETS[name].what, "examples": 0, "rejected": 0,
                     "accepted": 0, "crashes": 1, "slowest_cpu_s": float("nan"), "peak_rss_mb": float("nan"),

@@ -8,7 +8,8 @@ type) and the text such a message must hold. ``attempt`` runs one input and sort
 ``rejected`` (a clear error), ``accepted``, or a ``Crash``: any other exception, a rejection
 that does not name its input, an event the consumer neither kept nor counted as dropped, an
 input that ran longer than ``EXAMPLE_LIMIT_S`` of CPU (an import: and ``MESSAGE_S`` a message it
-wrote) or hung (``HANG_S`` wall clock).
+wrote) or hung (``HANG_S`` of CPU without a result: CPU, not wall time, so that a run starved of
+the CPU by other work is not taken for a hang).
 ``run_target`` draws ``examples`` inputs of one target; the tests (tests/test_fuzz.py) run a few
 hundred of each, ``aec-events bench fuzz`` 10^5 and more.
 
@@ -45,7 +46,11 @@ from hypothesis.extra import numpy as hnp
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE_LIMIT_S = 2.0   # CPU seconds one input may take, plus MESSAGE_S for each message it makes
 MESSAGE_S = 1e-4        # an import writes one packet a --packet-us, empty ones too (at most 10^6)
-HANG_S = 60.0           # wall seconds after which an input counts as hung
+HANG_S = 60.0           # CPU seconds without a result after which an input counts as hung
+# what a run may go without progress in wall time before it counts as hung even without using
+# the CPU (a decoder blocked on something), as a multiple of HANG_S: generous, since a process
+# starved by other work also goes without progress
+WALL_HANG_FACTOR = 20
 MEMORY_LIMIT_MB = 512   # growth of the peak RSS over one target's run that counts as a blow-up
 # Inputs per hypothesis run: its record of the choices it has made grows with the inputs drawn
 # (some 145 MB over 5 000 with a decoder that does nothing, 295 MB over 20 000), so a long run is
@@ -58,7 +63,7 @@ class Crash(Exception):
 
 
 class Hang(BaseException):
-    """Raised in the main thread by the alarm of an input that runs past HANG_S."""
+    """Raised in the main thread by the alarm of an input that has used HANG_S of CPU."""
 
 
 class UsageError(ValueError):
@@ -1008,15 +1013,15 @@ def _describe(example) -> str:
 
 
 def _on_alarm(signum, frame):
-    raise Hang(f"no result after {HANG_S:.0f} s")
+    raise Hang(f"no result after {HANG_S:.0f} CPU s")
 
 
 def attempt(target: Target, example, path: Path) -> tuple[str, float]:
     """("rejected" | "accepted", CPU seconds) of one input; a ``Crash`` for anything else."""
     main = threading.current_thread() is threading.main_thread()
     if main:
-        previous = signal.signal(signal.SIGALRM, _on_alarm)
-        signal.setitimer(signal.ITIMER_REAL, HANG_S)
+        previous = signal.signal(signal.SIGPROF, _on_alarm)
+        signal.setitimer(signal.ITIMER_PROF, HANG_S)  # the process's CPU time
     cpu0 = time.process_time()
     try:
         made = target.made(target.run(example, path))
@@ -1036,8 +1041,8 @@ def attempt(target: Target, example, path: Path) -> tuple[str, float]:
                     + "".join(traceback.format_exception(exc)[-6:])) from None
     finally:
         if main:
-            signal.setitimer(signal.ITIMER_REAL, 0)
-            signal.signal(signal.SIGALRM, previous)
+            signal.setitimer(signal.ITIMER_PROF, 0)
+            signal.signal(signal.SIGPROF, previous)
     cpu = time.process_time() - cpu0
     limit_s = EXAMPLE_LIMIT_S + MESSAGE_S * (made if outcome == "accepted" else 0)
     if cpu > limit_s:

@@ -230,6 +230,37 @@ def test_a_decoder_that_kills_its_process_is_a_crash_of_the_bench_with_its_input
     assert result["crash_reports"][0].endswith("then 3")
 
 
+def _one_slow_input(tmp_path, slow):
+    """The bench's watchdog over a target whose input 3 runs ``slow``, with a 1 s hang limit."""
+    import types
+    from aec_events.bench import _fuzz_in_child
+
+    def run(example, path):
+        if example == 3:
+            slow()
+
+    target = fuzz.Target("slow", "slow", lambda: fuzz.st.integers(0, 5), run, (RecordingError,))
+    stub = types.SimpleNamespace(TARGETS={"slow": target}, run_target=fuzz.run_target, HANG_S=1.0,
+                                 WALL_HANG_FACTOR=20)
+    return _fuzz_in_child(stub, "slow", 30, 0, tmp_path / "slow")
+
+
+def test_a_decoder_starved_of_the_cpu_is_not_taken_for_a_hung_one(tmp_path):
+    import time
+    # 4 s without CPU (as under other work): past the 2 s of CPU the watchdog allows, not of wall
+    result = _one_slow_input(tmp_path, lambda: time.sleep(4))
+    assert result["crashes"] == 0 and result["examples"] > 3
+
+
+def test_a_decoder_spinning_without_progress_is_a_hang_with_its_input(tmp_path):
+    def spin():
+        while True:
+            pass
+    result = _one_slow_input(tmp_path, spin)
+    assert result["crashes"] == 1 and "no progress" in result["crash_reports"][0]
+    assert "CPU s" in result["crash_reports"][0] and result["crash_reports"][0].endswith("then 3")
+
+
 def test_an_aedat4_file_whose_description_is_not_utf8_is_refused_before_the_decoder(tmp_path):
     from aec_events.importers import read_aedat4
     data = bytearray((fuzz.ROOT / "tests/data/davis346-sample.aedat4").read_bytes())
