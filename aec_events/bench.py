@@ -710,8 +710,9 @@ def _memory_folder() -> str | None:
 def _cpu_seconds(pid: int) -> float | None:
     """A process's CPU time (user + system) from /proc; None where there is no /proc."""
     import os
+    from pathlib import Path
     try:
-        fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
     except (OSError, IndexError, ValueError):
         return None
@@ -742,16 +743,18 @@ def _fuzz_in_child(fuzz, name: str, examples: int, seed: int, scratch) -> dict:
     process = multiprocessing.get_context("fork").Process(target=child, daemon=True)
     process.start()
     limit_s = 2 * fuzz.HANG_S
-    wall_limit_s = getattr(fuzz, "WALL_HANG_FACTOR", 20) * limit_s
     progress_at, progress_cpu = time.time(), 0.0   # the last new input: wall time and child CPU
     while not receive.poll(1):
         mtime = journal.stat().st_mtime if journal.exists() else progress_at
         cpu = _cpu_seconds(process.pid)
         if mtime > progress_at:
             progress_at, progress_cpu = mtime, cpu or 0.0
-        silent_s, silent_cpu_s = time.time() - progress_at, (cpu - progress_cpu if cpu is not None else None)
-        hung = silent_s > (wall_limit_s if silent_cpu_s is not None else limit_s) or \
-            (silent_cpu_s is not None and silent_cpu_s > limit_s)
+        silent_s = time.time() - progress_at
+        silent_cpu_s = None if cpu is None else cpu - progress_cpu
+        if silent_cpu_s is None:   # no CPU time to go by: wall time alone
+            hung = silent_s > limit_s
+        else:
+            hung = silent_cpu_s > limit_s or silent_s > fuzz.WALL_HANG_FACTOR * limit_s
         if not process.is_alive() or hung:
             process.kill()
             process.join()

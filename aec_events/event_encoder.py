@@ -568,7 +568,7 @@ def sample_rewards(errors: np.ndarray, sample: np.ndarray, scale: np.ndarray, n:
     every = np.ones(len(errors), bool)
     rewards, scale_errors = -means(every), np.stack([means(scale == i) for i in range(len(SCALES))], 1)
     if len(errors) < min_firings * n:
-        rewards, scale_errors = np.full(n, rewards.mean()), np.broadcast_to(scale_errors.mean(0), (n, len(SCALES))).copy()
+        rewards, scale_errors = np.full(n, rewards.mean()), np.tile(scale_errors.mean(0), (n, 1))
     return rewards, scale_errors
 
 

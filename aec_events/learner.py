@@ -158,7 +158,12 @@ def fisher_estimate(actor: "NaturalActor", features: np.ndarray, advantages: np.
     n = len(advantages)
     actor.fisher += rate * (features.T @ features / n - actor.fisher)
     actor.gradient += rate * (features.T @ advantages / n - actor.gradient)
-    ridge = p.fisher_damping * max(float(np.trace(actor.fisher)) / len(actor.gradient), 1e-30)
+    return fisher_solution(actor)
+
+
+def fisher_solution(actor: "NaturalActor") -> np.ndarray:
+    """w = (F + ridge)^-1 g of the actor's running Fisher and gradient averages as they stand."""
+    ridge = actor.params.fisher_damping * max(float(np.trace(actor.fisher)) / len(actor.gradient), 1e-30)
     return np.linalg.solve(actor.fisher + ridge * np.eye(len(actor.gradient)), actor.gradient)
 
 

@@ -467,8 +467,9 @@ def result_row(run: Run) -> dict:
     return row
 
 
-def markdown_table(rows: list[dict]) -> list[str]:
-    keys = list(dict.fromkeys(k for row in rows for k in row))
+def markdown_table(rows: list[dict], keys: list[str] | None = None) -> list[str]:
+    """Markdown lines of ``rows``, one column per key (default: every key of the rows)."""
+    keys = keys or list(dict.fromkeys(k for row in rows for k in row))
     return ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys),
             *("| " + " | ".join(str(row.get(k, "")) for k in keys) + " |" for row in rows)]
 
@@ -482,10 +483,8 @@ def write_results(rows: list[dict], grid: list[str], out: Path) -> None:
         writer.writeheader()
         writer.writerows(rows)
     shown = columns[:-1]
-    lines = ["| " + " | ".join(shown) + " |", "|" + "---|" * len(shown)]
-    for row in rows:
-        lines.append("| " + " | ".join(f"{row[c]:.3f}" if isinstance(row.get(c), float) and c in METRICS
-                                       else str(row.get(c, "")) for c in shown) + " |")
+    lines = markdown_table([{c: f"{row[c]:.3f}" if isinstance(row.get(c), float) and c in METRICS
+                             else row.get(c, "") for c in shown} for row in rows], shown)
     if "seed" in grid:
         lines += ["", OVER_SEEDS + ":", "", *markdown_table(over_seeds(rows, [k for k in grid if k != "seed"]))]
     failed = [row for row in rows if row["status"] == "failed"]

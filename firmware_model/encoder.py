@@ -52,7 +52,7 @@ def sample_rewards_q(errors: np.ndarray, sample: np.ndarray, scale: np.ndarray, 
     rewards, scale_errors = -means(every), np.stack([means(scale == i) for i in range(len(SCALES))], 1)
     if len(errors) < min_firings * n:   # too quiet to score
         rewards = np.full(n, rewards.sum() // n)
-        scale_errors = np.broadcast_to(scale_errors.sum(0) // n, scale_errors.shape).copy()
+        scale_errors = np.tile(scale_errors.sum(0) // n, (n, 1))
     return rewards, scale_errors
 
 

@@ -1,18 +1,18 @@
 """What the learners of checkpoints are doing, without running anything: for each policy, how
 far its current net (the one training explores around) is from Listing's law and from its
-parameter average (the one evaluation uses), on 400 states drawn uniformly over the evaluation grid's ranges; for a policy with the
-Fisher estimate, the norm of its running gradient and whether the step it would take next
+parameter average (the one evaluation uses), on 400 states drawn uniformly over the evaluation
+grid's ranges; for a policy with the Fisher estimate, the norm of its running gradient and whether the step it would take next
 points to Listing's law.
     python scripts/probe_learner.py CHECKPOINT [CHECKPOINT ...]
 """
 import sys
 
 import numpy as np
-import torch
 
 from aec_events.checkpoint import read_checkpoint
 from aec_events.geometry import listing_l2
-from aec_events.learner import ActorParams, NaturalActor
+from aec_events.learner import ActorParams, NaturalActor, fisher_solution
+from aec_events.policy_file import net_means
 
 rng = np.random.default_rng(0)
 STATES = np.stack([rng.uniform(-20, 20, 400), rng.uniform(-20, 20, 400), rng.uniform(3, 15, 400)], 1)
@@ -20,11 +20,6 @@ STATES = np.stack([rng.uniform(-20, 20, 400), rng.uniform(-20, 20, 400), rng.uni
 
 def rms(d) -> float:
     return float(np.sqrt(np.mean(np.square(d))))
-
-
-def means(net, states) -> np.ndarray:
-    with torch.no_grad():
-        return np.array([float(net(torch.as_tensor(s, dtype=torch.float32))) for s in states])
 
 
 print("checkpoint | iteration | policy | current to L2 | average to L2 | current to average | "
@@ -35,13 +30,10 @@ for path in sys.argv[1:]:
     for i, (name, saved) in enumerate(state["actors"].items()):
         actor = NaturalActor(ActorParams(**saved["params"]))
         actor.load_state_dict(saved)
-        p = actor.params
-        current, average = means(actor.net, STATES), means(actor.averaged_net(), STATES)
+        current, average = net_means(actor.net, STATES), net_means(actor.averaged_net(), STATES)
         extra = "- | -"
-        if p.estimator == "fisher":
-            ridge = p.fisher_damping * np.trace(actor.fisher) / len(actor.gradient)
-            w = np.linalg.solve(actor.fisher + ridge * np.eye(len(actor.gradient)), actor.gradient)
-            change = np.stack([actor.mean_gradient(s).numpy() for s in STATES]) @ w
+        if actor.params.estimator == "fisher":
+            change = np.stack([actor.mean_gradient(s).numpy() for s in STATES]) @ fisher_solution(actor)
             extra = f"{np.linalg.norm(actor.gradient):.2g} | {np.corrcoef(change, target[:, i] - current)[0, 1]:+.2f}"
         print(f"{path} | {state['iteration']} | {name} | {rms(current - target[:, i]):.2f} | "
               f"{rms(average - target[:, i]):.2f} | {rms(current - average):.2f} | {extra}")

@@ -224,7 +224,8 @@ def test_a_decoder_that_kills_its_process_is_a_crash_of_the_bench_with_its_input
             os.abort()  # as a native decoder's panic across its FFI does
 
     target = fuzz.Target("abort", "abort", lambda: fuzz.st.integers(0, 5), abort, (RecordingError,))
-    stub = types.SimpleNamespace(TARGETS={"abort": target}, run_target=fuzz.run_target, HANG_S=fuzz.HANG_S)
+    stub = types.SimpleNamespace(TARGETS={"abort": target}, run_target=fuzz.run_target, HANG_S=fuzz.HANG_S,
+                                 WALL_HANG_FACTOR=fuzz.WALL_HANG_FACTOR)
     result = _fuzz_in_child(stub, "abort", 200, 0, tmp_path / "abort")
     assert result["crashes"] == 1 and "the process died" in result["crash_reports"][0]
     assert result["crash_reports"][0].endswith("then 3")
