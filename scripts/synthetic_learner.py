@@ -1,12 +1,15 @@
 """The learner alone on a synthetic reward with known optimum:
-R = -k_cs (a_s - Cs*)^2 - k_cg (a_g - Cg*)^2 + fixation nuisance + sample noise, states drawn
-like training. Shows whether the actor can learn Listing-shaped policies at the reward's real
+R = -k_cs (a_s - Cs* - xi_s)^2 - k_cg (a_g - Cg* - xi_g)^2 + fixation nuisance + sample noise,
+states drawn like training; xi: each fixation's own best torsion about Listing's law (N(0, xi_cs)
+and N(0, xi_cg) deg), as a scene prefers some torsion by chance. Shows whether the actor can learn Listing-shaped policies at the reward's real
 scale (k ~ 1-2e-3 per deg^2, as probe_reward.py measures), and how well the fits' f settle (the
 RMSE and f of the averaged policies along the run). ``ramp=F`` models a code that matures
 during training: both curvatures grow linearly from 0 to their values over the first F
-fixations (a GASSOM that learns slowly gives a weak torsion signal early on).
+fixations (a GASSOM that learns slowly gives a weak torsion signal early on). At the end it
+prints the policies as evaluation takes them: the mean of the averaged parameters' snapshots
+(119 over the run) of its last quarter.
     python scripts/synthetic_learner.py [fixations=N] [offset=O] [seed=S] [k=..] [k_cs=..]
-                 [k_cg=..] [noise=..] [ramp=F] [ACTOR_KEY=VALUE ...]   (as --actor of train)"""
+                 [k_cg=..] [noise=..] [xi_cs=..] [xi_cg=..] [ramp=F] [ACTOR_KEY=VALUE ...]   (as --actor of train)"""
 import sys
 import numpy as np
 import torch
@@ -14,7 +17,7 @@ from aec_events.controller import POLICIES, actor_params
 from aec_events.geometry import listing_l2
 from aec_events.learner import NaturalActor, fixation_advantages, natural_gradient_update
 from aec_events.metrics import evaluation_grid, quadratic_fit, rmse
-from aec_events.policy_file import net_means
+from aec_events.policy_file import TAIL_FRACTION, _net, net_means
 
 overrides = dict(kv.split("=") for kv in sys.argv[1:] if "=" in kv)
 def _value(k, v):
@@ -32,6 +35,7 @@ k_cs = float(overrides.pop("k_cs", k_curv))
 k_cg = float(overrides.pop("k_cg", k_curv))
 ramp = float(overrides.pop("ramp", 0))
 noise = float(overrides.pop("noise", 3e-3))
+xi = float(overrides.pop("xi_cs", 0.0)), float(overrides.pop("xi_cg", 0.0))
 fixations = int(overrides.pop("fixations", 3000))
 o = float(overrides.pop("offset", 0.0))
 seed = int(overrides.pop("seed", 0))
@@ -40,9 +44,20 @@ gen = torch.Generator().manual_seed(seed)
 actors = {n: NaturalActor(actor_params(overrides, n), generator=gen) for n in POLICIES}
 grid = evaluation_grid(15)
 cs_t, cg_t = listing_l2(*grid.T, o)
+snapshots = {n: [] for n in POLICIES}   # the averaged parameters, as training keeps them
+
+
+def report(label, cs_net, cg_net):
+    cs, cg = net_means(cs_net, grid), net_means(cg_net, grid)
+    P, T, V = np.radians(grid.T)
+    f_cs = quadratic_fit(P, T, np.radians(cs))["f"]
+    f_cg = quadratic_fit(V, T, np.radians(cg + o))["f"]
+    print(f"{label}: Cs RMSE {rmse(cs, cs_t):.2f} f {f_cs:+.2f}  Cg RMSE {rmse(cg, cg_t):.2f} f {f_cg:+.2f}")
+
+
 for f in range(fixations):
     s = np.array([rng.uniform(-25, 25), rng.uniform(-25, 25), rng.uniform(3, 15)])
-    target = listing_l2(*s, o)
+    target = np.asarray(listing_l2(*s, o)) + (rng.normal(size=2) * xi if any(xi) else 0.0)
     samples = {n: actors[n].sample(s, 10, gen) for n in POLICIES}
     maturity = min(1.0, (f + 1) / ramp) if ramp > 0 else 1.0
     r = -maturity * sum(k * (samples[n].actions - float(t)) ** 2
@@ -50,11 +65,10 @@ for f in range(fixations):
     r = r + noise * rng.normal(size=10) + 0.1 * rng.normal()
     natural_gradient_update([actors[n] for n in POLICIES], s, [samples[n].mean for n in POLICIES],
                             [samples[n].actions for n in POLICIES], fixation_advantages(r))
+    if (f + 1) % max(1, fixations // 119) == 0:
+        for n in POLICIES:
+            snapshots[n].append(actors[n].average.clone())
     if (f + 1) % (fixations // 20) == 0:
-        cs = net_means(actors["cycloversion"].averaged_net(), grid)
-        cg = net_means(actors["cyclovergence"].averaged_net(), grid)
-        P, T, V = np.radians(grid.T)
-        f_cs = quadratic_fit(P, T, np.radians(cs))["f"]
-        f_cg = quadratic_fit(V, T, np.radians(cg + o))["f"]
-        print(f"fixation {f + 1}: Cs RMSE {rmse(cs, cs_t):.2f} f {f_cs:+.2f}  "
-              f"Cg RMSE {rmse(cg, cg_t):.2f} f {f_cg:+.2f}")
+        report(f"fixation {f + 1}", *(actors[n].averaged_net() for n in POLICIES))
+tail = {n: torch.stack(v[int((1 - TAIL_FRACTION) * len(v)):]).mean(0) for n, v in snapshots.items()}
+report("evaluated (last-quarter average)", *(_net(tail[n], actors[n].params.anchor_primary) for n in POLICIES))

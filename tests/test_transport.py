@@ -52,3 +52,41 @@ def test_liveliness_tokens_show_which_nodes_are_up(sessions):
     assert wait_for(lambda: alive() == [f"{ALIVE}/sensor"])
     token.undeclare()
     assert wait_for(lambda: alive() == [])
+
+
+KILLED_SESSION = """
+import sys, time
+from aec_events.transport import open_session
+session = open_session(listen=[sys.argv[1]])
+session.put("aec/test/big", b"x" * 300_000)
+print("up", flush=True)
+time.sleep(120)
+"""
+NEXT_SESSION = """
+import sys
+from aec_events.transport import open_session
+with open_session(listen=[sys.argv[1]]):
+    pass
+"""
+
+
+def test_a_killed_nodes_shared_memory_is_removed_when_the_next_session_starts():
+    """docs/processes.md: a SIGKILLed session's /dev/shm files stay until a session starts anew
+    (a restarted node's), so restarts never pile them up."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    if not Path("/dev/shm").is_dir():
+        pytest.skip("no /dev/shm on this machine")
+    killed = subprocess.Popen([sys.executable, "-c", KILLED_SESSION, free_endpoint()], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        assert killed.stdout.readline() == "up\n"
+        maps = Path(f"/proc/{killed.pid}/maps").read_text().splitlines()
+        mapped = {Path(line.split()[-1]) for line in maps if line.endswith(".zenoh") and "/dev/shm/" in line}
+    finally:
+        killed.kill()
+        killed.wait()
+    assert mapped and all(path.exists() for path in mapped)   # SIGKILL leaves them behind
+    subprocess.run([sys.executable, "-c", NEXT_SESSION, free_endpoint()], check=True, timeout=60)
+    assert wait_for(lambda: not any(path.exists() for path in mapped), timeout=5.0), sorted(mapped)

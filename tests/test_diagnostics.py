@@ -1,0 +1,52 @@
+"""The diagnostic scripts of docs/diagnostics.md run and say what their docstrings promise."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from aec_events.config import TrainConfig
+from aec_events.embedded import EmbeddedTrainer
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def script(name: str, *args) -> str:
+    run = subprocess.run([sys.executable, str(SCRIPTS / name), *map(str, args)], capture_output=True,
+                         text=True, timeout=300, cwd=SCRIPTS)
+    assert run.returncode == 0, run.stdout + run.stderr
+    return run.stdout
+
+
+def test_fit_history_prints_every_kth_snapshot_of_both_policies():
+    out = script("fit_history.py", "events-o+0-seed0", 40).splitlines()
+    heads = [i for i, line in enumerate(out) if line.endswith("a b c d e f")]
+    assert [out[i].split(":")[0] for i in heads] == ["cycloversion", "cyclovergence"]
+    rows = [line.split() for line in out if not line.endswith("a b c d e f")]
+    assert len(rows) == 2 * 3                       # snapshots 0, 40, 80 of the shipped 119
+    values = np.array([[float(v) for v in row] for row in rows])
+    assert values[:3, 0].tolist() == values[3:, 0].tolist() and np.all(np.diff(values[:3, 0]) > 0)
+    assert np.all(np.isfinite(values)) and np.all(values[:, 1] >= 0)
+    assert values[2, 1] < values[0, 1]              # the cycloversion learned between its first and 80th
+
+
+def test_synthetic_learner_scene_optimum_noise_changes_the_run_and_zero_keeps_it():
+    plain = script("synthetic_learner.py", "fixations=40", "seed=1")
+    assert script("synthetic_learner.py", "fixations=40", "seed=1", "xi_cs=0", "xi_cg=0") == plain
+    noisy = script("synthetic_learner.py", "fixations=40", "seed=1", "xi_cs=2.4")
+    assert noisy != plain
+    assert noisy.splitlines()[-1].startswith("evaluated (last-quarter average): Cs RMSE")
+
+
+def test_probe_terms_scores_a_term_in_both_directions(tmp_path):
+    trainer = EmbeddedTrainer(TrainConfig(input="frames", iterations=40, n_subspaces=16, threads=1, seed=2,
+                                          snapshots=4))
+    trainer.train(out_dir=tmp_path, progress=False)
+    out = script("probe_terms.py", tmp_path / "checkpoint.pt", "cs", "b", "-0.2,0,0.2", 3).splitlines()
+    assert out[0] == "term cs b deltas [-0.2, 0.0, 0.2]"
+    mean = [float(v) for v in out[1].split("x1e3 ")[1].strip("[]").split(",")]
+    assert mean[1] == 0.0 and mean[0] != 0.0 and mean[2] != 0.0   # paired: the delta 0 is the reference
+    bad = subprocess.run([sys.executable, str(SCRIPTS / "probe_terms.py"), str(tmp_path / "checkpoint.pt"),
+                          "cs", "g", "-1,0,1"], capture_output=True, text=True, timeout=120, cwd=SCRIPTS)
+    assert bad.returncode != 0 and "usage" in bad.stderr
