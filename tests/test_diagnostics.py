@@ -50,3 +50,16 @@ def test_probe_terms_scores_a_term_in_both_directions(tmp_path):
     bad = subprocess.run([sys.executable, str(SCRIPTS / "probe_terms.py"), str(tmp_path / "checkpoint.pt"),
                           "cs", "g", "-1,0,1"], capture_output=True, text=True, timeout=120, cwd=SCRIPTS)
     assert bad.returncode != 0 and "usage" in bad.stderr
+
+
+def test_tail_fractions_last_quarter_is_what_evaluation_gives():
+    from aec_events.metrics import evaluate
+    from aec_events.policy_file import load_policy
+    out = script("tail_fractions.py", "frames-o+15-seed0", "--grid", 11).splitlines()
+    rows = {line.split()[0]: line.split()[1:] for line in out[2:]}
+    result = evaluate(load_policy("frames-o+15-seed0"), n=11)
+    for name in ("cycloversion", "cyclovergence"):
+        cells = rows[name]                       # RMSE / f for a quarter, a half, three quarters
+        assert len(cells) == 9 and cells[1::3] == ["/"] * 3
+        assert float(cells[0]) == round(result[name]["rmse_deg"], 3)
+        assert float(cells[2]) == round(result[name]["fit"]["f"], 2)
