@@ -214,7 +214,9 @@ def test_restarts_under_secure_with_images_end_as_the_uninterrupted_run(tmp_path
 
 # the sensor in a thread: a killed run leaves no worker process behind (that one's own test is
 # in test_training.py)
-TRAIN = ["--iterations", "100", "--subspaces", "16", "--threads", "1", "--seed", "2", "--checkpoint-every", "20",
+# 300 iterations: long enough that the signal, sent as the first checkpoint (20) appears, lands before the end
+# even when a loaded machine delays this process by seconds
+TRAIN = ["--iterations", "300", "--subspaces", "16", "--threads", "1", "--seed", "2", "--checkpoint-every", "20",
          "--sensor-worker", "thread"]
 
 
@@ -240,6 +242,7 @@ def test_train_stopped_then_resumed_ends_as_the_uninterrupted_run(tmp_path, sig,
         if train.poll() is None:
             train.kill()
     err = (tmp_path / "train.err").read_text()
+    assert train.returncode != 0, "the run ended before the signal reached it"
     assert train.returncode == (130 if sig == signal.SIGINT else -signal.SIGKILL), err
     if sig == signal.SIGINT:
         assert "interrupted" in err
