@@ -670,11 +670,14 @@ def encoders_table(result: dict) -> str:
     return "\n".join(rows)
 
 
-def bench_fuzz(examples: int = 100_000, decoders=None, seed: int = 0, workdir=None, log=None) -> dict:
+def bench_fuzz(examples: int = 100_000, decoders=None, seed: int = 0, workdir=None, log=None,
+               state_dir=None) -> dict:
     """``examples`` hostile inputs of each decoder (all, or the names in ``decoders``): per
     decoder the rejections, acceptances and crashes, the slowest input's CPU time and the
     peak RSS (docs/reliability.md). Each decoder runs in a process of its own, so that one
-    that kills its process (native code aborting) is a crash counted with the input that did."""
+    that kills its process (native code aborting) is a crash counted with the input that did.
+    ``state_dir``: each decoder's counts are kept there after each draw of ``fuzz.CHUNK_EXAMPLES``
+    (``NAME-EXAMPLES-seedSEED.json``), and a run stopped part way goes on from its last draw."""
     import tempfile
     from pathlib import Path
     try:
@@ -689,7 +692,8 @@ def bench_fuzz(examples: int = 100_000, decoders=None, seed: int = 0, workdir=No
         names, results = list(decoders or fuzz.TARGETS), []
         log = log or (lambda line: print(f"aec-events bench fuzz: {line}", file=sys.stderr, flush=True))
         for i, name in enumerate(names):
-            results.append(r := _fuzz_in_child(fuzz, name, examples, seed, Path(scratch) / name))
+            state = None if state_dir is None else Path(state_dir) / f"{name}-{examples}-seed{seed}.json"
+            results.append(r := _fuzz_in_child(fuzz, name, examples, seed, Path(scratch) / name, state))
             log(f"{name} ({i + 1}/{len(names)}): {r['examples']} inputs, {r['rejected']} rejected, "
                 f"{r['accepted']} accepted, {r['crashes']} crashes")
     result = {"examples_per_decoder": examples, "seed": seed, "machine": platform.processor() or platform.machine(),
@@ -718,13 +722,15 @@ def _cpu_seconds(pid: int) -> float | None:
         return None
 
 
-def _fuzz_in_child(fuzz, name: str, examples: int, seed: int, scratch) -> dict:
+def _fuzz_in_child(fuzz, name: str, examples: int, seed: int, scratch, state=None) -> dict:
     """``fuzz.run_target`` in a forked process; its death (a signal, or silence: twice the hang
     limit of CPU time without a new input, or ``WALL_HANG_FACTOR`` times that of wall time) is a
     crash of the input its journal names. Silence is counted in CPU time so that a child starved
     by other work on the machine is not taken for a hung one."""
     import multiprocessing
     scratch.mkdir(parents=True)
+    if state is not None:
+        state.parent.mkdir(parents=True, exist_ok=True)
     journal = scratch / "journal.txt"
     receive, send = multiprocessing.Pipe(duplex=False)
 
@@ -738,7 +744,7 @@ def _fuzz_in_child(fuzz, name: str, examples: int, seed: int, scratch) -> dict:
                       f"{wall_s / 60:.0f} min, about {wall_s * (total - done) / done / 60:.0f} min to go",
                       file=sys.stderr, flush=True)
         send.send(fuzz.run_target(fuzz.TARGETS[name], examples, scratch, seed=seed, quiet=True, journal=journal,
-                                  progress=progress))
+                                  progress=progress, state=state))
 
     process = multiprocessing.get_context("fork").Process(target=child, daemon=True)
     process.start()

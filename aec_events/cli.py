@@ -196,7 +196,7 @@ def cmd_bench(args) -> int:
     resolve_sensor_config(sensor, TrainConfig.iterations_per_fixation)  # checked before timing
     if args.what == "fuzz":
         from .bench import bench_fuzz
-        result = bench_fuzz(args.examples, args.decoder, args.seed)
+        result = bench_fuzz(args.examples, args.decoder, args.seed, state_dir=args.state_dir)
         print(json.dumps(result, indent=2) if args.json else result["table"])
         return 1 if result["crashes"] else 0
     if args.what == "storm":
@@ -575,6 +575,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--examples", type=int, default=100_000, help="fuzz: hostile inputs per decoder")
     b.add_argument("--decoder", action="append", help="fuzz: only this decoder (repeatable; "
                    "default all, docs/reliability.md)")
+    b.add_argument("--state-dir", default=None, help="fuzz: keep each decoder's counts there after each "
+                   "draw of 5000 inputs; run again with it to go on from the last draw")
     add_config_option(b, "input")
     add_config_option(b, "sensor")
     b.add_argument("--fixations", type=int, default=None,

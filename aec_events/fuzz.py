@@ -1051,6 +1051,28 @@ def attempt(target: Target, example, path: Path) -> tuple[str, float]:
     return outcome, cpu
 
 
+def _resume(state: Path | None, key: dict, counts: Counter, slowest: list, jump: list, crashes: list):
+    """(the first draw to make, the wall seconds already spent) from ``state``, whose counts are
+    put into the run's (in place); (0, 0.0) without a state of the same run."""
+    import json
+    if state is None or not state.exists():
+        return 0, 0.0
+    saved = json.loads(state.read_text())
+    if {k: saved.get(k) for k in key} != key:
+        raise ValueError(f"{state}: the state of another run ({ {k: saved.get(k) for k in key} }, not {key})")
+    counts.update(saved["counts"])
+    slowest[:], jump[:], crashes[:] = saved["slowest"], saved["jump"], saved["crashes"]
+    return int(saved["chunks_done"]), float(saved["wall_s"])
+
+
+def _write_state(state: Path, value: dict) -> None:
+    import json
+    import os
+    partial = state.with_name(state.name + ".tmp")
+    partial.write_text(json.dumps(value))
+    os.replace(partial, state)   # a run killed mid-write leaves the state before whole
+
+
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
@@ -1081,15 +1103,18 @@ def chunk_seed(seed: int, chunk: int) -> int | str:
 
 def run_target(target: Target, examples: int, workdir: Path, seed: int = 0, derandomize: bool = False,
                raise_crashes: bool = False, keep: int = 5, quiet: bool = False, journal: Path | None = None,
-               progress=None) -> dict:
+               progress=None, state: Path | None = None) -> dict:
     """Draw ``examples`` inputs of ``target`` (hypothesis, reproducible from ``seed``, in draws
     of ``CHUNK_EXAMPLES``) and count them: rejected, accepted, crashes (the first ``keep``
     described). With ``raise_crashes`` the first crash fails the run, shrunk by hypothesis to a
     minimal input; ``quiet``: what native code writes to stderr is dropped; ``journal``: each
     input is described there before it runs (what killed a process, if one dies);
-    ``progress(done, examples, wall s)`` is called after each draw.
-    ``rss_growth_mb`` is the peak RSS's growth over the run, ``rss_growth_after_first_mb`` its
-    growth after the first draw: the decoder's, not hypothesis's own record."""
+    ``progress(done, examples, wall s)`` is called after each draw; ``state``: the counts are
+    written there after each draw, and a run given the state of an interrupted one with the same
+    target, examples and seed goes on from the draw after its last (each draw is seeded by its
+    index, so the counts are those of an uninterrupted run). ``rss_growth_mb`` is the peak
+    RSS's growth over the run (a resumed run: over its own part), ``rss_growth_after_first_mb``
+    its growth after the first draw: the decoder's, not hypothesis's own record."""
     workdir.mkdir(parents=True, exist_ok=True)
     path = workdir / f"input{target.suffix}"
     counts: Counter = Counter()
@@ -1119,7 +1144,11 @@ def run_target(target: Target, examples: int, workdir: Path, seed: int = 0, dera
 
     wall0, rss_first = time.perf_counter(), None
     per_draw = examples if derandomize else CHUNK_EXAMPLES  # (derandomized draws would repeat)
+    key = {"decoder": target.name, "examples": examples, "seed": seed, "per_draw": per_draw}
+    first_chunk, wall_before = _resume(state, key, counts, slowest, jump, crashes)
     for chunk, start in enumerate(range(0, examples, per_draw)):
+        if chunk < first_chunk:
+            continue
         draws = settings(max_examples=min(per_draw, examples - start), database=None, deadline=None,
                          derandomize=derandomize, print_blob=False, suppress_health_check=list(HealthCheck),
                          phases=(Phase.generate, Phase.shrink) if raise_crashes else (Phase.generate,)
@@ -1128,13 +1157,18 @@ def run_target(target: Target, examples: int, workdir: Path, seed: int = 0, dera
             warnings.simplefilter("ignore")
             (draws if derandomize else hypothesis_seed(chunk_seed(seed, chunk))(draws))()
         rss_first = peak_rss_mb() if rss_first is None else rss_first
+        if state is not None:
+            _write_state(state, {**key, "chunks_done": chunk + 1, "counts": dict(counts), "slowest": slowest,
+                                 "jump": jump, "crashes": crashes,
+                                 "wall_s": wall_before + time.perf_counter() - wall0})
         if progress is not None:
-            progress(sum(counts.values()), examples, time.perf_counter() - wall0)
+            progress(sum(counts.values()), examples, wall_before + time.perf_counter() - wall0)
     rss1 = peak_rss_mb()
     result = {"decoder": target.name, "what": target.what,
               "examples": sum(counts[k] for k in ("rejected", "accepted", "crashes")),
               "rejected": counts["rejected"], "accepted": counts["accepted"], "crashes": counts["crashes"],
-              "slowest_cpu_s": slowest[0], "slowest_input": slowest[1], "wall_s": time.perf_counter() - wall0,
+              "slowest_cpu_s": slowest[0], "slowest_input": slowest[1],
+              "wall_s": wall_before + time.perf_counter() - wall0, "resumed_at_draw": first_chunk,
               "peak_rss_mb": rss1, "rss_growth_mb": rss1 - rss0,
               "rss_growth_after_first_mb": rss1 - (rss_first if rss_first is not None else rss0),
               "largest_rss_step_mb": jump[0],

@@ -392,3 +392,48 @@ def test_an_aedat4_header_we_cannot_parse_still_has_its_packets_checked_before_t
     # faery parsed it and allocated 2.3 GB for a packet that declares as much (found by the fuzz)
     with pytest.raises(RecordingError, match=r"h.aedat4: .*the packet at byte \d+ declares \d+ bytes"):
         read_stereo(tmp_path / "h.aedat4")
+
+
+def test_a_run_stopped_between_draws_goes_on_from_its_state_to_the_uninterrupted_counts(tmp_path, monkeypatch):
+    monkeypatch.setattr(fuzz, "CHUNK_EXAMPLES", 5)
+    seen = []
+
+    def run(example, path):
+        seen.append(example)
+        if example % 3 == 0:
+            raise RecordingError(f"{path}: a multiple of three")
+    target = fuzz.Target("probe", "probe", lambda: fuzz.st.integers(0, 2 ** 60), run, (RecordingError,))
+    whole = fuzz.run_target(target, 17, tmp_path / "a", seed=4)
+    drawn = list(seen)
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_two(done, total, wall_s):
+        if done == 10:
+            raise Stop
+    seen.clear()
+    state = tmp_path / "state.json"
+    with pytest.raises(Stop):
+        fuzz.run_target(target, 17, tmp_path / "b", seed=4, state=state, progress=stop_after_two)
+    assert json.loads(state.read_text())["chunks_done"] == 2
+    resumed = fuzz.run_target(target, 17, tmp_path / "b", seed=4, state=state)
+    assert seen == drawn                        # the same inputs, each once
+    assert resumed["resumed_at_draw"] == 2 and whole["resumed_at_draw"] == 0
+    assert {k: resumed[k] for k in ("examples", "rejected", "accepted", "crashes")} == \
+        {k: whole[k] for k in ("examples", "rejected", "accepted", "crashes")}
+    with pytest.raises(ValueError, match="the state of another run"):
+        fuzz.run_target(target, 18, tmp_path / "c", seed=4, state=state)
+
+
+def test_the_bench_keeps_each_decoders_state_and_a_rerun_goes_on_from_it(tmp_path, capsys):
+    argv = ["bench", "fuzz", "--examples", "12", "--decoder", "blob", "--state-dir", str(tmp_path), "--json"]
+    assert main(argv) == 0
+    first = json.loads(capsys.readouterr().out)["decoders"][0]
+    state = json.loads((tmp_path / "blob-12-seed0.json").read_text())
+    assert state["chunks_done"] == 1 and sum(state["counts"].values()) == 12
+    assert main(argv) == 0                           # done already: nothing is drawn again
+    again = json.loads(capsys.readouterr().out)["decoders"][0]
+    assert again["resumed_at_draw"] == 1 and first["resumed_at_draw"] == 0
+    assert {k: again[k] for k in ("examples", "rejected", "accepted", "crashes")} == \
+        {k: first[k] for k in ("examples", "rejected", "accepted", "crashes")}
