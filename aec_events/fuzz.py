@@ -1058,8 +1058,9 @@ def _resume(state: Path | None, key: dict, counts: Counter, slowest: list, jump:
     if state is None or not state.exists():
         return 0, 0.0
     saved = json.loads(state.read_text())
-    if {k: saved.get(k) for k in key} != key:
-        raise ValueError(f"{state}: the state of another run ({ {k: saved.get(k) for k in key} }, not {key})")
+    theirs = {k: saved.get(k) for k in key}
+    if theirs != key:
+        raise ValueError(f"{state}: the state of another run ({theirs}, not {key})")
     counts.update(saved["counts"])
     slowest[:], jump[:], crashes[:] = saved["slowest"], saved["jump"], saved["crashes"]
     return int(saved["chunks_done"]), float(saved["wall_s"])

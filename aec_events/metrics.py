@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .controller import POLICIES
 from .geometry import listing_l2
 from .policy import TorsionNet
 from .policy_file import Policy, _net, net_means, tail_average
@@ -39,22 +40,27 @@ def rmse(a, b) -> float:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2)))
 
 
+def l2_shape(name: str, torsion_deg: np.ndarray, grid: np.ndarray, offset_deg: float) -> tuple[float, dict]:
+    """(RMSE in deg to Eq. 1, fit a..f of Eq. 8) of one policy's torsion over the states ``grid``
+    (P, T, V deg): x the pan for the cycloversion, the vergence for the cyclovergence, whose fit
+    is of its shape (the offset added back)."""
+    P, T, V = grid.T
+    index = POLICIES.index(name)
+    x, shift = (P, 0.0) if index == 0 else (V, offset_deg)
+    error = rmse(torsion_deg, listing_l2(P, T, V, offset_deg)[index])
+    return error, quadratic_fit(np.radians(x), np.radians(T), np.radians(torsion_deg + shift))
+
+
 def evaluate(policy: Policy, n: int = 100) -> dict:
     """The metrics of a policy (docs/evaluation.md)."""
     o = policy.offset_deg
     grid = evaluation_grid(n)
     P, T, V = grid.T
-    cs_l2, cg_l2 = listing_l2(P, T, V, o)
-    cs = policy.cycloversion(P, T, V)
-    cg = policy.cyclovergence(P, T, V)
-    out = {
-        "offset_deg": o,
-        "grid_points": int(len(grid)),
-        "cycloversion": {"rmse_deg": rmse(cs, cs_l2), "zero_torsion_rmse_deg": rmse(0.0, cs_l2),
-                         "fit": quadratic_fit(np.radians(P), np.radians(T), np.radians(cs))},
-        "cyclovergence": {"rmse_deg": rmse(cg, cg_l2), "zero_torsion_rmse_deg": rmse(0.0, cg_l2),
-                          "fit": quadratic_fit(np.radians(V), np.radians(T), np.radians(cg + o))},
-    }
+    out = {"offset_deg": o, "grid_points": int(len(grid))}
+    for name, target, torsion in zip(POLICIES, listing_l2(P, T, V, o),
+                                     (policy.cycloversion(P, T, V), policy.cyclovergence(P, T, V))):
+        error, fit = l2_shape(name, torsion, grid, o)
+        out[name] = {"rmse_deg": error, "zero_torsion_rmse_deg": rmse(0.0, target), "fit": fit}
     visited = np.asarray(policy.visited_states, dtype=float)
     if len(visited):
         vs_l2, vg_l2 = listing_l2(*visited.T, o)
@@ -89,7 +95,6 @@ def rmse_history(policy: Policy, n: int = 21) -> dict:
     the offset in force there, on a coarser grid: the curve, not the headline; with the
     zero-torsion RMSE on that grid at the policy's offset (``zero_torsion_rmse_deg``)."""
     from .config import config_at, in_force_since
-    from .controller import POLICIES
     snaps = policy.snapshots
     grid = evaluation_grid(n)
     cs_l2, cg_l2 = listing_l2(*grid.T, policy.offset_deg)

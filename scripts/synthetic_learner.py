@@ -16,7 +16,7 @@ import torch
 from aec_events.controller import POLICIES, actor_params
 from aec_events.geometry import listing_l2
 from aec_events.learner import NaturalActor, fixation_advantages, natural_gradient_update
-from aec_events.metrics import evaluation_grid, quadratic_fit, rmse
+from aec_events.metrics import evaluation_grid, l2_shape
 from aec_events.policy_file import TAIL_FRACTION, _net, net_means
 
 overrides = dict(kv.split("=") for kv in sys.argv[1:] if "=" in kv)
@@ -43,16 +43,12 @@ rng = np.random.default_rng(seed)
 gen = torch.Generator().manual_seed(seed)
 actors = {n: NaturalActor(actor_params(overrides, n), generator=gen) for n in POLICIES}
 grid = evaluation_grid(15)
-cs_t, cg_t = listing_l2(*grid.T, o)
 snapshots = {n: [] for n in POLICIES}   # the averaged parameters, as training keeps them
 
 
 def report(label, cs_net, cg_net):
-    cs, cg = net_means(cs_net, grid), net_means(cg_net, grid)
-    P, T, V = np.radians(grid.T)
-    f_cs = quadratic_fit(P, T, np.radians(cs))["f"]
-    f_cg = quadratic_fit(V, T, np.radians(cg + o))["f"]
-    print(f"{label}: Cs RMSE {rmse(cs, cs_t):.2f} f {f_cs:+.2f}  Cg RMSE {rmse(cg, cg_t):.2f} f {f_cg:+.2f}")
+    (cs, f_cs), (cg, f_cg) = (l2_shape(n, net_means(net, grid), grid, o) for n, net in zip(POLICIES, (cs_net, cg_net)))
+    print(f"{label}: Cs RMSE {cs:.2f} f {f_cs['f']:+.2f}  Cg RMSE {cg:.2f} f {f_cg['f']:+.2f}")
 
 
 for f in range(fixations):

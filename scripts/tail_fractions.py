@@ -5,11 +5,8 @@ run would have been the better, policy by policy.
 """
 import sys
 
-import numpy as np
-
 from aec_events.controller import POLICIES
-from aec_events.geometry import listing_l2
-from aec_events.metrics import evaluation_grid, quadratic_fit, rmse
+from aec_events.metrics import evaluation_grid, l2_shape
 from aec_events.policy_file import _net, load_policy, net_means, tail_average
 
 FRACTIONS = (0.25, 0.5, 0.75)
@@ -19,22 +16,17 @@ if "--grid" in args:
     i = args.index("--grid")
     n, args = int(args[i + 1]), args[:i] + args[i + 2:]
 grid = evaluation_grid(n)
-P, T, V = grid.T
 print("run: per policy, RMSE (deg) / f over the last " + ", ".join(f"{f:g}" for f in FRACTIONS) + " of its snapshots")
 for path in args:
     policy = load_policy(path)
-    o = policy.offset_deg
-    targets = listing_l2(P, T, V, o)
     cells = []
-    for index, name in enumerate(POLICIES):
-        x, shift = (P, 0.0) if name == "cycloversion" else (V, o)
+    for name in POLICIES:
         row = []
         for fraction in FRACTIONS:
             vector = tail_average(policy.snapshots, name, None, fraction=fraction)
             if vector is None:
                 sys.exit(f"{path}: no snapshots")
-            torsion = net_means(_net(vector, policy.anchors[name]), grid)
-            f = quadratic_fit(np.radians(x), np.radians(T), np.radians(torsion + shift))["f"]
-            row.append(f"{rmse(torsion, targets[index]):.3f} / {f:+.2f}")
+            error, fit = l2_shape(name, net_means(_net(vector, policy.anchors[name]), grid), grid, policy.offset_deg)
+            row.append(f"{error:.3f} / {fit['f']:+.2f}")
         cells.append(f"{name} " + "  ".join(row))
     print(f"{path}\n  " + "\n  ".join(cells))
