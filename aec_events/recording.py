@@ -21,6 +21,7 @@ import math
 import platform
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 from importlib import metadata as package_metadata
 from pathlib import Path
 
@@ -170,6 +171,42 @@ class Record:
     publish_time_ns: int
 
 
+@lru_cache(maxsize=None)
+def _record_reader():
+    """mcap's StreamReader, parsing each record from its own bytes. Upstream parses a record
+    from the file stream itself, so a length inside a record that claims more than the record
+    holds (one flipped bit: a map's or an index's length) reads on through the rest of the file
+    a few bytes a call, seconds for a 3 MB file; here it ends at the record's end."""
+    import struct
+    from io import BytesIO
+    from mcap.data_stream import ReadDataStream
+    from mcap.exceptions import EndOfFile, McapError
+    from mcap.stream_reader import StreamReader
+
+    class RecordBoundedReader(StreamReader):
+        def _read_record(self, opcode: int, length: int):
+            body = self._stream.read(length)  # one read: the data section's CRC sees the same bytes
+            if len(body) < length:
+                raise EndOfFile()
+            outer, self._stream = self._stream, ReadDataStream(BytesIO(body))
+            try:
+                return super()._read_record(opcode, length)
+            except (EndOfFile, struct.error):
+                raise McapError(f"a record (opcode {opcode:#04x}) whose fields run past its length of "
+                                f"{length} bytes") from None
+            finally:
+                self._stream = outer
+    return RecordBoundedReader
+
+
+def stream_records(file, validate_crcs: bool = False):
+    """The records of an MCAP file from its start (chunks opened), each parsed within its own
+    length; no record can be longer than the file."""
+    size = file.seek(0, 2)
+    file.seek(0)
+    return _record_reader()(file, skip_magic=False, validate_crcs=validate_crcs, record_size_limit=size).records
+
+
 class RecordingReader(_ClosedOnExit):
     """Read a recording; every problem is a RecordingError that names the file."""
 
@@ -210,10 +247,8 @@ class RecordingReader(_ClosedOnExit):
 
     def _read_header(self):
         from mcap.records import Header
-        from mcap.stream_reader import StreamReader
-        self._file.seek(0)
         try:
-            first = next(iter(StreamReader(self._file, skip_magic=False).records))
+            first = next(iter(stream_records(self._file)))
         except Exception as exc:
             raise RecordingError(f"{self.path}: not an MCAP file ({type(exc).__name__}: {exc})") from None
         if not isinstance(first, Header):
@@ -243,10 +278,8 @@ class RecordingReader(_ClosedOnExit):
     def _read_info(self) -> dict:
         """The ``aec-events`` metadata record (written first, so a truncated file has it too)."""
         from mcap.records import Metadata
-        from mcap.stream_reader import StreamReader
-        self._file.seek(0)
         try:
-            for record in StreamReader(self._file, skip_magic=False).records:
+            for record in stream_records(self._file):
                 if isinstance(record, Metadata) and record.name == METADATA_NAME:
                     return {k: json.loads(v) for k, v in record.metadata.items()}
         except Exception:
@@ -278,15 +311,27 @@ class RecordingReader(_ClosedOnExit):
         """Records in file order (the order they were written), optionally only some keys and
         a log-time range [start_ns, end_ns). A truncated or corrupt file is an error, or with
         ``allow_truncated`` ends at its last whole message."""
-        from mcap.reader import NonSeekingReader
+        from mcap.records import Channel, Message, Schema
         topics = None if keys is None else {topic_of(k) for k in keys}
         listed = None if self.summary is None else {c.topic for c in self.summary.channels.values()}
-        self._file.seek(0)
-        reader = NonSeekingReader(self._file, validate_crcs=True)
+        schemas, channels = {}, {}
         count = 0
         try:
-            for schema, channel, message in reader.iter_messages(start_time=start_ns, end_time=end_ns,
-                                                                  log_time_order=False):
+            for record in stream_records(self._file, validate_crcs=True):
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                if not isinstance(record, Message):
+                    continue
+                message, channel = record, channels.get(record.channel_id)
+                if channel is None:
+                    raise RecordingError(f"{self.path}: a message on channel id {record.channel_id}, which "
+                                         "no channel record before it defines")
+                if (start_ns is not None and message.log_time < start_ns) or \
+                        (end_ns is not None and message.log_time >= end_ns):
+                    continue
+                schema = schemas.get(channel.schema_id)
                 if listed is not None and channel.topic not in listed:  # a damaged channel record
                     raise RecordingError(f"{self.path}: a record on channel {channel.topic!r}, which the "
                                          "summary does not list")
