@@ -29,10 +29,14 @@ SEED_CHILDREN = ("head", "schedule", "encoder", "controller", "sensor")
 
 
 def use_threads(threads: int) -> None:
-    """Hold a stage's compute to ``threads`` cores: torch's pool and OpenCV's (the renderer and
-    the count warps), which otherwise takes every core and oversubscribes parallel runs."""
+    """Hold a stage's compute to ``threads`` cores: torch's pool, OpenCV's (the renderer and
+    the count warps) and numpy's BLAS (the saliency's principal components), each of which
+    otherwise takes every core and oversubscribes parallel runs (docs/speed.md: a BLAS
+    spinning on a busy machine made a scene's saliency 8x slower)."""
+    from threadpoolctl import threadpool_limits
     torch.set_num_threads(threads)
     cv2.setNumThreads(threads)
+    threadpool_limits(threads, user_api="blas")
 
 
 def stage_seed(config: TrainConfig, stage: str) -> np.random.SeedSequence:

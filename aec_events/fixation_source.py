@@ -103,8 +103,11 @@ class _UntilParentGone:
 
 def _produce_in_process(eyes, address_filter, keep_messages, items, stop) -> None:
     """A fixation source's loop in a process of its own: deliveries (and the stage times they
-    took) go to ``items`` until ``stop`` is set."""
+    took) go to ``items`` until ``stop`` is set. One core: OpenCV's pool and numpy's BLAS would
+    each take every core, and spin on a busy one."""
+    from threadpoolctl import threadpool_limits
     cv2.setNumThreads(1)
+    threadpool_limits(1, user_api="blas")
     stop = _UntilParentGone(stop)
     seconds: dict = {}
     source = FixationSource(eyes, address_filter, 0, seconds, keep_messages)

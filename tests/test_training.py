@@ -239,3 +239,13 @@ def test_a_learner_whose_sensor_process_died_says_so():
         for _ in range(source.prefetch + 1):           # what it made ahead, then nothing
             source.next()
     source.close()
+
+
+def test_threads_holds_numpys_blas_too():
+    # OpenBLAS left at a thread per core spins on a busy machine (docs/speed.md)
+    from threadpoolctl import threadpool_info, threadpool_limits
+    from aec_events.build import use_threads
+    with threadpool_limits(2, user_api="blas"):
+        use_threads(1)
+        blas = [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+        assert blas and set(blas) == {1} and torch.get_num_threads() == 1
