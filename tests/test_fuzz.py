@@ -285,6 +285,27 @@ def test_a_recording_whose_summary_is_damaged_reads_as_one_without_a_summary(tmp
         assert len(list(reader.records())) == 62  # the data section is whole
 
 
+def test_a_record_whose_fields_claim_more_than_its_length_is_an_error_read_within_it(tmp_path, monkeypatch):
+    # the 10^5 fuzz's one over-time input (2.6 CPU s): a flipped bit made the metadata record (opcode
+    # 0x0c, right after the header) a chunk index (0x08), whose offsets map then claimed far more than
+    # the record holds, and mcap's own reader parsed that from the file stream, ten bytes a read, to its end
+    from mcap.data_stream import ReadDataStream
+    from aec_events.recording import RecordingReader
+    data = bytearray((fuzz.ROOT / "recordings/emulator_o10.mcap").read_bytes())
+    at = 8 + 9 + int.from_bytes(data[9:17], "little")  # magic, the header's opcode, length and body
+    assert data[at] == 0x0C
+    data[at] ^= 0x04
+    (tmp_path / "flipped.mcap").write_bytes(bytes(data))
+    reads, read = [], ReadDataStream.read
+    monkeypatch.setattr(ReadDataStream, "read", lambda self, n: reads.append(n) or read(self, n))
+    with RecordingReader(tmp_path / "flipped.mcap") as reader:
+        assert reader.info == {}  # the metadata record is gone
+        with pytest.raises(RecordingError, match=r"flipped.mcap: truncated or corrupt after 0 messages "
+                                                 r".*opcode 0x08.* run past its length"):
+            list(reader.records())
+    assert len(reads) < len(data) // 100  # each record read within its own bytes (the bug: ~len / 5)
+
+
 def test_a_recording_whose_summary_lacks_a_channels_schema_is_named(tmp_path):
     from mcap.reader import make_reader
     from aec_events.recording import RecordingReader

@@ -92,28 +92,6 @@ def test_our_reader_gives_back_the_messages_and_names_bad_files(tmp_path, sensor
         RecordedSensor(only_rewards)
 
 
-def test_a_record_whose_fields_claim_more_than_its_length_is_an_error_read_within_it(tmp_path, sensor_messages,
-                                                                                     monkeypatch):
-    # one flipped bit makes the metadata record (opcode 0x0c, written right after the header) a chunk index
-    # (0x08), whose map of offsets then claims far more bytes than the record holds; mcap's own reader
-    # parses that from the file stream, ten bytes a read, to the end of the file
-    data = bytearray(write(tmp_path / "r.mcap", sensor_messages, config=CONFIG.to_dict()).read_bytes())
-    header_length = int.from_bytes(data[9:17], "little")
-    at = 8 + 9 + header_length
-    assert data[at] == 0x0C
-    data[at] ^= 0x04
-    (tmp_path / "flipped.mcap").write_bytes(bytes(data))
-    from mcap.data_stream import ReadDataStream
-    reads, read = [], ReadDataStream.read
-    monkeypatch.setattr(ReadDataStream, "read", lambda self, n: reads.append(n) or read(self, n))
-    reader = RecordingReader(tmp_path / "flipped.mcap")
-    assert reader.info == {}  # the metadata record is gone
-    with pytest.raises(RecordingError, match=r"flipped.mcap: truncated or corrupt after 0 messages .*opcode 0x08"
-                                             r".* run past its length"):
-        list(reader.records())
-    assert len(reads) < len(data) // 100  # each record is read within its own bytes
-
-
 def test_a_recorded_sensor_loops_forward_in_time(tmp_path, sensor_messages):
     sensor = RecordedSensor(write(tmp_path / "r.mcap", sensor_messages))
     fixations = [sensor.next_fixation() for _ in range(7)]
