@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import os
 import resource
 import signal
 import threading
@@ -1016,13 +1017,20 @@ def _on_alarm(signum, frame):
     raise Hang(f"no result after {HANG_S:.0f} CPU s")
 
 
+def cpu_s() -> float:
+    """This process's CPU seconds and its reaped children's (a reader run in a child of its own)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def attempt(target: Target, example, path: Path) -> tuple[str, float]:
-    """("rejected" | "accepted", CPU seconds) of one input; a ``Crash`` for anything else."""
+    """("rejected" | "accepted", CPU seconds, the children's included) of one input; a ``Crash``
+    for anything else."""
     main = threading.current_thread() is threading.main_thread()
     if main:
         previous = signal.signal(signal.SIGPROF, _on_alarm)
         signal.setitimer(signal.ITIMER_PROF, HANG_S)  # the process's CPU time
-    cpu0 = time.process_time()
+    cpu0 = cpu_s()
     try:
         made = target.made(target.run(example, path))
         outcome = "accepted"
@@ -1043,7 +1051,7 @@ def attempt(target: Target, example, path: Path) -> tuple[str, float]:
         if main:
             signal.setitimer(signal.ITIMER_PROF, 0)
             signal.signal(signal.SIGPROF, previous)
-    cpu = time.process_time() - cpu0
+    cpu = cpu_s() - cpu0
     limit_s = EXAMPLE_LIMIT_S + MESSAGE_S * (made if outcome == "accepted" else 0)
     if cpu > limit_s:
         raise Crash(f"{target.name}: {cpu:.1f} CPU s for one input (limit {limit_s:.1f} s)\n"
@@ -1068,14 +1076,14 @@ def _resume(state: Path | None, key: dict, counts: Counter, slowest: list, jump:
 
 def _write_state(state: Path, value: dict) -> None:
     import json
-    import os
     partial = state.with_name(state.name + ".tmp")
     partial.write_text(json.dumps(value))
     os.replace(partial, state)   # a run killed mid-write leaves the state before whole
 
 
 def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    """The peak resident memory of this process or of its largest reaped child."""
+    return max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 1024
 
 
 @contextlib.contextmanager
@@ -1084,7 +1092,6 @@ def _stderr_silenced(quiet: bool):
     if not quiet:
         yield
         return
-    import os
     saved = os.dup(2)
     try:
         with open(os.devnull, "w") as null:

@@ -61,6 +61,7 @@ from .transport import KEYS
 FORMATS = {".aedat4": "aedat4", ".raw": "raw", ".dat": "dat", ".h5": "hdf5", ".hdf5": "hdf5",
            ".bag": "rosbag", ".db3": "rosbag", ".mcap": "rosbag", ".npz": "npz"}
 ECF_FILTER = 0x8ECF   # Prophesee's HDF5 filter id
+HDF5_CPU_S = 1        # an HDF5 file's reader: this many CPU s, and 1 more per MB of file
 PACKET_TYPES = ("event_camera_msgs/msg/EventPacket", "event_array_msgs/msg/EventArray")
 ARRAY_TYPES = ("dvs_msgs/msg/EventArray", "prophesee_event_msgs/msg/EventArray")
 MAX_TIME_US = (1 << 31) * 1_000_000 - EVT3_CLOCK_US  # a stamp's seconds are int32, less a packet
@@ -317,10 +318,96 @@ def _readable(dataset, path):
                                  f"not available here{hint}")
 
 
+def in_bounded_process(function, args, cpu_s: int, wall_s: float):
+    """``function(*args)`` in a forked child process held to ``cpu_s`` CPU seconds (RLIMIT_CPU)
+    and ``wall_s`` of wall time; its result, pickled back. For C libraries that can loop without
+    end or die on a damaged file, which no Python signal interrupts: a RecordingError the
+    function raises is raised here; a child that runs out of time or dies is a RecordingError
+    saying so (the caller names the file)."""
+    import faulthandler
+    import os
+    import pickle
+    import resource
+    import select
+    import signal
+    import time
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: nothing but the function, then out without the parent's exit handlers
+        try:
+            os.close(read_end)
+            faulthandler.disable()  # a crash is the parent's to report, in one line
+            resource.setrlimit(resource.RLIMIT_CORE, (0, 0))  # no core file where it is stopped
+            resource.setrlimit(resource.RLIMIT_CPU, (cpu_s, cpu_s + 1))
+            try:
+                payload = pickle.dumps((True, function(*args)), protocol=pickle.HIGHEST_PROTOCOL)
+            except BaseException as exc:
+                payload = pickle.dumps((False, str(exc) if isinstance(exc, RecordingError)
+                                        else f"{type(exc).__name__}: {exc}"))
+            view = memoryview(payload)
+            while view:
+                view = view[os.write(write_end, view):]
+        finally:
+            os._exit(0)
+    os.close(write_end)
+    chunks, deadline, status = [], time.monotonic() + wall_s, None
+    try:
+        while True:
+            ready, _, _ = select.select([read_end], [], [], max(0.0, deadline - time.monotonic()))
+            if not ready:
+                raise RecordingError(f"its reader took more than {wall_s:.0f} s")
+            chunk = os.read(read_end, 1 << 20)
+            if not chunk:
+                break
+            chunks.append(chunk)
+        status = os.waitpid(pid, 0)[1]
+    finally:
+        os.close(read_end)
+        if status is None:  # timed out or interrupted: the child must not outlive the call
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+    if os.WIFSIGNALED(status):
+        sig = os.WTERMSIG(status)
+        if sig in (signal.SIGXCPU, signal.SIGKILL):
+            raise RecordingError(f"its reader ran past {cpu_s} CPU s")
+        raise RecordingError(f"its reader died of {signal.Signals(sig).name}")
+    if not chunks:
+        raise RecordingError("its reader ended without a result")
+    ok, value = pickle.loads(b"".join(chunks))
+    if not ok:
+        raise RecordingError(value)
+    return value
+
+
 def read_hdf5(path, stream=None, sensor_size=None) -> tuple[np.ndarray, tuple[int, int]]:
     """(events, (width, height)) of an HDF5 file in Prophesee's layout (``CD/events``, size from its
     ``geometry`` attribute "WxH") or the flat one (``events/x, y, t, p``, times plus a ``t_offset``
-    where there is one); ``sensor_size`` where the file has none."""
+    where there is one); ``sensor_size`` where the file has none. libhdf5 can spin without end on
+    a damaged file (the fuzz found one: an attribute read, three flipped bytes), so the file is
+    read in a process of its own, held to HDF5_CPU_S plus 1 CPU s per MB of file."""
+    import os
+    size_mb = os.path.getsize(path) / 2 ** 20
+    try:
+        columns, geometry = in_bounded_process(_hdf5_contents, (path,), cpu_s=HDF5_CPU_S + int(size_mb),
+                                               wall_s=60 + 10 * (HDF5_CPU_S + size_mb))
+    except RecordingError as exc:
+        message = str(exc)
+        raise RecordingError(message if message.startswith(f"{path}:")
+                             else f"{path}: not a readable HDF5 file ({message})") from None
+    geometry = re.fullmatch(r"\s*(\d+)\s*x\s*(\d+)\s*", geometry)
+    if sensor_size is not None:
+        size = tuple(sensor_size)
+    elif geometry:
+        size = (int(geometry[1]), int(geometry[2]))
+    else:
+        raise RecordingError(f"{path}: no sensor size (a 'geometry' attribute \"WxH\"): give it (--sensor-size W H)")
+    if len({len(c) for c in columns}) != 1 or not len(columns[0]):
+        raise RecordingError(f"{path}: the event arrays are empty or of different lengths")
+    return make_events(columns[0].astype(np.int64), *columns[1:3], columns[3] > 0), (int(size[0]), int(size[1]))
+
+
+def _hdf5_contents(path) -> tuple[list, str]:
+    """([t, x, y, p] columns, the root's geometry attribute as text) of an HDF5 file."""
     import h5py
     try:  # registers blosc, zstd, ... with h5py where it is installed
         importlib.import_module("hdf5plugin")
@@ -341,16 +428,7 @@ def read_hdf5(path, stream=None, sensor_size=None) -> tuple[np.ndarray, tuple[in
         else:
             raise RecordingError(f"{path}: no events (expected CD/events, or events/x, y, t, p; found "
                                  f"{', '.join(f) or 'nothing'})")
-        geometry = re.fullmatch(r"\s*(\d+)\s*x\s*(\d+)\s*", str(f.attrs.get("geometry", "")))
-    if sensor_size is not None:
-        size = tuple(sensor_size)
-    elif geometry:
-        size = (int(geometry[1]), int(geometry[2]))
-    else:
-        raise RecordingError(f"{path}: no sensor size (a 'geometry' attribute \"WxH\"): give it (--sensor-size W H)")
-    if len({len(c) for c in columns}) != 1 or not len(columns[0]):
-        raise RecordingError(f"{path}: the event arrays are empty or of different lengths")
-    return make_events(columns[0].astype(np.int64), *columns[1:3], columns[3] > 0), (int(size[0]), int(size[1]))
+        return columns, str(f.attrs.get("geometry", ""))
 
 
 # --- ROS bags (rosbags) -----------------------------------------------------------------------

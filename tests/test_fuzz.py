@@ -306,6 +306,51 @@ def test_a_record_whose_fields_claim_more_than_its_length_is_an_error_read_withi
     assert len(reads) < len(data) // 100  # each record read within its own bytes (the bug: ~len / 5)
 
 
+def test_an_hdf5_file_on_which_libhdf5_spins_is_refused_after_its_cpu_limit(tmp_path):
+    # found by the 10^5 fuzz: three flipped bytes of the Prophesee-layout seed, and libhdf5 spun in an
+    # attribute read (of the geometry) for over 120 CPU s, where no Python signal reaches it
+    from aec_events.importers import read_camera
+    example = fuzz.Mutation(fuzz.camera_seeds("hdf5"), 0, ((254, 4), (391, 1), (432, 2), (5000, 7), (432, 2),
+                                                         (2496, 6), (2072, 4), (254, 6)), ((254, b"\x00"), (391, b"\x00")), None)
+    (tmp_path / "spins.h5").write_bytes(bytes(example))
+    with pytest.raises(RecordingError, match="spins.h5: not a readable HDF5 file .its reader ran past 1 CPU s"):
+        read_camera(tmp_path / "spins.h5")
+
+
+def _spins():
+    while True:
+        pass
+
+
+def _dies():
+    import os
+    import signal
+    os.kill(os.getpid(), signal.SIGSEGV)
+
+
+def _refuses(path):
+    raise RecordingError(f"{path}: refused")
+
+
+def test_a_reader_in_a_bounded_process_gives_its_result_or_says_how_it_ended():
+    import time
+    from aec_events.importers import in_bounded_process
+    columns = in_bounded_process(np.arange, (5,), cpu_s=5, wall_s=60)
+    assert np.array_equal(columns, np.arange(5))
+    big = in_bounded_process(np.ones, (2 ** 22,), cpu_s=5, wall_s=60)  # 32 MB back through the pipe
+    assert big.shape == (2 ** 22,) and big.sum() == 2 ** 22
+    with pytest.raises(RecordingError, match="^x.h5: refused$"):
+        in_bounded_process(_refuses, ("x.h5",), cpu_s=5, wall_s=60)
+    with pytest.raises(RecordingError, match="ran past 1 CPU s"):
+        in_bounded_process(_spins, (), cpu_s=1, wall_s=60)
+    with pytest.raises(RecordingError, match="died of SIGSEGV"):
+        in_bounded_process(_dies, (), cpu_s=5, wall_s=60)
+    start = time.monotonic()
+    with pytest.raises(RecordingError, match="took more than 1 s"):
+        in_bounded_process(time.sleep, (30,), cpu_s=5, wall_s=1)
+    assert time.monotonic() - start < 25  # the sleeper was killed, not waited for
+
+
 def test_a_recording_whose_summary_lacks_a_channels_schema_is_named(tmp_path):
     from mcap.reader import make_reader
     from aec_events.recording import RecordingReader

@@ -232,8 +232,11 @@ def uninterrupted_train(tmp_path_factory):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
 def test_train_stopped_then_resumed_ends_as_the_uninterrupted_run(tmp_path, sig, uninterrupted_train):
     with open(tmp_path / "train.err", "w") as err:
+        # SIGINT as a terminal's Ctrl-C sends it, whatever this process inherited: a shell's background job
+        # (`pytest ... &`) starts with SIGINT ignored, and a child started so ignores it too
         train = subprocess.Popen([sys.executable, "-m", "aec_events.cli", "train", *TRAIN, "--out", str(tmp_path),
-                                  "--no-progress"], stderr=err)
+                                  "--no-progress"], stderr=err,
+                                 preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         assert wait_for(lambda: (tmp_path / "checkpoint.pt").exists(), timeout=120)
         train.send_signal(sig)
