@@ -434,15 +434,21 @@ def _hdf5_contents(path) -> tuple[list, str]:
 # --- ROS bags (rosbags) -----------------------------------------------------------------------
 @lru_cache(maxsize=1)
 def bag_typestore():
-    """The codec's typestore with the other event messages of bags (ROS 2 bags need not carry
-    their definitions): event_array_msgs/EventArray (EventPacket's fields) and dvs_msgs."""
-    from rosbags.typesys import get_types_from_msg
-    store = typestore()
+    """The event messages of bags and what they hold (ROS 2 bags need not carry their
+    definitions): EventPacket, event_array_msgs/EventArray (EventPacket's fields), dvs_msgs'
+    Event and EventArray, std_msgs/Header, builtin_interfaces/Time, and nothing else: rosbags'
+    reader registers a bag's default typestore anew at each open, and the codec's whole one
+    (ROS 2 Humble's types) took 0.08 s an open."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    whole = typestore()
     definitions = get_types_from_msg(msg_definition(TYPES[EventPacket]), PACKET_TYPES[1])
     for typename in ("dvs_msgs/msg/Event", "dvs_msgs/msg/EventArray"):
         package, _, name = typename.split("/")
         definitions.update(get_types_from_msg((MSG_DIR / f"{package}.{name}.msg").read_text(), typename))
-    store.register({k: v for k, v in definitions.items() if k not in store.types})
+    definitions.update({k: whole.fielddefs[k] for k in (TYPES[EventPacket], "std_msgs/msg/Header",
+                                                        "builtin_interfaces/msg/Time")})
+    store = get_typestore(Stores.EMPTY)
+    store.register(definitions)
     return store
 
 
