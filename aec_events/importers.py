@@ -383,8 +383,8 @@ def read_hdf5(path, stream=None, sensor_size=None) -> tuple[np.ndarray, tuple[in
     """(events, (width, height)) of an HDF5 file in Prophesee's layout (``CD/events``, size from its
     ``geometry`` attribute "WxH") or the flat one (``events/x, y, t, p``, times plus a ``t_offset``
     where there is one); ``sensor_size`` where the file has none. libhdf5 can spin without end on
-    a damaged file (the fuzz found one: an attribute read, three flipped bytes), so the file is
-    read in a process of its own, held to HDF5_CPU_S plus 1 CPU s per MB of file."""
+    a damaged file (docs/reliability.md), so the file is read in a process of its own, held to
+    HDF5_CPU_S plus 1 CPU s per MB of file."""
     import os
     size_mb = os.path.getsize(path) / 2 ** 20
     try:
@@ -438,7 +438,7 @@ def bag_typestore():
     definitions): EventPacket, event_array_msgs/EventArray (EventPacket's fields), dvs_msgs'
     Event and EventArray, std_msgs/Header, builtin_interfaces/Time, and nothing else: rosbags'
     reader registers a bag's default typestore anew at each open, and the codec's whole one
-    (ROS 2 Humble's types) took 0.08 s an open."""
+    (ROS 2 Humble's types) would cost 0.08 s an open (docs/reliability.md)."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     whole = typestore()
     definitions = get_types_from_msg(msg_definition(TYPES[EventPacket]), PACKET_TYPES[1])
