@@ -1062,7 +1062,6 @@ def attempt(target: Target, example, path: Path) -> tuple[str, float]:
 def _resume(state: Path | None, key: dict, counts: Counter, slowest: list, jump: list, crashes: list):
     """(the first draw to make, the wall seconds already spent) from ``state``, whose counts are
     put into the run's (in place); (0, 0.0) without a state of the same run."""
-    import json
     if state is None or not state.exists():
         return 0, 0.0
     saved = json.loads(state.read_text())
@@ -1075,7 +1074,6 @@ def _resume(state: Path | None, key: dict, counts: Counter, slowest: list, jump:
 
 
 def _write_state(state: Path, value: dict) -> None:
-    import json
     partial = state.with_name(state.name + ".tmp")
     partial.write_text(json.dumps(value))
     os.replace(partial, state)   # a run killed mid-write leaves the state before whole

@@ -324,12 +324,12 @@ class RecordingReader(_ClosedOnExit):
                     channels[record.id] = record
                 if not isinstance(record, Message):
                     continue
-                message, channel = record, channels.get(record.channel_id)
+                channel = channels.get(record.channel_id)
                 if channel is None:
                     raise RecordingError(f"{self.path}: a message on channel id {record.channel_id}, which "
                                          "no channel record before it defines")
-                if (start_ns is not None and message.log_time < start_ns) or \
-                        (end_ns is not None and message.log_time >= end_ns):
+                if (start_ns is not None and record.log_time < start_ns) or \
+                        (end_ns is not None and record.log_time >= end_ns):
                     continue
                 schema = schemas.get(channel.schema_id)
                 if listed is not None and channel.topic not in listed:  # a damaged channel record
@@ -341,8 +341,8 @@ class RecordingReader(_ClosedOnExit):
                     raise RecordingError(f"{self.path}: channel {channel.topic} has type "
                                          f"{schema.name if schema else None!r}, not one of ours")
                 count += 1
-                yield Record(key_of(channel.topic), schema.name, message.data, message.log_time,
-                             message.publish_time)
+                yield Record(key_of(channel.topic), schema.name, record.data, record.log_time,
+                             record.publish_time)
         except RecordingError:
             raise
         except Exception as exc:
