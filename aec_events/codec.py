@@ -115,14 +115,19 @@ def encode_evt3(events: np.ndarray, t_start_us: int, t_end_us: int | None = None
                          f"more than {MAX_PACKET_WORDS}")
     start = np.cumsum(count) - count
     words = np.empty(int(count.sum()), np.uint16)
-    step = np.arange(int(steps.sum())) - np.repeat(np.cumsum(steps) - steps, steps)  # 0, 1, ... per mark
-    words[np.repeat(start, steps) + step] = (_TIME_HIGH << 12) | ((np.repeat(high - steps, steps) + step + 1) & 0xFFF)
+    is_high = np.ones(len(words), bool)
     at = start + steps
     words[at[new_low]] = (_TIME_LOW << 12) | low[new_low]
+    is_high[at[new_low]] = False
     at = at + new_low
     words[at[new_y]] = (_ADDR_Y << 12) | y_mark[new_y]
+    is_high[at[new_y]] = False
     at = at + new_y
     words[at[is_event]] = (_ADDR_X << 12) | (events["p"].astype(np.uint16) << 11) | x
+    is_high[at[is_event]] = False
+    # the TIME_HIGH words fill the rest: one per step of the upper bits, in order from the start's
+    first = (int(previous_high) + 1) & 0xFFF
+    words[is_high] = (_TIME_HIGH << 12) | (np.arange(first, first + int(steps.sum()), dtype=np.uint32) & 0xFFF)
     return words.astype("<u2").view(np.uint8)
 
 

@@ -46,7 +46,7 @@ from hypothesis.extra import numpy as hnp
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE_LIMIT_S = 2.0   # CPU seconds one input may take, plus MESSAGE_S for each message it makes
-MESSAGE_S = 1e-4        # an import writes one packet a --packet-us, empty ones too (at most 10^6)
+MESSAGE_S = 1e-4        # an import writes a packet each --packet-us that holds events, one per silence
 HANG_S = 60.0           # CPU seconds without a result after which an input counts as hung
 # what a run may go without progress in wall time before it counts as hung even without using
 # the CPU (a decoder blocked on something), as a multiple of HANG_S: generous, since a process

@@ -65,7 +65,7 @@ HDF5_CPU_S = 1        # an HDF5 file's reader: this many CPU s, and 1 more per M
 PACKET_TYPES = ("event_camera_msgs/msg/EventPacket", "event_array_msgs/msg/EventArray")
 ARRAY_TYPES = ("dvs_msgs/msg/EventArray", "prophesee_event_msgs/msg/EventArray")
 MAX_TIME_US = (1 << 31) * 1_000_000 - EVT3_CLOCK_US  # a stamp's seconds are int32, less a packet
-MAX_PACKETS = 1_000_000           # event packets an import makes (2.8 h at 10 ms), all held in memory
+MAX_PACKETS = 1_000_000           # event packets an import makes, all held in memory
 MAX_SPAN_US = 40_000 * 1_000_000  # 11 h: each 4096 us of it is a TIME_HIGH word of the packets
 
 
@@ -637,10 +637,18 @@ def read_side(path) -> tuple[list, dict]:
     return messages, info
 
 
-def packets(events: np.ndarray, eye: str, packet_us: int, size) -> list[EventPacket]:
-    """Consecutive packets of ``packet_us`` over the events' time span."""
+def packet_edges(t: np.ndarray, packet_us: int) -> np.ndarray:
+    """The edges of consecutive packets of ``packet_us`` from the first of the sorted times ``t``
+    to past the last; a silence of whole packets is one empty packet, so there are at most twice
+    as many packets as times, whatever time they span."""
+    occupied = np.unique((t.astype(np.int64) - int(t[0])) // packet_us)
+    return int(t[0]) + packet_us * np.union1d(occupied, occupied + 1)
+
+
+def packets(events: np.ndarray, eye: str, packet_us: int, size, edges=None) -> list[EventPacket]:
+    """The packets of the events between ``edges`` (default: ``packet_edges``)."""
     t = events["t"]
-    edges = np.arange(int(t[0]), int(t[-1]) + packet_us + 1, packet_us)
+    edges = packet_edges(t, packet_us) if edges is None else edges
     cuts = np.searchsorted(t, edges)
     return [EventPacket(eye, int(a), int(b), events[i:j], -1, *size) for a, b, i, j in
             zip(edges[:-1], edges[1:], cuts[:-1], cuts[1:])]
@@ -710,11 +718,14 @@ def import_recording(out, left=None, right=None, side=None, packet_us: int = 10_
         if stream is not None:
             sources[eye]["stream"] = stream
         span = int(events["t"][-1]) - int(events["t"][0])
-        if span // packet_us >= MAX_PACKETS or span > MAX_SPAN_US:  # a packet a packet_us, empty ones too
-            raise RecordingError(f"{path}: events span {span / 1e6:.0f} s: more than {MAX_PACKETS} packets "
-                                 f"of {packet_us} us (--packet-us) or {MAX_SPAN_US / 3.6e9:.0f} h, what an "
-                                 "import holds")
-        messages += packets(events, eye, packet_us, size)
+        if span > MAX_SPAN_US:
+            raise RecordingError(f"{path}: events span {span / 1e6:.0f} s: more than the "
+                                 f"{MAX_SPAN_US / 3.6e9:.0f} h an import holds")
+        edges = packet_edges(events["t"], packet_us)
+        if len(edges) - 1 > MAX_PACKETS:
+            raise RecordingError(f"{path}: {len(edges) - 1} packets of {packet_us} us (--packet-us): more "
+                                 f"than the {MAX_PACKETS} an import holds")
+        messages += packets(events, eye, packet_us, size, edges)
     if side is not None:
         extra, side_info = read_side(side)
         messages += extra

@@ -33,6 +33,26 @@ def test_the_real_davis346_file_imports_as_the_aedat_reader_sees_it(tmp_path):
     assert np.array_equal(back.astype(np.int64), t)
 
 
+def test_a_silence_of_whole_packets_is_one_packet_so_an_import_costs_what_its_events_hold(tmp_path):
+    # three events an hour apart: a packet each 10 ms over the span would be 720 000 packets
+    t = np.array([0, 3_600_000_000, 7_200_000_005])
+    np.savez(tmp_path / "quiet.npz", t=t, x=np.array([1, 2, 3]), y=np.array([4, 5, 6]), p=np.array([1, 0, 1]) > 0)
+    summary = import_recording(tmp_path / "quiet.mcap", left=tmp_path / "quiet.npz")
+    with RecordingReader(tmp_path / "quiet.mcap") as reader:
+        packets = [m for _, m, _ in reader.messages([KEYS["left_events"]])]
+    assert [(p.t_start_us, p.t_end_us, len(p.events)) for p in packets] == [
+        (0, 10_000, 1), (10_000, 3_600_000_000, 0), (3_600_000_000, 3_600_010_000, 1),
+        (3_600_010_000, 7_200_000_000, 0), (7_200_000_000, 7_200_010_000, 1)]
+    assert summary["messages"]["aec/sensor/left/events"] == 5
+    assert np.array_equal(np.concatenate([p.events["t"] for p in packets]), t)
+
+
+def test_packets_without_a_silence_are_one_each_packet_us():
+    from aec_events.importers import packet_edges
+    t = np.array([5, 9_000, 10_005, 25_000, 31_000])  # one empty packet (20 005..30 005) stays one
+    assert packet_edges(t, 10_000).tolist() == [5, 10_005, 20_005, 30_005, 40_005]
+
+
 def test_npz_and_a_side_file_import_and_bad_files_are_named(tmp_path):
     rng = np.random.default_rng(0)
     t = np.sort(rng.integers(0, 50_000, 2000))
