@@ -7,12 +7,15 @@ Each RUN_DIR is an `aec-events train --out` folder. Its policy is named by what 
 recorded-o+10-seed0),
 and shipped only if its configuration is at the defaults of its kind in every field that
 changes what it learns (aec_events.pretrained.departures_from_defaults); a run that is not is
-refused and nothing is written. For each run: policy.pt is copied to
+refused and nothing is written. A run at the defaults ships whether or not it meets the bars
+of its kind (every seed of a setting, not the best one): results.json records which
+(``bars_met``). For each run: policy.pt is copied to
 aec_events/pretrained/NAME.pt, its picture drawn to docs/NAME.png (and a recorded run's
 anaglyphs copied to docs/NAME-anaglyphs.png), and results.json gets its evaluation on the
 paper's grid (no figure is typed by hand) with the full configuration, the command that trains
 it again and the commit of the code that trained it (--commit; default: this checkout's HEAD).
-Prints the README's table of all shipped policies (``--table``: only that).
+Prints the README's tables of all shipped policies, one by one and over seeds (``--table``: only
+those).
 """
 import argparse
 import json
@@ -23,6 +26,7 @@ import sys
 from pathlib import Path
 
 from aec_events import evaluate, load_policy
+from aec_events.metrics import over_seeds
 from aec_events.plots import plot_policies
 from aec_events.pretrained import (EXECUTION_FIELDS, PRETRAINED_DIR, RESULTS_FILE, bars_met,
                                    defaults_of, departures_from_defaults, kind_of, name_for,
@@ -58,7 +62,7 @@ def train_command(config: dict, out: str) -> str:
 def results_table(results: dict) -> str:
     """The README's table of the shipped policies."""
     rows = ["| policy | input | offset | Cs RMSE (zero torsion) | Cs f | Cg RMSE (zero torsion) | Cg f "
-            "| iterations | to 0.5 deg |", "|---|---|---|---|---|---|---|---|---|"]
+            "| iterations | to 0.5 deg | bars |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in sorted(results.items(), key=lambda item: (item[0].rsplit("-o", 1)[0], item[1]["offset_deg"])):
         cs, cg, config = r["cycloversion"], r["cyclovergence"], r["config"]
         held = config.get("learn", "both") == "cyclovergence"
@@ -69,8 +73,26 @@ def results_table(results: dict) -> str:
                     + (f"| held at 0 ({cs['zero_torsion_rmse_deg']:.2f}) | - " if held else
                        f"| {cs['rmse_deg']:.2f} ({cs['zero_torsion_rmse_deg']:.2f}) | {cs['fit']['f']:+.2f} ")
                     + f"| {cg['rmse_deg']:.2f} ({cg['zero_torsion_rmse_deg']:.2f}) | {cg['fit']['f']:+.2f} "
-                    f"| {config['iterations']} | {r.get('iterations_to_rmse_0.5') or '-'} |")
+                    f"| {config['iterations']} | {r.get('iterations_to_rmse_0.5') or '-'} "
+                    f"| {'met' if r['bars_met'] else 'missed'} |")
     return "\n".join(rows)
+
+
+def seeds_table(results: dict) -> str:
+    """The README's table of each setting (kind and offset) over its shipped seeds: mean +- sd
+    of each policy's RMSE and f, the worst seed of each, how many seeds meet the bars."""
+    rows = [{"setting": name.rsplit("-seed", 1)[0], "seed": r["config"]["seed"], "status": "done",
+             "cs_rmse_deg": r["cycloversion"]["rmse_deg"], "cs_f": r["cycloversion"]["fit"]["f"],
+             "cg_rmse_deg": r["cyclovergence"]["rmse_deg"], "cg_f": r["cyclovergence"]["fit"]["f"],
+             "bars": "yes" if r["bars_met"] else "no"}
+            for name, r in sorted(results.items(), key=lambda item: item[0])
+            if r["config"].get("learn", "both") == "both"]
+    cells = over_seeds(rows, ["setting"])
+    if not cells:
+        return ""
+    columns = list(cells[0])
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    return "\n".join(lines + ["| " + " | ".join(str(c[k]) for k in columns) + " |" for c in cells])
 
 
 def head_commit() -> str:
@@ -86,7 +108,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.table or not args.runs:
         results_path = PRETRAINED_DIR / RESULTS_FILE
-        print(results_table(json.loads(results_path.read_text()) if results_path.is_file() else {}))
+        results = json.loads(results_path.read_text()) if results_path.is_file() else {}
+        print(results_table(results) + "\n\n" + seeds_table(results))
         return 0
 
     runs, refused = {}, []
@@ -124,13 +147,12 @@ def main(argv=None) -> int:
             entry["alignment"] = json.loads((run / "alignment.json").read_text())
         if (run / "anaglyphs.png").is_file():
             shutil.copyfile(run / "anaglyphs.png", ROOT / "docs" / f"{name}-anaglyphs.png")
+        entry["bars_met"] = bars_met(name, entry)
         results[name] = entry
-        print(f"{run} -> {name}" + ("" if bars_met(name, entry) else
-                                    " (its bars are NOT met: tests/test_pretrained.py will fail)"),
-              file=sys.stderr)
+        print(f"{run} -> {name}" + ("" if entry["bars_met"] else " (its bars are not met)"), file=sys.stderr)
     results_path.write_text(json.dumps(dict(sorted(results.items())), indent=2) + "\n")
 
-    print(results_table(results))
+    print(results_table(results) + "\n\n" + seeds_table(results))
     return 0
 
 

@@ -1,5 +1,6 @@
 """Shipped policies: loaded by name, each at the defaults of its kind, its results.json entry
-what a fresh evaluation gives, its bars met; ship_results names, refuses and records."""
+what a fresh evaluation gives, whether its bars are met as recorded; ship_results names,
+refuses and records."""
 
 import importlib.util
 import json
@@ -27,7 +28,7 @@ from aec_events.pretrained import (EXECUTION_FIELDS, bars_met, departures_from_d
 ROOT = Path(__file__).resolve().parents[1]
 MAX_SHIPPED = 24
 # keys of a results.json entry that evaluate() does not write
-SHIP_KEYS = ("command", "commit", "alignment")
+SHIP_KEYS = ("command", "commit", "alignment", "bars_met")
 
 
 def write_policy(path: Path, seed: int = 0, **config) -> dict:
@@ -178,13 +179,16 @@ def test_ship_results_names_refuses_and_records_the_full_config_and_command(tmp_
     assert entry["command"].endswith("--out runs/frames-o-15-seed0")
     assert without_execution(command_config(entry["command"])) == without_execution(entry["config"])
     assert_same_evaluation(entry, evaluate(load_policy(shipped / "frames-o-15-seed0.pt")))
+    assert entry["bars_met"] is False   # 30 iterations: shipped all the same, and said so
+    assert "| missed |" in ship.results_table({"frames-o-15-seed0": entry})
+    assert "| frames-o-15 | 1 of 1 |" in ship.seeds_table({"frames-o-15-seed0": entry})
 
 
-def test_every_shipped_policy_is_at_the_defaults_evaluates_as_recorded_and_meets_its_bars():
+def test_every_shipped_policy_is_at_the_defaults_and_evaluates_as_recorded_bars_included():
     """Every file in aec_events/pretrained (none is a pass only while results.json lists none
     either): at the defaults of its kind, named for its setting, its results.json entry a
     fresh evaluation on the paper's 100^3 grid (about 10 s a policy), its command training
-    the same configuration, its bars met (``bars_met``)."""
+    the same configuration, whether its bars are met as recorded (``bars_met``)."""
     names = shipped_names()
     listed = pretrained.results()
     assert len(names) <= MAX_SHIPPED
@@ -200,7 +204,7 @@ def test_every_shipped_policy_is_at_the_defaults_evaluates_as_recorded_and_meets
         assert re.fullmatch(r"[0-9a-f]{7,40}", entry["commit"]), name
         fresh = evaluate(policy)
         assert_same_evaluation(entry, fresh)
-        assert bars_met(name, {**fresh, "alignment": entry.get("alignment")}), (
+        assert entry["bars_met"] == bars_met(name, {**fresh, "alignment": entry.get("alignment")}), (
             name, fresh["cycloversion"]["rmse_deg"], fresh["cyclovergence"]["rmse_deg"], entry.get("alignment"))
         assert (ROOT / "docs" / f"{name}.png").is_file(), name
 

@@ -10,8 +10,9 @@ learned from a recording; ``offset`` the camera orientation offset o in degrees.
     aec_events.pretrained.results()["events-o+15-seed0"]   # its evaluation, config, command
 
 Every shipped policy was trained at the defaults of its kind (``departures_from_defaults``
-finds none); ``results.json`` holds its evaluation, its full configuration, the command that
-trains it again and the commit of the code that did. ``scripts/ship_results.py`` writes both.
+finds none), every seed of a setting whether or not it meets the bars of its kind;
+``results.json`` holds its evaluation, whether it meets them (``bars_met``), its full
+configuration, the command that trains it again and the commit of the code that did. ``scripts/ship_results.py`` writes both.
 """
 
 from __future__ import annotations
