@@ -180,9 +180,12 @@ def test_an_npz_column_of_the_wrong_kind_or_range_is_named(tmp_path, column, why
         read_npz(tmp_path / "w.npz")  # x would have wrapped to 0.. inside the sensor
 
 
-@pytest.mark.parametrize("t, why", [([0, 2 ** 62], "outside 0"), ([0, 10 ** 12], "more than 1000000 packets")])
+@pytest.mark.parametrize("t, why", [
+    ([0, 2 ** 62], "outside 0"), ([0, 10 ** 12], "more than the 11 h an import holds"),
+    (np.arange(500_001) * 20_000, "1000001 packets of 10000 us .* more than the 1000000")])  # an event every other packet
 def test_event_times_a_message_cannot_stamp_or_packets_past_the_limit_are_refused(tmp_path, t, why):
-    path = _npz(tmp_path / "far.npz", t=np.array(t), x=np.zeros(2, int), y=np.zeros(2, int), p=np.ones(2, bool))
+    n = len(t)
+    path = _npz(tmp_path / "far.npz", t=np.array(t), x=np.zeros(n, int), y=np.zeros(n, int), p=np.ones(n, bool))
     with pytest.raises(RecordingError, match=f"far.npz: .*{why}"):  # were a struct.error, a huge arange
         import_recording(tmp_path / "out.mcap", left=path)
     with pytest.raises(RecordingError, match="--packet-us"):
