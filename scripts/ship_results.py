@@ -61,15 +61,16 @@ def train_command(config: dict, out: str) -> str:
 
 def results_table(results: dict) -> str:
     """The README's table of the shipped policies."""
-    rows = ["| policy | input | offset | Cs RMSE (zero torsion) | Cs f | Cg RMSE (zero torsion) | Cg f "
-            "| iterations | to 0.5 deg | bars |", "|---|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| policy | input | scenes | offset | Cs RMSE (zero torsion) | Cs f | Cg RMSE (zero torsion) | Cg f "
+            "| iterations | to 0.5 deg | bars |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in sorted(results.items(), key=lambda item: (item[0].rsplit("-o", 1)[0], item[1]["offset_deg"])):
         cs, cg, config = r["cycloversion"], r["cyclovergence"], r["config"]
         held = config.get("learn", "both") == "cyclovergence"
         encoder = config.get("encoder", "dense")
         kind = ("recorded events, Cg learned alone" if config.get("recording") else
                 f"events, {encoder} encoder" if encoder != "dense" else config["input"])
-        rows.append(f"| `{name}` | {kind} | {r['offset_deg']:+g} "
+        scenes = Path(config["textures"]).name if config.get("textures") else "default"
+        rows.append(f"| `{name}` | {kind} | {scenes} | {r['offset_deg']:+g} "
                     + (f"| held at 0 ({cs['zero_torsion_rmse_deg']:.2f}) | - " if held else
                        f"| {cs['rmse_deg']:.2f} ({cs['zero_torsion_rmse_deg']:.2f}) | {cs['fit']['f']:+.2f} ")
                     + f"| {cg['rmse_deg']:.2f} ({cg['zero_torsion_rmse_deg']:.2f}) | {cg['fit']['f']:+.2f} "
