@@ -27,6 +27,7 @@ from pathlib import Path
 
 from aec_events import evaluate, load_policy
 from aec_events.metrics import over_seeds
+from aec_events.sweep import markdown_table
 from aec_events.plots import plot_policies
 from aec_events.pretrained import (EXECUTION_FIELDS, PRETRAINED_DIR, RESULTS_FILE, bars_met,
                                    defaults_of, departures_from_defaults, kind_of, name_for,
@@ -89,11 +90,7 @@ def seeds_table(results: dict) -> str:
             for name, r in sorted(results.items(), key=lambda item: item[0])
             if r["config"].get("learn", "both") == "both"]
     cells = over_seeds(rows, ["setting"])
-    if not cells:
-        return ""
-    columns = list(cells[0])
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    return "\n".join(lines + ["| " + " | ".join(str(c[k]) for k in columns) + " |" for c in cells])
+    return "\n".join(markdown_table(cells)) if cells else ""
 
 
 def head_commit() -> str:
