@@ -293,8 +293,11 @@ def block_vectors(bins: np.ndarray, scale: int, deposit: str) -> np.ndarray:
         _DEPOSIT_MATRICES[key] = deposit_matrix(scale, deposit)
     a = _DEPOSIT_MATRICES[key]
     side = PATCH_PX * SUB_POSITIONS[scale]
-    grid = bins[:, :BINS[scale]].reshape(-1, side, side)   # per block and eye: its sub-position grid
-    return (a @ grid @ a.T).reshape(len(bins), 2 * PART)
+    grid = bins[:, :BINS[scale]].reshape(-1, side)         # per block, eye and sub-row: its columns
+    # a @ g @ a.T per block and eye, as two large products (numpy loops over a stack of small ones)
+    cols = (grid @ a.T).reshape(-1, side, PATCH_PX)        # (blocks x eyes, sub-rows, pixel columns)
+    pixels = cols.transpose(0, 2, 1).reshape(-1, side) @ a.T   # (.. x pixel columns, pixel rows)
+    return pixels.reshape(-1, PATCH_PX, PATCH_PX).transpose(0, 2, 1).reshape(len(bins), 2 * PART)
 
 
 def distinct_pixels(events: np.ndarray):
@@ -322,18 +325,21 @@ def pre_integrators(params: EventEncoderParams, pre_left: np.ndarray, pre_right:
             codes = block_codes(x, y, torsions, target)
             slots.append((np.where(codes >= 0, codes + eye * EYE_OFFSET, -1), value))
     out = np.zeros((n, BLOCKS, 2 * PART))
-    for s in range(n):
-        for scale in range(len(SCALES)):
-            mine = slice(4 * scale, 4 * scale + 4)
-            bins = np.zeros(PATCHES_PER_SCALE * BINS[scale])
-            for codes, value in slots:
-                c = codes[s][:, mine]
-                ok = c >= 0
-                block = (c[ok] >> CODE_SHIFT) - scale * PATCHES_PER_SCALE
-                weight = np.broadcast_to(value[:, None], ok.shape)[ok] * SCALE_WEIGHTS[scale]
-                bins += np.bincount(block * BINS[scale] + (c[ok] & 0xFFFF), weights=weight, minlength=len(bins))
-            out[s, scale * PATCHES_PER_SCALE:(scale + 1) * PATCHES_PER_SCALE] = block_vectors(
-                bins.reshape(PATCHES_PER_SCALE, BINS[scale]), scale, params.deposit)
+    for scale in range(len(SCALES)):
+        mine = slice(4 * scale, 4 * scale + 4)
+        keys, weights = [], []     # all samples at once: (sample, block, bin); the eyes' bins are disjoint
+        for codes, value in slots:
+            c = codes[:, :, mine]
+            ok = c >= 0
+            sample = np.broadcast_to(np.arange(n)[:, None, None], ok.shape)[ok]
+            block = sample * PATCHES_PER_SCALE + (c[ok] >> CODE_SHIFT) - scale * PATCHES_PER_SCALE
+            keys.append(block * BINS[scale] + (c[ok] & 0xFFFF))
+            weights.append(np.broadcast_to(value[None, :, None], ok.shape)[ok] * SCALE_WEIGHTS[scale])
+        bins = np.bincount(np.concatenate(keys), weights=np.concatenate(weights),
+                           minlength=n * PATCHES_PER_SCALE * BINS[scale]) if keys else \
+            np.zeros(n * PATCHES_PER_SCALE * BINS[scale])
+        out[:, scale * PATCHES_PER_SCALE:(scale + 1) * PATCHES_PER_SCALE] = block_vectors(
+            bins.reshape(n * PATCHES_PER_SCALE, BINS[scale]), scale, params.deposit).reshape(n, PATCHES_PER_SCALE, -1)
     return out.reshape(n * BLOCKS, 2 * PART)
 
 

@@ -134,6 +134,18 @@ def test_names_say_what_a_policy_is_and_only_results_changing_departures_refuse_
     assert "anneal" in departures_from_defaults({**frames, "anneal": True})[0]   # not a field
 
 
+def test_a_project_scene_set_is_a_setting_named_in_the_policy_and_a_users_folder_refuses_it():
+    second = TrainConfig(textures="scenes/second", offset_deg=15.0, seed=1).to_dict()
+    assert name_for(second) == "events-second-o+15-seed1"
+    assert name_for({**second, "input": "frames", "textures": "scenes/second/"}) == "frames-second-o+15-seed1"
+    assert departures_from_defaults(second) == []
+    for folder in ("/home/me/photos", "scenes/second/../../etc", "my_scenes"):
+        assert departures_from_defaults({**second, "textures": folder}) == \
+            [f"textures {folder!r} is not one of the project's scene sets (scenes/NAME)"]
+        with pytest.raises(ValueError, match="scene sets"):
+            name_for({**second, "textures": folder})
+
+
 def test_bars_are_those_of_the_kind():
     good = {"cycloversion": {"rmse_deg": 0.3, "fit": {"f": -0.5}},
             "cyclovergence": {"rmse_deg": 0.3, "fit": {"f": 0.5}}}

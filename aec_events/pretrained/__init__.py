@@ -1,9 +1,11 @@
 """The canonical policies that ship with the package, loadable by name.
 
-Each file is named by what it is, ``{kind}-o{offset:+g}-seed{seed}``: ``kind`` is the input
-(``events`` or ``frames``), ``event-encoder`` or ``firmware`` for events coded by the
+Each file is named by what it is, ``{kind}[-{scenes}]-o{offset:+g}-seed{seed}``: ``kind`` is the
+input (``events`` or ``frames``), ``event-encoder`` or ``firmware`` for events coded by the
 event-driven encoder or its fixed-point model (``--encoder``), or ``recorded`` for a policy
-learned from a recording; ``offset`` the camera orientation offset o in degrees. For example::
+learned from a recording; ``scenes`` the project's scene set it learned from
+(``--textures scenes/NAME``), absent for the default photographs; ``offset`` the camera
+orientation offset o in degrees. For example::
 
     import aec_events
     policy = aec_events.load_policy("events-o+15-seed0")   # a shipped name, or a path
@@ -18,6 +20,7 @@ configuration, the command that trains it again and the commit of the code that 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 PRETRAINED_DIR = Path(__file__).parent
@@ -26,7 +29,10 @@ RESULTS_FILE = "results.json"
 # Fields that change how a run executes, not what it learns: any value is at the defaults.
 EXECUTION_FIELDS = ("threads", "sensor_worker", "prefetch_fixations", "checkpoint_every")
 # Fields that say which setting a policy is of: they are in its name or are its length.
-SETTING_FIELDS = ("input", "iterations", "offset_deg", "seed")
+SETTING_FIELDS = ("input", "iterations", "offset_deg", "seed", "textures")
+# The scene sets a shipped policy may learn from: the default photographs (textures None) or a
+# folder of the project's scenes/, so that its command trains it again from a clone.
+SCENE_SET = re.compile(r"scenes/([A-Za-z0-9_-]+)")
 # What a policy learned from a recording has besides: the recording, and which GASSOMs and
 # policies it starts from and learns.
 RECORDED_FIELDS = ("recording", "recording_window_s", "gassom_from", "learn")
@@ -66,9 +72,23 @@ def kind_of(config: dict) -> str:
     return ENCODER_KINDS.get(config.get("encoder", "dense"), str(config.get("input", "events")))
 
 
+def scene_set(config: dict) -> str | None:
+    """The name of the project's scene set a run learned from (``scenes/NAME``), None for the
+    default photographs; a folder outside the project's scene sets is an error naming it."""
+    textures = config.get("textures")
+    if textures is None:
+        return None
+    match = SCENE_SET.fullmatch(str(textures).rstrip("/"))
+    if match is None:
+        raise ValueError(f"textures {textures!r} is not one of the project's scene sets (scenes/NAME)")
+    return match.group(1)
+
+
 def name_for(config: dict) -> str:
-    """The shipped name of a run's policy: ``{kind}-o{offset:+g}-seed{seed}``."""
-    return f"{kind_of(config)}-o{float(config.get('offset_deg', 0.0)):+g}-seed{int(config.get('seed', 0))}"
+    """The shipped name of a run's policy: ``{kind}[-{scenes}]-o{offset:+g}-seed{seed}``."""
+    scenes = scene_set(config)
+    return (f"{kind_of(config)}{'-' + scenes if scenes else ''}"
+            f"-o{float(config.get('offset_deg', 0.0)):+g}-seed{int(config.get('seed', 0))}")
 
 
 def defaults_of(kind: str) -> dict:
@@ -83,10 +103,14 @@ def defaults_of(kind: str) -> dict:
 def departures_from_defaults(config: dict) -> list[str]:
     """Where a run's configuration differs from the defaults of its kind in a field that
     changes what it learns, or lacks a field, one line each; empty for a run that may ship.
-    Free are the execution fields, the setting fields and, for a recorded run, its recording
-    fields."""
+    Free are the execution fields, the setting fields (the scenes only as one of the
+    project's scene sets) and, for a recorded run, its recording fields."""
     kind = kind_of(config)
     defaults = defaults_of(kind)
+    try:
+        scene_set(config)
+    except ValueError as exc:
+        return [str(exc)]
     free = set(EXECUTION_FIELDS) | set(SETTING_FIELDS) | (set(RECORDED_FIELDS) if kind == "recorded" else set())
     try:  # what the run did: a field it predates as files of its time ran (TrainConfig.from_dict)
         resolved = resolved_config(config)
