@@ -402,11 +402,12 @@ class GassomWork:
         projections, transition, learn = g.projections, g.transition, g.learn
         dim, n, side = g.params.dim, g.params.n_subspaces, g.side
 
-        def counted_projections(x):
-            rows = x.numel() // dim
-            self.vectors += rows
-            self.macs["projection"] += rows * dim * 2 * n
-            return projections(x)
+        def counted_projections(x, inputs=None):
+            d = dim if inputs is None else len(inputs)
+            rows = x.numel() // d
+            self.vectors += rows * d / dim     # a part of a vector counts as that part of one
+            self.macs["projection"] += rows * d * 2 * n
+            return projections(x, inputs)
 
         def counted_transition(posterior, stay=None):
             self.macs["filter"] += posterior.shape[0] * 2 * side ** 3

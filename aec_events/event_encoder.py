@@ -46,10 +46,10 @@ import torch
 
 from .address_filter import FixationEvents
 from .event_windows import SMOOTH_SIGMA_PX, command_torsions, remap_torsion
-from .gassom import Gassom, GassomParams
+from .gassom import Gassom, GassomParams, energies_of
 from .geometry import PRINCIPAL_POINT, SENSOR_HEIGHT, SENSOR_WIDTH
 from .input_vectors import (INPUT_DIM, PATCH_PX, PATCH_STRIDE_PX, PATCHES_PER_SCALE, SCALES,
-                            SUB_WINDOW_PX, WINDOW_PX, standardize, unit_norm)
+                            SUB_WINDOW_PX, WINDOW_PX, standardize)
 from .messages import Reward
 
 # the encoders a run may choose: the count windows of the dense path (encoder.Encoder), this
@@ -75,6 +75,10 @@ CODE_SHIFT = 16                              # a code is block << 16 | bin
 EYE_OFFSET = np.repeat([PART * s * s for s in SUB_POSITIONS], 4).astype(np.int32)
 DEPOSITS = ("smooth", "nearest")
 FIRINGS = ("own", "shared")
+UPDATE_PROJECTIONS = ("scored", "current")
+# the inputs of the pre and the post halves in a vector [L_pre; L_post; R_pre; R_post]
+PRE_INPUTS = torch.cat([torch.arange(0, PATCH_PX ** 2), torch.arange(2 * PATCH_PX ** 2, 3 * PATCH_PX ** 2)])
+POST_INPUTS = PRE_INPUTS + PATCH_PX ** 2
 
 
 @dataclass(frozen=True)
@@ -97,6 +101,10 @@ class EventEncoderParams:
     # Firings per GASSOM update and scale: the 1000 vectors of one dense update (10 samples x
     # 100 patches), so that the learning rate and neighbourhood schedule mean the same thing.
     batch_firings: int = 1000
+    # Which projections an update learns from. scored: those each firing was scored with (a
+    # chip projects a firing once), the firings carried over from an earlier fixation projected
+    # again; current: every batch projected again under the code as it is at the update.
+    update_projections: str = "scored"
     # How a remapped event's sub-pixel address becomes pixel values at a firing. smooth: a
     # Gaussian of 1 px (the dense path's smooth counting) at its address, to a third of a pixel,
     # within the block, so that every torsion sees the same sharpness; nearest: all at the
@@ -115,6 +123,9 @@ class EventEncoderParams:
     def __post_init__(self):
         if self.deposit not in DEPOSITS:
             raise ValueError(f"deposit must be one of {', '.join(DEPOSITS)}, got {self.deposit!r}")
+        if self.update_projections not in UPDATE_PROJECTIONS:
+            raise ValueError(f"update_projections must be one of {', '.join(UPDATE_PROJECTIONS)}, "
+                             f"got {self.update_projections!r}")
         if self.firing not in FIRINGS:
             raise ValueError(f"firing must be one of {', '.join(FIRINGS)}, got {self.firing!r}")
         if not (isinstance(self.min_firings, int) and self.min_firings >= 0):
@@ -293,11 +304,8 @@ def block_vectors(bins: np.ndarray, scale: int, deposit: str) -> np.ndarray:
         _DEPOSIT_MATRICES[key] = deposit_matrix(scale, deposit)
     a = _DEPOSIT_MATRICES[key]
     side = PATCH_PX * SUB_POSITIONS[scale]
-    grid = bins[:, :BINS[scale]].reshape(-1, side)         # per block, eye and sub-row: its columns
-    # a @ g @ a.T per block and eye, as two large products (numpy loops over a stack of small ones)
-    cols = (grid @ a.T).reshape(-1, side, PATCH_PX)        # (blocks x eyes, sub-rows, pixel columns)
-    pixels = cols.transpose(0, 2, 1).reshape(-1, side) @ a.T   # (.. x pixel columns, pixel rows)
-    return pixels.reshape(-1, PATCH_PX, PATCH_PX).transpose(0, 2, 1).reshape(len(bins), 2 * PART)
+    grid = bins[:, :BINS[scale]].reshape(-1, side, side)   # per block and eye: its sub-position grid
+    return (a @ grid @ a.T).reshape(len(bins), 2 * PART)
 
 
 def distinct_pixels(events: np.ndarray):
@@ -535,10 +543,32 @@ def _rank(unit: np.ndarray) -> np.ndarray:
 def firing_vectors(pre: np.ndarray, firings: Firings) -> np.ndarray:
     """(F, 400) input vectors [L_pre; L_post; R_pre; R_post] of the firings, standardized as the
     dense path's: each part zero mean and unit variance (a flat part 0), the whole unit norm."""
-    p = pre[firings.unit]
-    q = firings.post
-    parts = np.stack([p[:, :PART], q[:, :PART], p[:, PART:], q[:, PART:]], 1).astype(np.float32)
-    return unit_norm(standardize(parts).reshape(len(q), INPUT_DIM))
+    return firing_inputs(pre, firings)[0]
+
+
+def firing_inputs(pre: np.ndarray, firings: Firings):
+    """The firings' input vectors (``firing_vectors``) and their halves for projecting them in
+    two parts: (x (F, 400), the standardized pre halves [L_pre; R_pre] (U, 200) of the U
+    sample blocks that fired, each firing's among them (F,), the standardized post halves
+    (F, 200), each vector's 1 / norm before it was made unit (F,; 0 for a zero vector))."""
+    fired, which = np.unique(firings.unit, return_inverse=True)
+    pre_parts = standardize(pre[fired].reshape(len(fired), 2, PART).astype(np.float32))
+    post_parts = standardize(firings.post.reshape(len(which), 2, PART).astype(np.float32))
+    p = pre_parts[which]
+    raw = np.stack([p[:, 0], post_parts[:, 0], p[:, 1], post_parts[:, 1]], 1).reshape(len(which), INPUT_DIM)
+    norm = np.linalg.norm(raw, axis=-1, keepdims=True)
+    x = np.divide(raw, norm, out=np.zeros_like(raw), where=norm > 0)
+    inverse = np.divide(1, norm[:, 0], out=np.zeros(len(which), np.float32), where=norm[:, 0] > 0)
+    return (x, pre_parts.reshape(len(fired), 2 * PART), which, post_parts.reshape(len(which), 2 * PART), inverse)
+
+
+def firing_projections(gassom: Gassom, pre_parts, which, post_parts, inverse) -> torch.Tensor:
+    """(F, 2, N) projections of the firings' vectors (``firing_inputs``) in two parts: the
+    frozen pre halves once per sample block, the post halves per firing (the projection is
+    linear and the vector's norm a factor)."""
+    pre = gassom.projections(torch.from_numpy(pre_parts), PRE_INPUTS)
+    post = gassom.projections(torch.from_numpy(post_parts), POST_INPUTS)
+    return pre[torch.from_numpy(which)].add_(post).mul_(torch.from_numpy(inverse)[:, None, None])
 
 
 def forward_filter(gassom: Gassom, params: EventEncoderParams, energies: torch.Tensor,
@@ -604,7 +634,7 @@ class EventEncoder:
         firings = post_firings(self.params, streams[2], streams[3], post)
         pre = pre_integrators(self.params, streams[0], streams[1],
                               (fixation.target_left_px, fixation.target_right_px), (pre_l, pre_r), n)
-        x = firing_vectors(pre, firings)
+        x, pre_parts, which, post_parts, inverse = firing_inputs(pre, firings)
         t1 = time.perf_counter()
         sample, scale = firings.unit // BLOCKS, (firings.unit % BLOCKS) // PATCHES_PER_SCALE
         errors = np.zeros(len(x))
@@ -615,11 +645,12 @@ class EventEncoder:
                 continue
             g = self.gassoms[name]
             xs = torch.from_numpy(x[mine])
-            energies = g.energies(xs)
+            c = firing_projections(g, pre_parts, which[mine], post_parts[mine], inverse[mine])
+            energies = energies_of(c)
             errors[mine] = ((xs * xs).sum(-1) - energies.max(-1).values).double().numpy()
             winners = forward_filter(g, self.params, energies, firings.unit[mine], firings.t_us[mine])
             self.last_winners[mine] = winners.numpy()
-            self._queue(name, xs, winners, firings.t_us[mine], firings.unit[mine])
+            self._queue(name, xs, winners, firings.t_us[mine], firings.unit[mine], c)
             self.state.firings[name] += len(mine)
         rewards, scale_errors = sample_rewards(errors, sample, scale, n, self.params.min_firings)
         self.state.fixations += 1
@@ -631,21 +662,35 @@ class EventEncoder:
         return [Reward(t_us, c.iteration, float(r), tuple(map(float, e)))
                 for c, r, e in zip(commands, rewards, scale_errors)]
 
-    def _queue(self, scale: str, x: torch.Tensor, winners: torch.Tensor, t_us, unit) -> None:
-        """Queue firings in time order; every ``batch_firings`` of them, one batch update."""
+    def _queue(self, scale: str, x: torch.Tensor, winners: torch.Tensor, t_us, unit,
+               projections: torch.Tensor | None = None) -> None:
+        """Queue firings in time order; every ``batch_firings`` of them, one batch update, from
+        the ``projections`` they were scored with (``update_projections`` "scored"), or projected
+        again under the code as it is then ("current", or without ``projections``). Firings
+        carried over from an earlier call are always projected again: the state carries their
+        vectors alone."""
         order = torch.from_numpy(np.lexsort((unit, t_us)))
         st = self.state
-        st.pending_x[scale] = torch.cat([st.pending_x[scale], x[order]])
-        st.pending_winners[scale] = torch.cat([st.pending_winners[scale], winners[order]])
+        carried = len(st.pending_x[scale])
+        queue_x = torch.cat([st.pending_x[scale], x[order]])
+        queue_winners = torch.cat([st.pending_winners[scale], winners[order]])
+        scored = None if projections is None or self.params.update_projections == "current" else projections[order]
         b = self.params.batch_firings
         g = self.gassoms[scale]
-        while len(st.pending_x[scale]) >= b:
-            xb, wb = st.pending_x[scale][:b], st.pending_winners[scale][:b]
-            st.pending_x[scale], st.pending_winners[scale] = st.pending_x[scale][b:], st.pending_winners[scale][b:]
-            g.learn(xb, g.projections(xb), wb)   # projections under the code as it is now
+        start = 0
+        while len(queue_x) - start >= b:
+            xb, wb = queue_x[start:start + b], queue_winners[start:start + b]
+            if scored is None:
+                cb = g.projections(xb)
+            else:   # the carried-over part projected again, this call's as scored
+                old = max(0, min(carried - start, b))
+                cb = torch.cat([g.projections(xb[:old]), scored[start + old - carried:start + b - carried]])
+            g.learn(xb, cb, wb)
             # the schedule advances as the dense path's: one step per 100 vectors learned
             g.t += max(1, b // PATCHES_PER_SCALE)
             st.updates += 1
+            start += b
+        st.pending_x[scale], st.pending_winners[scale] = queue_x[start:], queue_winners[start:]
 
     def state_dict(self) -> dict:
         return {"gassoms": {s: g.state_dict() for s, g in self.gassoms.items()},

@@ -76,14 +76,17 @@ class Gassom:
         self._inv_rowsum = 1.0 / (rowsum[:, None] * rowsum[None, :]).reshape(-1)
 
     # --- Eq. 3, 5, 6 -----------------------------------------------------------------------
-    def projections(self, x: torch.Tensor) -> torch.Tensor:
-        """B_k^T x for inputs (..., dim): (..., 2, N)."""
-        c = x.reshape(-1, self.params.dim) @ self.bases.reshape(self.params.dim, -1)
+    def projections(self, x: torch.Tensor, inputs: torch.Tensor | None = None) -> torch.Tensor:
+        """B_k^T x for inputs (..., dim): (..., 2, N). With ``inputs`` (d,), indices of input
+        dimensions: for x (..., d), the projection of the vector that holds x there and 0
+        elsewhere."""
+        bases = self.bases if inputs is None else self.bases[inputs]
+        c = x.reshape(-1, bases.shape[0]) @ bases.reshape(bases.shape[0], -1)
         return c.reshape(*x.shape[:-1], 2, self.params.n_subspaces)
 
     def energies(self, x: torch.Tensor) -> torch.Tensor:
         """Eq. 3: squared projection lengths (..., N)."""
-        return _energies(self.projections(x))
+        return energies_of(self.projections(x))
 
     def reconstruction_error(self, x: torch.Tensor, energies: torch.Tensor | None = None) -> torch.Tensor:
         """Eq. 5 with the best subspace of Eq. 6: ||x||^2 - max_k P_k."""
@@ -130,7 +133,7 @@ class Gassom:
               energies: torch.Tensor | None = None) -> None:
         """One update from inputs (M, dim), their projections (M, 2, N) and winners (M,)."""
         if energies is None:
-            energies = _energies(projections)
+            energies = energies_of(projections)
         p = self.params
         lr, nb_sigma = self.schedule()
         table = torch.exp(-self._map_d2_1d / (2 * nb_sigma ** 2))
@@ -194,7 +197,7 @@ class Gassom:
         """Encode a fixation's inputs (T, B, dim), learn from them, return the reconstruction
         errors (T, B) under the code that saw them."""
         c = self.projections(x)
-        energies = _energies(c)
+        energies = energies_of(c)
         errors = (x * x).sum(-1) - energies.max(-1).values
         winners = self.forward_filter_winners(energies)
         n = self.params.n_subspaces
@@ -214,7 +217,8 @@ class Gassom:
         return g
 
 
-def _energies(projections: torch.Tensor) -> torch.Tensor:
+def energies_of(projections: torch.Tensor) -> torch.Tensor:
+    """Eq. 3 from projections (..., 2, N): the squared lengths (..., N)."""
     c0, c1 = projections[..., 0, :], projections[..., 1, :]
     return c0 * c0 + c1 * c1
 

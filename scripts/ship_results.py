@@ -15,7 +15,8 @@ anaglyphs copied to docs/NAME-anaglyphs.png), and results.json gets its evaluati
 paper's grid (no figure is typed by hand) with the full configuration, the command that trains
 it again and the commit of the code that trained it (--commit; default: this checkout's HEAD).
 Prints the README's tables of all shipped policies, one by one and over seeds (``--table``: only
-those).
+those), and writes them into README.md in place of the tables there (``--readme`` alone: only
+that).
 """
 import argparse
 import json
@@ -93,6 +94,30 @@ def seeds_table(results: dict) -> str:
     return "\n".join(markdown_table(cells)) if cells else ""
 
 
+def readme_with_tables(readme: str, results: dict) -> str:
+    """README text with its two results tables replaced by those of ``results``: the policies'
+    (its rows up to the paper's, which stays) and the seeds' (up to the next blank line)."""
+    lines = readme.split("\n")
+
+    def replace(lines, header, new_rows, end):
+        start = next((i for i, line in enumerate(lines) if line.startswith(header)), None)
+        if start is None:
+            raise ValueError(f"README.md has no table starting {header!r}")
+        stop = next(i for i in range(start, len(lines) + 1) if i == len(lines) or end(lines[i]))
+        return lines[:start] + new_rows + lines[stop:]
+    lines = replace(lines, "| policy | input | scenes |", results_table(results).split("\n"),
+                    lambda line: line.startswith("| paper") or not line.strip())
+    seeds = seeds_table(results)
+    if seeds:
+        lines = replace(lines, "| setting | seeds done |", seeds.split("\n"), lambda line: not line.strip())
+    return "\n".join(lines)
+
+
+def write_readme(results: dict) -> None:
+    path = ROOT / "README.md"
+    path.write_text(readme_with_tables(path.read_text(), results))
+
+
 def head_commit() -> str:
     return subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
                           check=True).stdout.strip()
@@ -102,12 +127,16 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="*", type=Path, metavar="RUN_DIR")
     parser.add_argument("--table", action="store_true", help="print the table of what is shipped, ship nothing")
+    parser.add_argument("--readme", action="store_true", help="write the tables of what is shipped into README.md")
     parser.add_argument("--commit", help="commit of the code that trained the runs (default: HEAD)")
     args = parser.parse_args(argv)
-    if args.table or not args.runs:
+    if args.table or args.readme or not args.runs:
         results_path = PRETRAINED_DIR / RESULTS_FILE
         results = json.loads(results_path.read_text()) if results_path.is_file() else {}
-        print(results_table(results) + "\n\n" + seeds_table(results))
+        if args.readme:
+            write_readme(results)
+        else:
+            print(results_table(results) + "\n\n" + seeds_table(results))
         return 0
 
     runs, refused = {}, []
@@ -149,7 +178,7 @@ def main(argv=None) -> int:
         results[name] = entry
         print(f"{run} -> {name}" + ("" if entry["bars_met"] else " (its bars are not met)"), file=sys.stderr)
     results_path.write_text(json.dumps(dict(sorted(results.items())), indent=2) + "\n")
-
+    write_readme(results)
     print(results_table(results) + "\n\n" + seeds_table(results))
     return 0
 

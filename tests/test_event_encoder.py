@@ -309,3 +309,42 @@ def test_shared_firings_are_the_same_for_every_sample_and_each_codes_its_own_eve
     assert not np.allclose(post[2], post[0])       # a torsion moves the sample's own events
     with pytest.raises(ConfigError, match="full reset"):
         TrainConfig(encoder="event", event_encoder={"firing": "shared", "reset_factor": 0.5})
+
+
+def test_firings_project_in_two_parts_as_their_whole_vectors_and_updates_learn_from_them(fixations):
+    from aec_events import event_encoder as ee
+    encoder = EventEncoder(16, {}, 0, EventEncoderParams(batch_firings=150))
+    g = encoder.gassoms["fine"]
+    before = g.bases.clone()
+    learned = []
+    learn = g.learn
+    g.learn = lambda x, c, w: (learned.append((x.clone(), c.clone())), learn(x, c, w))
+    encoder.score(fixations[0], commands(SAMPLES), 0)
+    firings = encoder.last_firings
+    # the pre halves projected once per sample block, the post halves per firing: the same
+    # projections as the whole vectors' (to float32 rounding)
+    x, pre_parts, which, post_parts, inverse = ee.firing_inputs(np.random.default_rng(0).random((800, 200)), firings)
+    assert np.array_equal(x, ee.firing_vectors(np.random.default_rng(0).random((800, 200)), firings))
+    assert len(pre_parts) == len(np.unique(firings.unit)) < len(x)
+    whole = g.projections(torch.from_numpy(x))
+    split = ee.firing_projections(g, pre_parts, which, post_parts, inverse)
+    assert torch.allclose(split, whole, atol=1e-6) and not torch.equal(whole, torch.zeros_like(whole))
+    # several updates in one fixation, each from the projections its firings were scored with,
+    # under the code before the first of them
+    assert len(learned) >= 2
+    for xb, cb in learned:
+        scored = xb.reshape(-1, 400) @ before.reshape(400, -1)
+        assert torch.allclose(cb.reshape(len(xb), -1), scored, atol=1e-5)
+    later = learned[1][0] @ g.bases.reshape(400, -1)
+    assert not torch.allclose(learned[1][1].reshape(len(later), -1), later, atol=1e-5)
+    # "current": every batch projected again under the code at its update
+    current = EventEncoder(16, {}, 0, EventEncoderParams(batch_firings=150, update_projections="current"))
+    assert torch.equal(current.gassoms["fine"].bases, before)
+    g2, seen = current.gassoms["fine"], []
+    learn2 = g2.learn
+    g2.learn = lambda x, c, w: (seen.append(torch.allclose(c.reshape(len(x), -1), x @ g2.bases.reshape(400, -1),
+                                                           atol=1e-5)), learn2(x, c, w))
+    current.score(fixations[0], commands(SAMPLES), 0)
+    assert len(seen) == len(learned) and all(seen)
+    with pytest.raises(ValueError, match="update_projections must be one of scored, current"):
+        EventEncoderParams(update_projections="stale")

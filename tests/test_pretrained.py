@@ -174,6 +174,7 @@ def test_ship_results_names_refuses_and_records_the_full_config_and_command(tmp_
     shipped.mkdir(parents=True)
     monkeypatch.setattr(ship, "ROOT", tmp_path / "repo")
     monkeypatch.setattr(ship, "PRETRAINED_DIR", shipped)
+    shutil.copyfile(ROOT / "README.md", tmp_path / "repo" / "README.md")
     (tmp_path / "good").mkdir()
     (tmp_path / "tuned").mkdir()
     config = write_policy(tmp_path / "good" / "policy.pt", input="frames", offset_deg=-15.0,
@@ -194,6 +195,14 @@ def test_ship_results_names_refuses_and_records_the_full_config_and_command(tmp_
     assert entry["bars_met"] is False   # 30 iterations: shipped all the same, and said so
     assert "| missed |" in ship.results_table({"frames-o-15-seed0": entry})
     assert "| frames-o-15 | 1 of 1 |" in ship.seeds_table({"frames-o-15-seed0": entry})
+    # the README's tables are those of what is shipped, the rest of it as it was
+    readme = (tmp_path / "repo" / "README.md").read_text()
+    assert ship.results_table({"frames-o-15-seed0": entry}) in readme
+    assert ship.seeds_table({"frames-o-15-seed0": entry}) in readme
+    assert "| paper (frames, iCub simulator) |" in readme and "`events-o+15-seed0`" not in readme
+    assert readme.count("\n") == (ROOT / "README.md").read_text().count("\n") - \
+        (len(ship.results_table(pretrained.results()).split("\n")) - 3) - \
+        (len(ship.seeds_table(pretrained.results()).split("\n")) - 3)
 
 
 def test_every_shipped_policy_is_at_the_defaults_and_evaluates_as_recorded_bars_included():
