@@ -654,7 +654,8 @@ def encoders_table(result: dict) -> str:
                 ", ".join(f"{k} {v / 1e6:.1f}" for k, v in sorted(ops.items(), key=lambda kv: -kv[1])) +
                 f"; total {enc['firmware']['ops_total_per_fixation'] / 1e6:.1f}")
     rows.append(f"  event encoder: {enc['event']['gassom_macs_per_firing'] / 1e6:.2f} M GASSOM MACs per firing "
-                "(its projection counts each firing twice: scored, then again under the code at its batch update)")
+                "(its projection: each sample block's pre halves once, each firing's post halves, and the firings "
+                "a fixation leaves queued again at their update)")
     rows.append("work against events, DVS contrast threshold x factor (fixations, mean events, ms p50 per encoder):")
     rows.append(f"  {'factor':>7}{'threshold':>10}{'fixations':>10}{'k events':>10}" +
                 "".join(f"{name + ' ms':>13}" for name in BENCH_ENCODERS))
