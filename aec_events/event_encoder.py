@@ -117,8 +117,10 @@ class EventEncoderParams:
     firing: str = "own"
     # Firings per sample (on average over the fixation's samples) below which a fixation is
     # too quiet to score: every sample then gets the samples' mean reward, so the learner sees
-    # no advantage either way. 0: every fixation is scored.
-    min_firings: int = 0
+    # no advantage either way (0: every fixation is scored). Firings per sample are bimodal
+    # over training's fixations; 60 leaves out the third that fire about once per sample,
+    # whose rewards are 2-7 times as noisy as the dense path's.
+    min_firings: int = 60
 
     def __post_init__(self):
         if self.deposit not in DEPOSITS:
