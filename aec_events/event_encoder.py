@@ -303,10 +303,11 @@ def block_vectors(bins: np.ndarray, scale: int, deposit: str) -> np.ndarray:
     """(F, 200) pixel values [left 100; right 100] of blocks' integrator bins (F, BINS[scale])."""
     key = (scale, deposit)
     if key not in _DEPOSIT_MATRICES:
-        _DEPOSIT_MATRICES[key] = deposit_matrix(scale, deposit)
+        _DEPOSIT_MATRICES[key] = deposit_matrix(scale, deposit).astype(np.float32)
     a = _DEPOSIT_MATRICES[key]
     side = PATCH_PX * SUB_POSITIONS[scale]
-    grid = bins[:, :BINS[scale]].reshape(-1, side, side)   # per block and eye: its sub-position grid
+    # in float32, as the vectors the GASSOMs code: the sums of a few hundred events lose nothing
+    grid = bins[:, :BINS[scale]].astype(np.float32).reshape(-1, side, side)   # per block and eye
     return (a @ grid @ a.T).reshape(len(bins), 2 * PART)
 
 
@@ -465,9 +466,11 @@ def crossings(unit, total, excess, offset, reset_factor: float = 0.0) -> list:
             offset[fu] += (1 - reset_factor) * (total[fire] - offset[fu])
         last = np.full(BLOCKS, -1)
         last[fu] = fire
-        after = last[unit[alive]]
-        alive = alive[(after >= 0) & (alive > after)]          # only blocks that fired go on
-        hit = alive[excess[alive] >= offset[unit[alive]]]       # in block order, as alive is
+        alive_unit = unit[alive]
+        after = last[alive_unit]
+        going_on = (after >= 0) & (alive > after)               # only blocks that fired go on
+        alive, alive_unit = alive[going_on], alive_unit[going_on]
+        hit = alive[excess[alive] >= offset[alive_unit]]        # in block order, as alive is
     return fired
 
 
