@@ -2,7 +2,6 @@
 events, quiet fixations, determinism, resume, bad input."""
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -66,17 +65,17 @@ def test_firings_grow_with_the_events(fixations):
 
 
 def test_a_quiet_fixation_costs_almost_nothing_and_gives_zero_reward(fixations):
+    from aec_events.bench import GassomWork
     none = np.zeros(0, EVENT_DTYPE)
     quiet = dataclasses.replace(fixations[0], pre_left=none, pre_right=none, post_left=none, post_right=none)
     encoder = build_encoder(CONFIG)
-    t0 = time.perf_counter()
+    work = GassomWork(encoder.gassoms)     # the work, counted: no wall time in a test
     rewards = encoder.score(quiet, commands(SAMPLES), 0)
-    quiet_s = time.perf_counter() - t0
     assert [r.reward for r in rewards] == [0.0] * len(SAMPLES)
     assert len(encoder.last_firings.unit) == 0
-    t0 = time.perf_counter()
+    assert work.snapshot() == {"vectors": 0, "projection": 0, "filter": 0, "update": 0}
     encoder.score(fixations[0], commands(SAMPLES), 0)
-    assert quiet_s < 0.1 * (time.perf_counter() - t0)
+    assert work.snapshot()["vectors"] > 0 and work.snapshot()["projection"] > 0
 
 
 # the firmware model (firmware_model.encoder) is the same encoder in integers: what holds for
