@@ -4,6 +4,7 @@ seconds of each, and how far apart their bases end.
 
     python scripts/compare_update_projections.py FIXATIONS OUT.json
 """
+import dataclasses
 import json
 import sys
 import time
@@ -15,15 +16,12 @@ from aec_events.bench import deliveries
 from aec_events.build import build_encoder, use_threads
 use_threads(1)
 fixations = int(sys.argv[1])
-encoders = {}
-for mode in ("scored", "current"):
-    c = TrainConfig(n_subspaces=900, threads=1, seed=0, snapshots=0, encoder="event",
-                    event_encoder={"update_projections": mode})
-    encoders[mode] = build_encoder(c)
+config = TrainConfig(n_subspaces=900, threads=1, seed=0, snapshots=0, encoder="event")
+encoders = {mode: build_encoder(dataclasses.replace(config, event_encoder={"update_projections": mode}))
+            for mode in ("scored", "current")}
 init = {k: g.bases.clone() for k, g in encoders["scored"].gassoms.items()}
 rewards = {m: [] for m in encoders}
 cpu = {m: 0.0 for m in encoders}
-config = TrainConfig(n_subspaces=900, threads=1, seed=0, snapshots=0, encoder="event")
 for k, (delivery, commands, _) in enumerate(deliveries(config, fixations)):
     for m, enc in encoders.items():
         t = time.process_time()

@@ -118,6 +118,12 @@ def write_readme(results: dict) -> None:
     path.write_text(readme_with_tables(path.read_text(), results))
 
 
+def shipped_results() -> dict:
+    """results.json of what is shipped (empty before the first policy ships)."""
+    path = PRETRAINED_DIR / RESULTS_FILE
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
 def head_commit() -> str:
     return subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
                           check=True).stdout.strip()
@@ -131,8 +137,7 @@ def main(argv=None) -> int:
     parser.add_argument("--commit", help="commit of the code that trained the runs (default: HEAD)")
     args = parser.parse_args(argv)
     if args.table or args.readme or not args.runs:
-        results_path = PRETRAINED_DIR / RESULTS_FILE
-        results = json.loads(results_path.read_text()) if results_path.is_file() else {}
+        results = shipped_results()
         if args.readme:
             write_readme(results)
         else:
@@ -159,8 +164,7 @@ def main(argv=None) -> int:
         return 2
 
     commit = args.commit or head_commit()
-    results_path = PRETRAINED_DIR / RESULTS_FILE
-    results = json.loads(results_path.read_text()) if results_path.is_file() else {}
+    results = shipped_results()
     (ROOT / "docs").mkdir(exist_ok=True)
     for name, (run, policy, command) in runs.items():
         shutil.copyfile(run / "policy.pt", PRETRAINED_DIR / f"{name}.pt")
@@ -177,7 +181,7 @@ def main(argv=None) -> int:
         entry["bars_met"] = bars_met(name, entry)
         results[name] = entry
         print(f"{run} -> {name}" + ("" if entry["bars_met"] else " (its bars are not met)"), file=sys.stderr)
-    results_path.write_text(json.dumps(dict(sorted(results.items())), indent=2) + "\n")
+    (PRETRAINED_DIR / RESULTS_FILE).write_text(json.dumps(dict(sorted(results.items())), indent=2) + "\n")
     write_readme(results)
     print(results_table(results) + "\n\n" + seeds_table(results))
     return 0
