@@ -2,7 +2,9 @@
 
 Each stage gets its own child of the run seed's SeedSequence (head 0, schedule 1, encoder 2,
 controller 3, sensor 4), so the embedded runner and the zenoh nodes, each building only the
-stages it runs, draw the same numbers: same seed, same result, whatever the composition.
+stages it runs, draw the same numbers: same seed, same result, whatever the composition. The
+world's stages (head, schedule, sensor) take the children of ``world_seed`` where a run sets
+it, so that what a learner sees and what it draws itself can be varied apart.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from .event_encoder import STREAMING_ENCODERS, EventEncoder, EventEncoderParams
 from .fixation_source import EmulatedHead, FixationSource
 
 SEED_CHILDREN = ("head", "schedule", "encoder", "controller", "sensor")
+WORLD_STAGES = ("head", "schedule", "sensor")    # seeded by world_seed where a run sets it
 
 
 def use_threads(threads: int) -> None:
@@ -40,7 +43,9 @@ def use_threads(threads: int) -> None:
 
 
 def stage_seed(config: TrainConfig, stage: str) -> np.random.SeedSequence:
-    return np.random.SeedSequence(config.seed).spawn(len(SEED_CHILDREN))[SEED_CHILDREN.index(stage)]
+    world = stage in WORLD_STAGES and config.world_seed is not None
+    seed = config.world_seed if world else config.seed
+    return np.random.SeedSequence(seed).spawn(len(SEED_CHILDREN))[SEED_CHILDREN.index(stage)]
 
 
 def _int_seed(config: TrainConfig, stage: str) -> int:

@@ -90,6 +90,11 @@ class TrainConfig:
                                                 "from the first fixation that starts at or after "
                                                 "iteration ITER", metavar="ITER:MM")
     seed: int = option(0, "run seed: each stage draws from a child of it")
+    world_seed: int | None = option(None, "seed of the world the learner sees (the scenes and "
+                                    "their schedule, the head's motor noise, the event camera); "
+                                    "default the run seed, whose world it then draws: a run "
+                                    "with --seed S --world-seed W learns as seed S from what "
+                                    "seed W sees", metavar="SEED")
     # the paper's protocol (the evaluation and the shipped results assume it): not an option
     iterations_per_fixation: int = option(10, "torsion samples a fixation, all scored on its "
                                           "events (>= 2: the fixation baseline)", cli=False)

@@ -38,3 +38,26 @@ def test_an_interrupted_run_resumed_equals_the_uninterrupted_one(tmp_path):
     other.train(out_dir=tmp_path / "other", progress=False)
     assert "/actors/cyclovergence/average" in state_differences(
         read_checkpoint(tmp_path / "whole" / "checkpoint.pt"), read_checkpoint(tmp_path / "other" / "checkpoint.pt"))
+
+
+def test_world_seed_gives_the_world_of_one_seed_to_the_learner_of_another():
+    from aec_events.build import build_controller, build_encoder, build_eyes
+
+    def world(config):   # the first scenes' saccade targets and gazes, and their textures
+        head, eyes = build_eyes(config)
+        fixations = [eyes.schedule.next_fixation() for _ in range(12)]
+        return [(f.target_m.tolist(), f.post_actual.as_array().tolist(), f.scene_changed) for f in fixations]
+
+    def learner(config):  # the GASSOMs' and the policies' initial parameters
+        encoder, controller = build_encoder(config), build_controller(config)
+        return [g.state_dict() for g in encoder.gassoms.values()], controller.state_dict()
+
+    base = dict(iterations=20, n_subspaces=16, threads=1)
+    seed0, seed1 = TrainConfig(**base, seed=0), TrainConfig(**base, seed=1)
+    swapped = TrainConfig(**base, seed=1, world_seed=0)
+    assert world(swapped) == world(seed0) != world(seed1)
+    assert state_differences(learner(swapped), learner(seed1)) == []
+    assert state_differences(learner(swapped), learner(seed0)) != []
+    # the default is the run seed's own world
+    assert world(TrainConfig(**base, seed=1, world_seed=1)) == world(seed1)
+    assert TrainConfig.from_dict(swapped.to_dict()).world_seed == 0
