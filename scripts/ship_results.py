@@ -14,9 +14,9 @@ aec_events/pretrained/NAME.pt, its picture drawn to docs/NAME.png (and a recorde
 anaglyphs copied to docs/NAME-anaglyphs.png), and results.json gets its evaluation on the
 paper's grid (no figure is typed by hand) with the full configuration, the command that trains
 it again and the commit of the code that trained it (--commit; default: this checkout's HEAD).
-Prints the README's tables of all shipped policies, one by one and over seeds (``--table``: only
-those), and writes them into README.md in place of the tables there (``--readme`` alone: only
-that).
+Prints the tables of all shipped policies, one by one and over seeds (``--table``: only
+those), and writes them in place of the tables there into docs/results.md and README.md
+(``--readme`` alone: only that).
 """
 import argparse
 import json
@@ -62,7 +62,7 @@ def train_command(config: dict, out: str) -> str:
 
 
 def results_table(results: dict) -> str:
-    """The README's table of the shipped policies."""
+    """The table of the shipped policies, one by one (docs/results.md)."""
     rows = ["| policy | input | scenes | offset | Cs RMSE (zero torsion) | Cs f | Cg RMSE (zero torsion) | Cg f "
             "| iterations | to 0.5 deg | bars |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in sorted(results.items(), key=lambda item: (item[0].rsplit("-o", 1)[0], item[1]["offset_deg"])):
@@ -94,28 +94,28 @@ def seeds_table(results: dict) -> str:
     return "\n".join(markdown_table(cells)) if cells else ""
 
 
-def readme_with_tables(readme: str, results: dict) -> str:
-    """README text with its two results tables replaced by those of ``results``: the policies'
-    (its rows up to the paper's, which stays) and the seeds' (up to the next blank line)."""
-    lines = readme.split("\n")
-
-    def replace(lines, header, new_rows, end):
-        start = next((i for i, line in enumerate(lines) if line.startswith(header)), None)
-        if start is None:
-            raise ValueError(f"README.md has no table starting {header!r}")
-        stop = next(i for i in range(start, len(lines) + 1) if i == len(lines) or end(lines[i]))
-        return lines[:start] + new_rows + lines[stop:]
-    lines = replace(lines, "| policy | input | scenes |", results_table(results).split("\n"),
-                    lambda line: line.startswith("| paper") or not line.strip())
-    seeds = seeds_table(results)
-    if seeds:
-        lines = replace(lines, "| setting | seeds done |", seeds.split("\n"), lambda line: not line.strip())
-    return "\n".join(lines)
+def with_table(text: str, header: str, table: str) -> str:
+    """Markdown text with the table starting ``header`` replaced by ``table``: its rows up to a
+    paper's row (which stays) or the next blank line."""
+    lines = text.split("\n")
+    start = next((i for i, line in enumerate(lines) if line.startswith(header)), None)
+    if start is None:
+        raise ValueError(f"no table starting {header!r}")
+    stop = next(i for i in range(start, len(lines) + 1)
+                if i == len(lines) or lines[i].startswith("| paper") or not lines[i].strip())
+    return "\n".join(lines[:start] + table.split("\n") + lines[stop:])
 
 
-def write_readme(results: dict) -> None:
-    path = ROOT / "README.md"
-    path.write_text(readme_with_tables(path.read_text(), results))
+# where the tables are: the policies' in docs/results.md, the seeds' in the README
+POLICY_TABLE = ("docs/results.md", "| policy | input | scenes |")
+SEEDS_TABLE = ("README.md", "| setting | seeds done |")
+
+
+def write_tables(results: dict) -> None:
+    for (file, header), table in ((POLICY_TABLE, results_table(results)), (SEEDS_TABLE, seeds_table(results))):
+        if table:
+            path = ROOT / file
+            path.write_text(with_table(path.read_text(), header, table))
 
 
 def shipped_results() -> dict:
@@ -133,13 +133,13 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="*", type=Path, metavar="RUN_DIR")
     parser.add_argument("--table", action="store_true", help="print the table of what is shipped, ship nothing")
-    parser.add_argument("--readme", action="store_true", help="write the tables of what is shipped into README.md")
+    parser.add_argument("--readme", action="store_true", help="write the tables of what is shipped into docs/results.md and README.md")
     parser.add_argument("--commit", help="commit of the code that trained the runs (default: HEAD)")
     args = parser.parse_args(argv)
     if args.table or args.readme or not args.runs:
         results = shipped_results()
         if args.readme:
-            write_readme(results)
+            write_tables(results)
         else:
             print(results_table(results) + "\n\n" + seeds_table(results))
         return 0
@@ -182,7 +182,7 @@ def main(argv=None) -> int:
         results[name] = entry
         print(f"{run} -> {name}" + ("" if entry["bars_met"] else " (its bars are not met)"), file=sys.stderr)
     (PRETRAINED_DIR / RESULTS_FILE).write_text(json.dumps(dict(sorted(results.items())), indent=2) + "\n")
-    write_readme(results)
+    write_tables(results)
     print(results_table(results) + "\n\n" + seeds_table(results))
     return 0
 

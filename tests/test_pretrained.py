@@ -175,6 +175,8 @@ def test_ship_results_names_refuses_and_records_the_full_config_and_command(tmp_
     monkeypatch.setattr(ship, "ROOT", tmp_path / "repo")
     monkeypatch.setattr(ship, "PRETRAINED_DIR", shipped)
     shutil.copyfile(ROOT / "README.md", tmp_path / "repo" / "README.md")
+    (tmp_path / "repo" / "docs").mkdir()
+    shutil.copyfile(ROOT / "docs" / "results.md", tmp_path / "repo" / "docs" / "results.md")
     (tmp_path / "good").mkdir()
     (tmp_path / "tuned").mkdir()
     config = write_policy(tmp_path / "good" / "policy.pt", input="frames", offset_deg=-15.0,
@@ -182,7 +184,7 @@ def test_ship_results_names_refuses_and_records_the_full_config_and_command(tmp_
     write_policy(tmp_path / "tuned" / "policy.pt", input="frames", n_subspaces=100)
 
     assert ship.main([str(tmp_path / "good"), str(tmp_path / "tuned")]) == 2   # nothing shipped
-    assert list(shipped.iterdir()) == [] and not (tmp_path / "repo" / "docs").exists()
+    assert list(shipped.iterdir()) == [] and [p.name for p in (tmp_path / "repo" / "docs").iterdir()] == ["results.md"]
 
     assert ship.main([str(tmp_path / "good"), "--commit", "0123abc"]) == 0
     assert sorted(p.name for p in shipped.iterdir()) == ["frames-o-15-seed0.pt", "results.json"]
@@ -195,14 +197,15 @@ def test_ship_results_names_refuses_and_records_the_full_config_and_command(tmp_
     assert entry["bars_met"] is False   # 30 iterations: shipped all the same, and said so
     assert "| missed |" in ship.results_table({"frames-o-15-seed0": entry})
     assert "| frames-o-15 | 1 of 1 |" in ship.seeds_table({"frames-o-15-seed0": entry})
-    # the README's tables are those of what is shipped, the rest of it as it was
-    readme = (tmp_path / "repo" / "README.md").read_text()
-    assert ship.results_table({"frames-o-15-seed0": entry}) in readme
-    assert ship.seeds_table({"frames-o-15-seed0": entry}) in readme
-    assert "| paper (frames, iCub simulator) |" in readme and "`events-o+15-seed0`" not in readme
-    assert readme.count("\n") == (ROOT / "README.md").read_text().count("\n") - \
-        (len(ship.results_table(pretrained.results()).split("\n")) - 3) - \
-        (len(ship.seeds_table(pretrained.results()).split("\n")) - 3)
+    # the tables are those of what is shipped (one by one in docs/results.md, over seeds in the
+    # README), the rest of each file as it was, the paper's rows included
+    for file, table in (("docs/results.md", ship.results_table), ("README.md", ship.seeds_table)):
+        text = (tmp_path / "repo" / file).read_text()
+        assert table({"frames-o-15-seed0": entry}) in text, file
+        assert "| paper (frames, iCub simulator" in text, file
+        assert "| `events-o+15-seed0` |" not in text and "| events-o+15 |" not in text, file
+        assert text.count("\n") == (ROOT / file).read_text().count("\n") - \
+            (len(table(pretrained.results()).split("\n")) - 3), file
 
 
 def test_every_shipped_policy_is_at_the_defaults_and_evaluates_as_recorded_bars_included():
