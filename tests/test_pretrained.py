@@ -26,7 +26,9 @@ from aec_events.pretrained import (EXECUTION_FIELDS, bars_met, departures_from_d
                                    name_for, resolved_config, shipped_names)
 
 ROOT = Path(__file__).resolve().parents[1]
-MAX_SHIPPED = 24
+# the shipped set: the canonical seeds, the second scene set, the recorded run and the
+# event-driven and firmware encoders' canonical runs (each evaluation here takes ~2 s)
+MAX_SHIPPED = 28
 # keys of a results.json entry that evaluate() does not write
 SHIP_KEYS = ("command", "commit", "alignment", "bars_met")
 
