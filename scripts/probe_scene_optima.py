@@ -11,15 +11,12 @@ pulls a learner that follows its recent fixations off the law.
     python scripts/probe_scene_optima.py CHECKPOINT cs|cg [FOLDER] [--fixations N] [--shifts -2,-1,0,1,2] [--json OUT]
 """
 import argparse
-import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from aec_events.geometry import listing_l2
-from emulator import load_named_textures
-from probes import commands, frozen_run, rewards
+from probes import commands, per_scene, rewards
 
 
 def optima(run, frozen, which: int, shifts: np.ndarray, n_fix: int) -> dict:
@@ -52,18 +49,11 @@ def main() -> None:
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     shifts = np.array([float(s) for s in args.shifts.split(",")])
-    results = {}
-    for name, texture in load_named_textures(args.folder):
-        run, frozen = frozen_run(args.checkpoint)
-        run.source.eyes.schedule.textures = [texture]
-        results[name] = r = optima(run, frozen, ("cs", "cg").index(args.policy), shifts, args.fixations)
-        run.source.close()
-        print(f"{name:<22} top in {r['with_top']:.0%}  optimum {r['median_optimum_deg']:+.2f} deg  "
+    which = ("cs", "cg").index(args.policy)
+    per_scene(args.checkpoint, args.folder, lambda run, frozen: optima(run, frozen, which, shifts, args.fixations),
+              lambda name, r: f"{name:<22} top in {r['with_top']:.0%}  optimum {r['median_optimum_deg']:+.2f} deg  "
               f"spread {r['spread_deg']:.2f} deg  curvature {r['median_curvature_per_deg2'] * 1e3:.2f}e-3 per deg^2",
-              file=sys.stderr, flush=True)
-    if args.json:
-        args.json.write_text(json.dumps(results, indent=1) + "\n")
-
+              args.json)
 
 if __name__ == "__main__":
     main()

@@ -9,16 +9,13 @@ of the window's 10 px cells that saw no event.
     python scripts/probe_scenes.py CHECKPOINT [FOLDER] [--fixations N] [--min-l2 DEG] [--json OUT]
 """
 import argparse
-import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from aec_events.geometry import listing_l2
 from aec_events.scenes import foveal_counts
-from emulator import load_named_textures
-from probes import commands, frozen_run, rewards
+from probes import commands, per_scene, rewards
 
 GAINS = (0.0, 0.5, 1.0, 1.5)
 
@@ -61,19 +58,13 @@ def main() -> None:
     parser.add_argument("--min-l2", type=float, default=1.0)
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
-    results = {}
-    for name, texture in load_named_textures(args.folder):
-        run, frozen = frozen_run(args.checkpoint)
-        run.source.eyes.schedule.textures = [texture]
-        results[name] = r = probe(run, frozen, args.fixations, args.min_l2)
-        run.source.close()
+    def describe(name, r):
         k0, k15 = r["dR_x1e3"]["k=0.0"], r["dR_x1e3"]["k=1.5"]
-        print(f"{name:<22} events/eye {r.get('events_per_eye', float('nan')):8.0f}  empty {r.get('empty_cells', float('nan')):.2f}"
-              f"  dR(k=0) {k0[0]:+.2f}+-{k0[1]:.2f}  dR(k=1.5) {k15[0]:+.2f}+-{k15[1]:.2f}  k* {r['preferred_k']}",
-              file=sys.stderr, flush=True)
-    if args.json:
-        args.json.write_text(json.dumps(results, indent=1) + "\n")
-
+        return (f"{name:<22} events/eye {r.get('events_per_eye', float('nan')):8.0f}  empty "
+                f"{r.get('empty_cells', float('nan')):.2f}  dR(k=0) {k0[0]:+.2f}+-{k0[1]:.2f}  dR(k=1.5) "
+                f"{k15[0]:+.2f}+-{k15[1]:.2f}  k* {r['preferred_k']}")
+    per_scene(args.checkpoint, args.folder, lambda run, frozen: probe(run, frozen, args.fixations, args.min_l2),
+              describe, args.json)
 
 if __name__ == "__main__":
     main()

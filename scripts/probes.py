@@ -51,3 +51,24 @@ def rewards(run, encoder, delivery, torsion_commands, interpolation=None, post_s
 def policy_torsion(run, state) -> tuple[float, float]:
     """The policies' mean (Cs, Cg) at a commanded gaze (P, T, V)."""
     return run.actors["cycloversion"].mean(state), run.actors["cyclovergence"].mean(state)
+
+
+def per_scene(checkpoint, folder, probe, describe, json_path=None) -> dict:
+    """``probe(run, frozen)`` on each image of ``folder`` (default: the default photographs) made
+    the only texture of the checkpoint's run, resumed afresh for each; ``describe(name, result)``
+    prints a line as each ends; the results by scene, written to ``json_path`` if given."""
+    import json
+    import sys
+
+    from emulator import load_named_textures
+    results = {}
+    for name, texture in load_named_textures(folder):
+        run, frozen = frozen_run(checkpoint)
+        run.source.eyes.schedule.textures = [texture]
+        results[name] = probe(run, frozen)
+        run.source.close()
+        print(describe(name, results[name]), file=sys.stderr, flush=True)
+    if json_path:
+        json_path.write_text(json.dumps(results, indent=1) + "\n")
+    return results
+
