@@ -30,8 +30,9 @@ from aec_events import evaluate, load_policy
 from aec_events.metrics import over_seeds
 from aec_events.sweep import markdown_table
 from aec_events.plots import plot_policies
+from aec_events.config import TrainConfig
 from aec_events.pretrained import (EXECUTION_FIELDS, PRETRAINED_DIR, RESULTS_FILE, bars_met,
-                                   defaults_of, departures_from_defaults, kind_of, name_for,
+                                   departures_from_defaults, kind_of, name_for,
                                    resolved_config)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,8 +48,9 @@ def train_options() -> dict[str, str]:
 
 def train_command(config: dict, out: str) -> str:
     """The `aec-events train` command of a configuration: its setting, and every other field
-    that differs from the defaults of its kind (execution-only fields left out)."""
-    defaults = defaults_of(kind_of(config))
+    that differs from the command's own defaults (execution-only fields left out): for a kind
+    of an event-driven encoder its ``--encoder`` too."""
+    defaults = TrainConfig().to_dict()
     options = train_options()
     args = ["aec-events", "train"]
     for key, value in config.items():
