@@ -55,5 +55,6 @@ def main() -> None:
               f"spread {r['spread_deg']:.2f} deg  curvature {r['median_curvature_per_deg2'] * 1e3:.2f}e-3 per deg^2",
               args.json)
 
+
 if __name__ == "__main__":
     main()

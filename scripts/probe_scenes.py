@@ -66,5 +66,6 @@ def main() -> None:
     per_scene(args.checkpoint, args.folder, lambda run, frozen: probe(run, frozen, args.fixations, args.min_l2),
               describe, args.json)
 
+
 if __name__ == "__main__":
     main()

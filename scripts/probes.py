@@ -2,6 +2,8 @@
 chosen torsions on a fixation, made by the same functions training uses."""
 
 import copy
+import json
+import sys
 
 import numpy as np
 
@@ -9,7 +11,7 @@ from aec_events.embedded import EmbeddedTrainer
 from aec_events.encoder import FrozenEncoder
 from aec_events.event_windows import fixation_windows
 from aec_events.messages import TorsionCommand
-from emulator import render_fixation_windows
+from emulator import load_named_textures, render_fixation_windows
 
 
 def frozen_run(checkpoint):
@@ -57,10 +59,6 @@ def per_scene(checkpoint, folder, probe, describe, json_path=None) -> dict:
     """``probe(run, frozen)`` on each image of ``folder`` (default: the default photographs) made
     the only texture of the checkpoint's run, resumed afresh for each; ``describe(name, result)``
     prints a line as each ends; the results by scene, written to ``json_path`` if given."""
-    import json
-    import sys
-
-    from emulator import load_named_textures
     results = {}
     for name, texture in load_named_textures(folder):
         run, frozen = frozen_run(checkpoint)
@@ -71,4 +69,3 @@ def per_scene(checkpoint, folder, probe, describe, json_path=None) -> dict:
     if json_path:
         json_path.write_text(json.dumps(results, indent=1) + "\n")
     return results
-
