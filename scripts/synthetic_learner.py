@@ -9,7 +9,7 @@ fixations (a GASSOM that learns slowly gives a weak torsion signal early on). At
 prints the policies as evaluation takes them: the mean of the averaged parameters' snapshots
 (119 over the run) of its last quarter.
     python scripts/synthetic_learner.py [fixations=N] [offset=O] [seed=S] [k=..] [k_cs=..]
-                 [k_cg=..] [noise=..] [xi_cs=..] [xi_cg=..] [ramp=F] [ACTOR_KEY=VALUE ...]   (as --actor of train)"""
+                 [k_cg=..] [samples=N] [noise=..] [xi_cs=..] [xi_cg=..] [ramp=F] [ACTOR_KEY=VALUE ...]   (as --actor of train)"""
 import sys
 import numpy as np
 import torch
@@ -37,6 +37,7 @@ ramp = float(overrides.pop("ramp", 0))
 noise = float(overrides.pop("noise", 3e-3))
 xi = float(overrides.pop("xi_cs", 0.0)), float(overrides.pop("xi_cg", 0.0))
 fixations = int(overrides.pop("fixations", 3000))
+n_samples = int(overrides.pop("samples", 10))   # torsion samples a fixation (training: iterations_per_fixation)
 o = float(overrides.pop("offset", 0.0))
 seed = int(overrides.pop("seed", 0))
 rng = np.random.default_rng(seed)
@@ -54,11 +55,11 @@ def report(label, cs_net, cg_net):
 for f in range(fixations):
     s = np.array([rng.uniform(-25, 25), rng.uniform(-25, 25), rng.uniform(3, 15)])
     target = np.asarray(listing_l2(*s, o)) + (rng.normal(size=2) * xi if any(xi) else 0.0)
-    samples = {n: actors[n].sample(s, 10, gen) for n in POLICIES}
+    samples = {n: actors[n].sample(s, n_samples, gen) for n in POLICIES}
     maturity = min(1.0, (f + 1) / ramp) if ramp > 0 else 1.0
     r = -maturity * sum(k * (samples[n].actions - float(t)) ** 2
                         for n, t, k in zip(POLICIES, target, (k_cs, k_cg)))
-    r = r + noise * rng.normal(size=10) + 0.1 * rng.normal()
+    r = r + noise * rng.normal(size=n_samples) + 0.1 * rng.normal()
     natural_gradient_update([actors[n] for n in POLICIES], s, [samples[n].mean for n in POLICIES],
                             [samples[n].actions for n in POLICIES], fixation_advantages(r))
     if (f + 1) % max(1, fixations // 119) == 0:
