@@ -85,3 +85,27 @@ def test_the_pre_saccadic_action_is_credited_at_its_own_state(estimator):
                                 more=(((0,), pre_state, [mu_pre], [a_pre]),))
     assert abs(actor.mean(pre_state) - 2.0) < 0.3
     assert abs(actor.mean(post_state) + 1.0) < 0.3
+
+
+@pytest.mark.parametrize("policy,anchor_primary", [("cycloversion", True), ("cyclovergence", False)])
+def test_a_torsion_net_can_hold_listings_law(policy, anchor_primary):
+    """The policy nets have the capacity for the law: fitted to it by regression on training's
+    states they reach it on the evaluation grid, so a learned policy short of it is the learner's."""
+    from aec_events.geometry import listing_l2
+    from aec_events.metrics import evaluation_grid, l2_shape
+    from aec_events.policy import TorsionNet
+    from aec_events.policy_file import net_means
+    rng = np.random.default_rng(0)
+    states = np.stack([rng.uniform(-25, 25, 4000), rng.uniform(-25, 25, 4000), rng.uniform(3, 15, 4000)], 1)
+    target = torch.tensor([listing_l2(*s, 0.0)[0 if policy == "cycloversion" else 1] for s in states],
+                          dtype=torch.float32)
+    net = TorsionNet(generator=torch.Generator().manual_seed(0), anchor_primary=anchor_primary)
+    optimizer = torch.optim.Adam(net.parameters(), 1e-2)
+    x = torch.tensor(states, dtype=torch.float32)
+    for _ in range(2000):
+        optimizer.zero_grad()
+        ((net(x) - target) ** 2).mean().backward()
+        optimizer.step()
+    grid = evaluation_grid(15)
+    rmse, fit = l2_shape(policy, net_means(net, grid), grid, 0.0)
+    assert rmse < 0.05 and abs(fit["f"] - (-0.5 if policy == "cycloversion" else 0.5)) < 0.01
