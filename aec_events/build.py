@@ -140,6 +140,9 @@ def build_encoder(config: TrainConfig) -> Encoder | EventEncoder:
         if sizes != {config.n_subspaces}:
             raise ConfigError(f"{config.gassom_from}: its GASSOMs have {', '.join(map(str, sorted(sizes)))} "
                               f"subspaces, the run {config.n_subspaces} (--subspaces)")
+        if config.gassom:  # the run's own parameters over the loaded code's (lr_end=0: a frozen code)
+            state = {**state, "gassoms": {scale: {**g, "params": {**g["params"], **config.gassom}}
+                                          for scale, g in state["gassoms"].items()}}
         encoder.load_state_dict(state)
     return encoder
 

@@ -136,6 +136,8 @@ class Gassom:
             energies = energies_of(projections)
         p = self.params
         lr, nb_sigma = self.schedule()
+        if lr == 0:   # a frozen code: not even re-orthonormalized
+            return
         table = torch.exp(-self._map_d2_1d / (2 * nb_sigma ** 2))
         table = torch.where(table >= p.weight_floor, table, torch.zeros((), dtype=table.dtype))
         reach = int((table[0] > 0).sum())  # map cells per axis a winner's neighbourhood touches

@@ -52,6 +52,11 @@ effects = np.array(effects)
 print(f"{path}: {n_fix} fixations{' ' + str(overrides) if overrides else ''}, rewards x1e3")
 for name, col in zip(names, effects.T * 1e3):
     print(f"  {name}: effect per sd {col.mean():+.2f} +- {col.std() / np.sqrt(len(col)):.2f} (sd over fixations {col.std():.2f})")
+for name, col in zip(names, effects.T):   # heavy tails: a few fixations carrying the steps
+    dev = col - col.mean()
+    top = np.sort(dev ** 2)[::-1][:max(1, len(dev) // 20)]
+    print(f"  {name}: excess kurtosis {np.mean(dev ** 4) / np.mean(dev ** 2) ** 2 - 3:+.1f} (0 for a normal), "
+          f"top 5% of fixations {top.sum() / np.sum(dev ** 2):.0%} of the variance (a normal: 28%)")
 print(f"  advantages' sd per fixation: median {np.median(spreads) * 1e3:.2f}")
 print(f"  left by the fit (per sample): median {np.median(residuals) * 1e3:.2f}")
 if firings:

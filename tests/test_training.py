@@ -156,6 +156,22 @@ def test_gassoms_of_another_size_and_a_bad_resume_are_clear_errors(tmp_path):
         EmbeddedTrainer.resume(tmp_path / "checkpoint.pt", iterations=-5)
 
 
+def test_the_runs_gassom_parameters_apply_to_gassoms_it_starts_from(tmp_path):
+    """--gassom-from with --gassom KEY=VALUE: the loaded code learns by the run's parameters, so
+    lr_start=0 lr_end=0 freezes it; without them it learns by its own."""
+    from aec_events.checkpoint import write_checkpoint
+    from aec_events.encoder import Encoder
+    code = Encoder(16, {}, 0).state_dict()
+    write_checkpoint(tmp_path / "encoder.pt", {"format": "aec-events-encoder/1", **code})
+    for gassom, frozen in (({"lr_start": 0.0, "lr_end": 0.0}, True), ({}, False)):
+        trainer = EmbeddedTrainer(small_config(input="frames", iterations=20, gassom=gassom,
+                                               gassom_from=str(tmp_path / "encoder.pt")))
+        trainer.train(progress=False)
+        for scale, g in trainer.encoder.gassoms.items():
+            assert g.params.lr_end == (0.0 if frozen else code["gassoms"][scale]["params"]["lr_end"])
+            assert torch.equal(g.bases, code["gassoms"][scale]["bases"]) == frozen
+
+
 def test_check_reproduces_says_whether_a_policy_file_is_this_checkouts_run(tmp_path):
     import subprocess
     import sys
