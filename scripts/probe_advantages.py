@@ -57,6 +57,11 @@ for name, col in zip(names, effects.T):   # heavy tails: a few fixations carryin
     top = np.sort(dev ** 2)[::-1][:max(1, len(dev) // 20)]
     print(f"  {name}: excess kurtosis {np.mean(dev ** 4) / np.mean(dev ** 2) ** 2 - 3:+.1f} (0 for a normal), "
           f"top 5% of fixations {top.sum() / np.sum(dev ** 2):.0%} of the variance (a normal: 28%)")
+for name, col in zip(names, effects.T):   # fixations of one scene asking alike: a correlated push
+    dev = col - col.mean()
+    lags = [float(np.corrcoef(dev[:-k], dev[k:])[0, 1]) for k in (1, 2, 5, 10, 20)]
+    print(f"  {name}: autocorrelation over fixations at lags 1 2 5 10 20: " + " ".join(f"{r:+.2f}" for r in lags)
+          + f" (+-{1 / np.sqrt(len(dev)):.2f} for none)")
 print(f"  advantages' sd per fixation: median {np.median(spreads) * 1e3:.2f}")
 print(f"  left by the fit (per sample): median {np.median(residuals) * 1e3:.2f}")
 if firings:
