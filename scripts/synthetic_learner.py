@@ -9,7 +9,7 @@ fixations (a GASSOM that learns slowly gives a weak torsion signal early on). At
 prints the policies as evaluation takes them: the mean of the averaged parameters' snapshots
 (119 over the run) of its last quarter.
     python scripts/synthetic_learner.py [fixations=N] [offset=O] [seed=S] [k=..] [k_cs=..]
-                 [k_cg=..] [samples=N] [noise=..] [xi_cs=..] [xi_cg=..] [ramp=F] [ACTOR_KEY=VALUE ...]   (as --actor of train)"""
+                 [k_cg=..] [samples=N] [pairs=1] [noise=..] [xi_cs=..] [xi_cg=..] [ramp=F] [ACTOR_KEY=VALUE ...]   (as --actor of train)"""
 import sys
 import numpy as np
 import torch
@@ -37,6 +37,7 @@ ramp = float(overrides.pop("ramp", 0))
 noise = float(overrides.pop("noise", 3e-3))
 xi = float(overrides.pop("xi_cs", 0.0)), float(overrides.pop("xi_cg", 0.0))
 fixations = int(overrides.pop("fixations", 3000))
+pairs = bool(float(overrides.pop("pairs", 0)))  # the cycloversion scored on its pre/post change
 n_samples = int(overrides.pop("samples", 10))   # torsion samples a fixation (training: iterations_per_fixation)
 o = float(overrides.pop("offset", 0.0))
 seed = int(overrides.pop("seed", 0))
@@ -47,25 +48,35 @@ grid = evaluation_grid(15)
 snapshots = {n: [] for n in POLICIES}   # the averaged parameters, as training keeps them
 
 
-def report(label, cs_net, cg_net):
+def report(label, cs_net, cg_net, terms=False):
     (cs, f_cs), (cg, f_cg) = (l2_shape(n, net_means(net, grid), grid, o) for n, net in zip(POLICIES, (cs_net, cg_net)))
-    print(f"{label}: Cs RMSE {cs:.2f} f {f_cs['f']:+.2f}  Cg RMSE {cg:.2f} f {f_cg['f']:+.2f}")
+    print(f"{label}: Cs RMSE {cs:.2f} f {f_cs['f']:+.2f}  Cg RMSE {cg:.2f} f {f_cg['f']:+.2f}"
+          + (f"  (Cs fit {' '.join(f'{k} {v:+.3f}' for k, v in f_cs.items())})" if terms else ""))
 
 
+state = None
 for f in range(fixations):
     s = np.array([rng.uniform(-25, 25), rng.uniform(-25, 25), rng.uniform(3, 15)])
+    s_pre, state = (state if state is not None else s), s   # a saccade from the last gaze to s
     target = np.asarray(listing_l2(*s, o)) + (rng.normal(size=2) * xi if any(xi) else 0.0)
     samples = {n: actors[n].sample(s, n_samples, gen) for n in POLICIES}
     maturity = min(1.0, (f + 1) / ramp) if ramp > 0 else 1.0
     r = -maturity * sum(k * (samples[n].actions - float(t)) ** 2
                         for n, t, k in zip(POLICIES, target, (k_cs, k_cg)))
+    more = ()
+    if pairs:   # the eyes compare the pre- with the post-saccadic view: only the change is scored
+        pre = actors["cycloversion"].sample(s_pre, n_samples, gen)
+        change = samples["cycloversion"].actions - pre.actions
+        wanted = target[0] - listing_l2(*s_pre, o)[0]
+        r = -maturity * (k_cs * (change - wanted) ** 2 + k_cg * (samples["cyclovergence"].actions - target[1]) ** 2)
+        more = (((0,), s_pre, [pre.mean], [pre.actions]),)
     r = r + noise * rng.normal(size=n_samples) + 0.1 * rng.normal()
     natural_gradient_update([actors[n] for n in POLICIES], s, [samples[n].mean for n in POLICIES],
-                            [samples[n].actions for n in POLICIES], fixation_advantages(r))
+                            [samples[n].actions for n in POLICIES], fixation_advantages(r), more=more)
     if (f + 1) % max(1, fixations // 119) == 0:
         for n in POLICIES:
             snapshots[n].append(actors[n].average.clone())
     if (f + 1) % (fixations // 20) == 0:
         report(f"fixation {f + 1}", *(actors[n].averaged_net() for n in POLICIES))
 tail = {n: torch.stack(v[int((1 - TAIL_FRACTION) * len(v)):]).mean(0) for n, v in snapshots.items()}
-report("evaluated (last-quarter average)", *(_net(tail[n], actors[n].params.anchor_primary) for n in POLICIES))
+report("evaluated (last-quarter average)", *(_net(tail[n], actors[n].params.anchor_primary) for n in POLICIES), terms=True)

@@ -37,6 +37,8 @@ def test_synthetic_learner_scene_optimum_noise_changes_the_run_and_zero_keeps_it
     noisy = script("synthetic_learner.py", "fixations=40", "seed=1", "xi_cs=2.4")
     assert noisy != plain
     assert noisy.splitlines()[-1].startswith("evaluated (last-quarter average): Cs RMSE")
+    assert script("synthetic_learner.py", "fixations=40", "seed=1", "samples=10") == plain   # the default
+    assert script("synthetic_learner.py", "fixations=40", "seed=1", "pairs=1") != plain
 
 
 def test_probe_terms_scores_a_term_in_both_directions(tmp_path):
