@@ -52,13 +52,13 @@ effects = np.array(effects)
 print(f"{path}: {n_fix} fixations{' ' + str(overrides) if overrides else ''}, rewards x1e3")
 for name, col in zip(names, effects.T * 1e3):
     print(f"  {name}: effect per sd {col.mean():+.2f} +- {col.std() / np.sqrt(len(col)):.2f} (sd over fixations {col.std():.2f})")
-for name, col in zip(names, effects.T):   # heavy tails: a few fixations carrying the steps
+for name, col in zip(names, effects.T):
     dev = col - col.mean()
+    # heavy tails: a few fixations carrying the steps
     top = np.sort(dev ** 2)[::-1][:max(1, len(dev) // 20)]
     print(f"  {name}: excess kurtosis {np.mean(dev ** 4) / np.mean(dev ** 2) ** 2 - 3:+.1f} (0 for a normal), "
           f"top 5% of fixations {top.sum() / np.sum(dev ** 2):.0%} of the variance (a normal: 28%)")
-for name, col in zip(names, effects.T):   # fixations of one scene asking alike: a correlated push
-    dev = col - col.mean()
+    # fixations of one scene asking alike: a correlated push
     lags = [float(np.corrcoef(dev[:-k], dev[k:])[0, 1]) for k in (1, 2, 5, 10, 20)]
     print(f"  {name}: autocorrelation over fixations at lags 1 2 5 10 20: " + " ".join(f"{r:+.2f}" for r in lags)
           + f" (+-{1 / np.sqrt(len(dev)):.2f} for none)")

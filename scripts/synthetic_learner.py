@@ -61,15 +61,12 @@ for f in range(fixations):
     target = np.asarray(listing_l2(*s, o)) + (rng.normal(size=2) * xi if any(xi) else 0.0)
     samples = {n: actors[n].sample(s, n_samples, gen) for n in POLICIES}
     maturity = min(1.0, (f + 1) / ramp) if ramp > 0 else 1.0
-    r = -maturity * sum(k * (samples[n].actions - float(t)) ** 2
-                        for n, t, k in zip(POLICIES, target, (k_cs, k_cg)))
-    more = ()
+    cs_error, more = samples["cycloversion"].actions - target[0], ()
     if pairs:   # the eyes compare the pre- with the post-saccadic view: only the change is scored
         pre = actors["cycloversion"].sample(s_pre, n_samples, gen)
-        change = samples["cycloversion"].actions - pre.actions
-        wanted = target[0] - listing_l2(*s_pre, o)[0]
-        r = -maturity * (k_cs * (change - wanted) ** 2 + k_cg * (samples["cyclovergence"].actions - target[1]) ** 2)
+        cs_error = cs_error - (pre.actions - listing_l2(*s_pre, o)[0])
         more = (((0,), s_pre, [pre.mean], [pre.actions]),)
+    r = -maturity * (k_cs * cs_error ** 2 + k_cg * (samples["cyclovergence"].actions - target[1]) ** 2)
     r = r + noise * rng.normal(size=n_samples) + 0.1 * rng.normal()
     natural_gradient_update([actors[n] for n in POLICIES], s, [samples[n].mean for n in POLICIES],
                             [samples[n].actions for n in POLICIES], fixation_advantages(r), more=more)
