@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 
 from emulator.dvs import DVS
-from emulator.schedule import TEXTURE_ORIENTATIONS, VERGENCE_SAMPLINGS
+from emulator.schedule import SACCADE_FIELDS, TEXTURE_ORIENTATIONS, VERGENCE_SAMPLINGS
 from emulator.sensor import SensorConfig
 
 from .controller import EXPLORED, LEARNED, POLICIES
@@ -114,6 +114,11 @@ class TrainConfig:
         "orientation is favoured; aligned: each photograph upright in the head frame (upright "
         "photographs carry many vertical edges, and the learned cyclovergence then overshoots "
         "L2 at high vergence: f about +0.75 instead of +0.5)", choices=TEXTURE_ORIENTATIONS)
+    saccade_field: str = option(
+        "sensor", "where saccade targets may lie in the pre-saccadic image: sensor: anywhere a "
+        "full window fits (saccades reach farther in pan than in tilt); disc: also within the "
+        "largest circle about the centre that holds one, alike in every direction",
+        choices=SACCADE_FIELDS)
     # plot resolution and runner internals: set from Python, not options
     snapshots: int = option(119, "snapshots of the averaged policies over training (plots)",
                             cli=False)

@@ -8,6 +8,10 @@ frames fixation's windows), ``Scene``, ``make_scene``, ``load_textures`` and ``T
 saliency-driven saccades). The event-camera head itself is ``emulator.sensor.EventSensor``.
 """
 
+# The stages below use the events' layout and the geometry of aec_events, whose configuration
+# in turn names the emulator's stages: import that package first, whichever a user imports first.
+import aec_events  # noqa: F401
+
 from .dvs import DVS
 from .head import Gaze, Head, eye_poses
 from .renderer import project, render, render_fixation_windows, render_window

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aec_events.geometry import (FOCAL_PX, SENSOR_HEIGHT, SENSOR_WIDTH, depth_for_vergence,
-                                 fixation_angles)
+from aec_events.geometry import (FOCAL_PX, PRINCIPAL_POINT, SENSOR_HEIGHT, SENSOR_WIDTH,
+                                 depth_for_vergence, fixation_angles)
 
 from .head import Gaze, Head
 from .renderer import project, render
@@ -46,20 +46,30 @@ TEXTURE_ORIENTATIONS = ("aligned", "random")
 # "depth": the plane's depth uniform over DEPTH_RANGE_M (the paper); "uniform": vergence straight
 # ahead uniform over the evaluation grid's 3-15 deg
 VERGENCE_SAMPLINGS = ("depth", "uniform")
+# "sensor": any target whose pre-saccadic window lies inside both sensors, a 4:3 rectangle, so
+# saccades reach farther in pan than in tilt; "disc": the target's pre-saccadic image also lies
+# within the largest circle about the principal point that holds a full window, so saccades are
+# alike in every direction (docs/experiments.md: the cycloversion's reward is the change over
+# each saccade, and unequal pan and tilt statistics bias its compromise away from Listing's law)
+SACCADE_FIELDS = ("sensor", "disc")
 
 
 class Schedule:
     def __init__(self, textures, head: Head, rng: np.random.Generator,
                  saccades_per_scene: int = 10, gaze_limit_deg: float = 25.0,
                  vergence_sampling: str = "uniform", window_px: int = 110,
-                 texel_px: float = 1.0, texture_orientation: str = "random"):
+                 texel_px: float = 1.0, texture_orientation: str = "random",
+                 saccade_field: str = "sensor"):
         if vergence_sampling not in VERGENCE_SAMPLINGS:
             raise ValueError(f"vergence sampling must be one of {', '.join(VERGENCE_SAMPLINGS)}, "
                              f"got {vergence_sampling!r}")
         if texture_orientation not in TEXTURE_ORIENTATIONS:
             raise ValueError(f"texture orientation must be one of {', '.join(TEXTURE_ORIENTATIONS)}, "
                              f"got {texture_orientation!r}")
+        if saccade_field not in SACCADE_FIELDS:
+            raise ValueError(f"saccade field must be one of {', '.join(SACCADE_FIELDS)}, got {saccade_field!r}")
         self.texture_orientation = texture_orientation
+        self.saccade_field = saccade_field
         self.textures = textures
         self.head = head
         self.rng = rng
@@ -131,11 +141,14 @@ class Schedule:
         uv_l, uv_r = project(self._candidates, gaze.version, gaze.tilt, gaze.vergence,
                              baseline_m=self.head.baseline_m)
         m = self.window_margin_px
+        radius = (min(SENSOR_WIDTH, SENSOR_HEIGHT) - 1) / 2.0 - m
         inside = np.ones(len(self._candidates), bool)
         for uv in (uv_l, uv_r):
             with np.errstate(invalid="ignore"):
                 inside &= ((uv[:, 0] >= m) & (uv[:, 0] <= SENSOR_WIDTH - 1 - m)
                            & (uv[:, 1] >= m) & (uv[:, 1] <= SENSOR_HEIGHT - 1 - m))
+                if self.saccade_field == "disc":
+                    inside &= np.hypot(uv[:, 0] - PRINCIPAL_POINT[0], uv[:, 1] - PRINCIPAL_POINT[1]) <= radius
         amplitude = np.hypot(self._candidate_gaze[:, 0] - gaze.version,
                              self._candidate_gaze[:, 1] - gaze.tilt)
         return self._in_range & inside & (amplitude >= 1.0)

@@ -9,7 +9,13 @@ fixations (a GASSOM that learns slowly gives a weak torsion signal early on). At
 prints the policies as evaluation takes them: the mean of the averaged parameters' snapshots
 (119 over the run) of its last quarter.
     python scripts/synthetic_learner.py [fixations=N] [offset=O] [seed=S] [k=..] [k_cs=..]
-                 [k_cg=..] [samples=N] [pairs=1] [noise=..] [xi_cs=..] [xi_cg=..] [ramp=F] [ACTOR_KEY=VALUE ...]   (as --actor of train)"""
+                 [k_cg=..] [samples=N] [pairs=1] [noise=..] [xi_cs=..] [xi_cg=..] [ramp=F]
+                 [states=POLICY_FILE] [area=1] [ACTOR_KEY=VALUE ...]   (as --actor of train)
+``states=POLICY_FILE``: the gaze of each fixation is the one that run visited, in its order
+(the world's saccades instead of independent uniform ones). ``area=1`` (with ``pairs=1``): each
+saccade asks for the cycloversion change that makes the target's pre- and post-saccadic images
+agree, Listing's change plus minus half the cross product of the two gaze vectors (pan, tilt in
+rad) -- the torsion a minimal rotation of the eye adds (docs/experiments.md)."""
 import sys
 import numpy as np
 import torch
@@ -41,6 +47,11 @@ pairs = bool(float(overrides.pop("pairs", 0)))  # the cycloversion scored on its
 n_samples = int(overrides.pop("samples", 10))   # torsion samples a fixation (training: iterations_per_fixation)
 o = float(overrides.pop("offset", 0.0))
 seed = int(overrides.pop("seed", 0))
+visited = overrides.pop("states", None)
+area = bool(float(overrides.pop("area", 0)))
+if visited is not None:
+    visited = torch.load(visited, weights_only=False)["visited_states"].numpy().astype(float)
+    fixations = min(fixations, len(visited))
 rng = np.random.default_rng(seed)
 gen = torch.Generator().manual_seed(seed)
 actors = {n: NaturalActor(actor_params(overrides, n), generator=gen) for n in POLICIES}
@@ -56,7 +67,7 @@ def report(label, cs_net, cg_net, terms=False):
 
 state = None
 for f in range(fixations):
-    s = np.array([rng.uniform(-25, 25), rng.uniform(-25, 25), rng.uniform(3, 15)])
+    s = visited[f] if visited is not None else np.array([rng.uniform(-25, 25), rng.uniform(-25, 25), rng.uniform(3, 15)])
     s_pre, state = (state if state is not None else s), s   # a saccade from the last gaze to s
     target = np.asarray(listing_l2(*s, o)) + (rng.normal(size=2) * xi if any(xi) else 0.0)
     samples = {n: actors[n].sample(s, n_samples, gen) for n in POLICIES}
@@ -65,6 +76,9 @@ for f in range(fixations):
     if pairs:   # the eyes compare the pre- with the post-saccadic view: only the change is scored
         pre = actors["cycloversion"].sample(s_pre, n_samples, gen)
         cs_error = cs_error - (pre.actions - listing_l2(*s_pre, o)[0])
+        if area:
+            (p0, t0), (p1, t1) = np.radians(s_pre[:2]), np.radians(s[:2])
+            cs_error = cs_error + np.degrees(0.5 * (p0 * t1 - t0 * p1))
         more = (((0,), s_pre, [pre.mean], [pre.actions]),)
     r = -maturity * (k_cs * cs_error ** 2 + k_cg * (samples["cyclovergence"].actions - target[1]) ** 2)
     r = r + noise * rng.normal(size=n_samples) + 0.1 * rng.normal()

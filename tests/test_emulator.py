@@ -75,6 +75,28 @@ def test_schedule_follows_the_protocol():
             assert nxt.pre_commanded == prev.post_commanded
 
 
+def test_a_disc_saccade_field_makes_saccades_alike_in_pan_and_tilt():
+    # the sensor's 4:3 field lets saccades reach farther in pan than in tilt; the disc does not
+    textures = [np.random.default_rng(0).random((128, 128)).astype(np.float32)]
+    steps = {}
+    for field in ("sensor", "disc"):
+        schedule = emulator.Schedule(textures, emulator.Head(rng=np.random.default_rng(0)),
+                                     np.random.default_rng(1), saccade_field=field)
+        fixations = [schedule.next_fixation() for _ in range(300)]
+        for f in fixations:
+            for uv in emulator.project(f.target_m, *f.pre_actual.as_array()):
+                assert 55 <= uv[0] <= 345 - 55 and 55 <= uv[1] <= 259 - 55
+                if field == "disc":
+                    assert np.hypot(*(uv - np.asarray(PRINCIPAL_POINT))) <= 74.5 + 1e-9
+        step = np.array([f.post_commanded.as_array()[:2] - f.pre_commanded.as_array()[:2]
+                         for f in fixations if not f.scene_changed])
+        steps[field] = step.std(0)
+    assert steps["sensor"][0] > 1.15 * steps["sensor"][1]        # pan steps longer than tilt's
+    assert abs(steps["disc"][0] / steps["disc"][1] - 1) < 0.1    # alike
+    with pytest.raises(ValueError, match="saccade field"):
+        emulator.Schedule(textures, emulator.Head(), np.random.default_rng(1), saccade_field="square")
+
+
 def test_schedule_is_reproducible_and_resumable():
     textures = [np.random.default_rng(0).random((128, 128)).astype(np.float32)]
     def make():
