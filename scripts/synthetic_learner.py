@@ -89,5 +89,7 @@ for f in range(fixations):
             snapshots[n].append(actors[n].average.clone())
     if (f + 1) % (fixations // 20) == 0:
         report(f"fixation {f + 1}", *(actors[n].averaged_net() for n in POLICIES))
-tail = {n: torch.stack(v[int((1 - TAIL_FRACTION) * len(v)):]).mean(0) for n, v in snapshots.items()}
-report("evaluated (last-quarter average)", *(_net(tail[n], actors[n].params.anchor_primary) for n in POLICIES), terms=True)
+for fraction in (TAIL_FRACTION, 0.5):   # the evaluated average, and a longer one beside it
+    tail = {n: torch.stack(v[int((1 - fraction) * len(v)):]).mean(0) for n, v in snapshots.items()}
+    label = "evaluated (last-quarter average)" if fraction == TAIL_FRACTION else f"last-{fraction:g} average"
+    report(label, *(_net(tail[n], actors[n].params.anchor_primary) for n in POLICIES), terms=True)

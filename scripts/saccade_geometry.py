@@ -1,0 +1,127 @@
+"""What each saccade asks of the cycloversion, by geometry, and what compromise a run's saccades
+make of it (docs/experiments.md, "Each saccade asks for the torsion of a minimal rotation").
+
+The target's pre- and post-saccadic images agree when the eye turns about the axis perpendicular
+to its old and new lines of sight (a minimal rotation). From a gaze g0 on Listing's law to g1
+that adds ``minimal_rotation_torsion(g0, g1)`` to Listing's change of torsion: to second order
+-(p0 t1 - t0 p1) / 2 (pan, tilt in rad), Helmholtz's half-angle rule. No torsion law can meet
+it on every saccade, so a learner scored on the change settles on a compromise, which depends
+on the saccades it makes.
+
+    PYTHONPATH=scripts python scripts/saccade_geometry.py probe CHECKPOINT [FIXATIONS]
+        each fixation's best post-saccadic cycloversion shift from Eq. 1 (the pre-saccadic one at
+        Eq. 1's) under the checkpoint's frozen code, against the minimal rotation's torsion
+    python scripts/saccade_geometry.py compromise POLICY_FILE [...]
+        the least-squares torsion over the run's own pairs of successive gazes (visited_states)
+        and its distance from Listing's law; the gaze's step sizes and autocorrelations
+"""
+import sys
+
+import numpy as np
+import torch
+
+from aec_events.geometry import eye_rotation, helmholtz_from_rotation, listing_l2
+from aec_events.metrics import PAN_RANGE, TILT_RANGE, quadratic_fit
+
+SHIFTS_DEG = np.array([-4.0, -2.0, 0.0, 2.0, 4.0])
+DEGREE = 4   # of the polynomial the compromise is fitted with: freer than Eq. 8's quadratic
+
+
+def minimal_rotation_torsion(g0_deg, g1_deg) -> float:
+    """Torsion (deg) beyond Listing's change that a saccade from g0 to g1 (pan, tilt in deg; both
+    on Listing's law, Eq. 1) needs for the target's images to agree: the post-saccadic eye
+    turned from the pre-saccadic one by the minimal rotation, as a Helmholtz torsion."""
+    (p0, t0), (p1, t1) = g0_deg, g1_deg
+    R0 = eye_rotation(t0, p0, float(listing_l2(p0, t0, 0.0)[0]))
+    R1 = _minimal_rotation(R0[:, 2], eye_rotation(t1, p1)[:, 2]) @ R0   # on g1's line of sight
+    return float(helmholtz_from_rotation(R1)[2] - listing_l2(p1, t1, 0.0)[0])
+
+
+def _minimal_rotation(a, b) -> np.ndarray:
+    """The rotation about a x b that takes unit vector a to unit vector b (Rodrigues)."""
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    axis, c = np.cross(a, b), float(a @ b)
+    s = np.linalg.norm(axis)
+    if s < 1e-12:
+        return np.eye(3)
+    k = axis / s
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * K + (1 - c) * K @ K
+
+
+def second_order_torsion(g0_deg, g1_deg) -> np.ndarray:
+    """-(p0 t1 - t0 p1) / 2 in deg, the minimal rotation's torsion to second order (broadcasts
+    over (..., 2) arrays of pan, tilt in deg)."""
+    g0, g1 = np.radians(g0_deg), np.radians(g1_deg)
+    return np.degrees(-0.5 * (g0[..., 0] * g1[..., 1] - g0[..., 1] * g1[..., 0]))
+
+
+def probe(checkpoint: str, n_fix: int) -> None:
+    from probes import commands, frozen_run, rewards
+    run, frozen = frozen_run(checkpoint)
+    o = run.config.offset_deg
+    tops, curvatures, asked = [], [], []
+    for _ in range(n_fix):
+        delivery = run.source.next()
+        pre_state, post_state = delivery.joints_pre.as_array(), delivery.joints_post.as_array()
+        pre = tuple(float(v) for v in listing_l2(*pre_state, o))
+        post = np.tile([float(v) for v in listing_l2(*post_state, o)], (len(SHIFTS_DEG), 1))
+        post[:, 0] += SHIFTS_DEG
+        r = rewards(run, frozen, delivery, commands(post, [pre] * len(SHIFTS_DEG)))
+        a, b, _ = np.polyfit(SHIFTS_DEG, r, 2)
+        if a < 0 and abs(b / (2 * a)) < 2 * SHIFTS_DEG.max():   # a top within reach
+            tops.append(-b / (2 * a))
+            curvatures.append(-2 * a)
+            asked.append(minimal_rotation_torsion(pre_state[:2], post_state[:2]))
+    run.source.close()
+    tops, w, asked = np.array(tops), np.array(curvatures), np.array(asked)
+    print(f"{checkpoint}: {len(tops)} of {n_fix} fixations with a top")
+    print(f"  sd of the best shift {tops.std():.2f} deg, of the minimal rotation's torsion {asked.std():.2f} deg")
+    print(f"  r {np.corrcoef(tops, asked)[0, 1]:.2f}, slope {np.polyfit(asked, tops, 1)[0]:.2f}, "
+          f"slope weighted by curvature {np.sum(w * asked * tops) / np.sum(w * asked ** 2):.2f}")
+
+
+def _powers(g_rad: np.ndarray) -> np.ndarray:
+    p, t = (g_rad / np.radians(20.0)).T
+    return np.stack([p ** i * t ** j for i in range(DEGREE + 1) for j in range(DEGREE + 1 - i) if i + j], 1)
+
+
+def compromise(states_deg: np.ndarray) -> tuple[float, dict]:
+    """(RMSE in deg from Listing's law, Eq. 8's fit) of the torsion whose change over each pair
+    of successive gazes best meets Listing's change plus the minimal rotation's torsion."""
+    g = np.radians(states_deg[:, :2])
+    asked = np.radians(second_order_torsion(states_deg[:-1, :2], states_deg[1:, :2]))
+    A = _powers(g[1:]) - _powers(g[:-1])
+    coef = np.linalg.solve(A.T @ A + 1e-6 * len(A) * np.eye(A.shape[1]), A.T @ asked)
+    axis_p, axis_t = np.radians(np.linspace(*PAN_RANGE, 41)), np.radians(np.linspace(*TILT_RANGE, 41))
+    P, T = (x.ravel() for x in np.meshgrid(axis_p, axis_t, indexing="ij"))
+    extra = _powers(np.stack([P, T], 1)) @ coef
+    fit = quadratic_fit(P, T, -P * T / 2 + extra)
+    return float(np.degrees(np.sqrt(np.mean(extra ** 2)))), fit
+
+
+def _autocorrelation(x: np.ndarray) -> float:
+    x = x - x.mean()
+    return float((x[:-1] * x[1:]).mean() / x.var())
+
+
+def main() -> None:
+    if len(sys.argv) < 3 or sys.argv[1] not in ("probe", "compromise"):
+        sys.exit(__doc__)
+    if sys.argv[1] == "probe":
+        probe(sys.argv[2], int(sys.argv[3]) if len(sys.argv) > 3 else 200)
+        return
+    for path in sys.argv[2:]:
+        states = torch.load(path, weights_only=False)["visited_states"].numpy().astype(float)
+        steps = np.diff(states[:, :2], axis=0)
+        print(f"{path}: {len(states)} fixations; steps sd pan {steps[:, 0].std():.1f} tilt "
+              f"{steps[:, 1].std():.1f} deg, autocorrelation pan {_autocorrelation(states[:, 0]):+.2f} "
+              f"tilt {_autocorrelation(states[:, 1]):+.2f}")
+        for label, part in (("last quarter", states[-len(states) // 4:]), ("all", states)):
+            error, fit = compromise(part)
+            print(f"  compromise over {label}: {error:.2f} deg from Listing's law, "
+                  + " ".join(f"{k} {v:+.3f}" for k, v in fit.items() if k != "a"))
+
+
+if __name__ == "__main__":
+    main()
