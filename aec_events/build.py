@@ -66,7 +66,7 @@ def build_eyes(config: TrainConfig, textures: list | None = None):
     schedule = Schedule(textures, head, np.random.default_rng(stage_seed(config, "schedule")),
                         saccades_per_scene=config.saccades_per_scene, vergence_sampling=config.vergence_sampling,
                         texture_orientation=config.texture_orientation,
-                        saccade_field=config.saccade_field)
+                        saccade_field=config.saccade_field, scene_order=config.scene_order)
     sensor = None
     if config.input == "events":
         sensor = EventSensor(head, config.sensor_config, seed=_int_seed(config, "sensor"))

@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 
 from emulator.dvs import DVS
-from emulator.schedule import SACCADE_FIELDS, TEXTURE_ORIENTATIONS, VERGENCE_SAMPLINGS
+from emulator.schedule import SACCADE_FIELDS, SCENE_ORDERS, TEXTURE_ORIENTATIONS, VERGENCE_SAMPLINGS
 from emulator.sensor import SensorConfig
 
 from .controller import EXPLORED, LEARNED, POLICIES
@@ -119,6 +119,11 @@ class TrainConfig:
         "full window fits (saccades reach farther in pan than in tilt); disc: also within the "
         "largest circle about the centre that holds one, alike in every direction",
         choices=SACCADE_FIELDS)
+    scene_order: str = option(
+        "drawn", "drawn: each scene drawn anew; reflected: every other scene the point "
+        "reflection of the one before through the straight-ahead line (its texture turned by 180 "
+        "deg, its saccades reflected), so that no side of the gaze space is favoured by chance",
+        choices=SCENE_ORDERS)
     # plot resolution and runner internals: set from Python, not options
     snapshots: int = option(119, "snapshots of the averaged policies over training (plots)",
                             cli=False)

@@ -52,6 +52,10 @@ VERGENCE_SAMPLINGS = ("depth", "uniform")
 # alike in every direction (docs/experiments.md: the cycloversion's reward is the change over
 # each saccade, and unequal pan and tilt statistics bias its compromise away from Listing's law)
 SACCADE_FIELDS = ("sensor", "disc")
+# "drawn": each scene drawn anew; "reflected": every other scene the point reflection of the one
+# before through the straight-ahead line (its texture turned by 180 deg, its saccades' targets
+# reflected where the gaze allows), so that the odd moments of the gaze cancel pair by pair
+SCENE_ORDERS = ("drawn", "reflected")
 
 
 class Schedule:
@@ -59,7 +63,7 @@ class Schedule:
                  saccades_per_scene: int = 10, gaze_limit_deg: float = 25.0,
                  vergence_sampling: str = "uniform", window_px: int = 110,
                  texel_px: float = 1.0, texture_orientation: str = "random",
-                 saccade_field: str = "sensor"):
+                 saccade_field: str = "sensor", scene_order: str = "drawn"):
         if vergence_sampling not in VERGENCE_SAMPLINGS:
             raise ValueError(f"vergence sampling must be one of {', '.join(VERGENCE_SAMPLINGS)}, "
                              f"got {vergence_sampling!r}")
@@ -70,6 +74,11 @@ class Schedule:
             raise ValueError(f"saccade field must be one of {', '.join(SACCADE_FIELDS)}, got {saccade_field!r}")
         self.texture_orientation = texture_orientation
         self.saccade_field = saccade_field
+        if scene_order not in SCENE_ORDERS:
+            raise ValueError(f"scene order must be one of {', '.join(SCENE_ORDERS)}, got {scene_order!r}")
+        self.reflected_scenes = scene_order == "reflected"
+        self._scene_targets: list[int] = []   # the targets of the scene the next one reflects
+        self.reflection_misses = 0            # reflected targets out of reach: drawn instead
         self.textures = textures
         self.head = head
         self.rng = rng
@@ -121,13 +130,21 @@ class Schedule:
         self._in_range = (np.abs(P) <= self.gaze_limit_deg) & (np.abs(T) <= self.gaze_limit_deg)
         self._aimed_baseline_m = self.head.baseline_m
 
+    def _reflecting(self) -> bool:
+        return self.reflected_scenes and (self.saccade_index // self.saccades_per_scene) % 2 == 1
+
     def _new_scene(self):
-        index = int(self.rng.integers(len(self.textures)))
-        h, w = self.textures[index].shape
-        self.scene_params = (index, self._sample_depth(), float(self.rng.uniform(0, w)),
-                             float(self.rng.uniform(0, h)))
-        if self.texture_orientation == "random":  # drawn last: "aligned" keeps its stream
-            self.scene_params += (float(self.rng.uniform(0.0, 360.0)),)
+        if self._reflecting():   # the same plane, its texture turned about the straight-ahead point
+            index, depth, ou, ov, *angle = self.scene_params
+            self.scene_params = (index, depth, ou, ov, ((angle[0] if angle else 0.0) + 180.0) % 360.0)
+        else:
+            self._scene_targets = []
+            index = int(self.rng.integers(len(self.textures)))
+            h, w = self.textures[index].shape
+            self.scene_params = (index, self._sample_depth(), float(self.rng.uniform(0, w)),
+                                 float(self.rng.uniform(0, h)))
+            if self.texture_orientation == "random":  # drawn last: "aligned" keeps its stream
+                self.scene_params += (float(self.rng.uniform(0.0, 360.0)),)
         self._build_scene(self.scene_params)
         # Keep the gaze direction of the last fixation, converged on the new plane.
         P, T = self.gaze_commanded.version, self.gaze_commanded.tilt
@@ -161,9 +178,20 @@ class Schedule:
         self._aim()
         pre_commanded, pre_actual = self.gaze_commanded, self.gaze_actual
         valid = self._valid_targets(pre_actual)
-        if not valid.any():  # cannot happen inside +-25 deg; fall back to the plane's centre
-            valid = self._in_range.copy()
-        k = sample_target(self._saliency, valid, self.rng)
+        k = None
+        if self._reflecting():
+            # the candidates lie on a grid symmetric about the straight-ahead line
+            reflected = len(self._candidates) - 1 - self._scene_targets[self.saccade_index % self.saccades_per_scene]
+            if valid[reflected]:
+                k = reflected
+            else:
+                self.reflection_misses += 1
+        if k is None:
+            if not valid.any():  # cannot happen inside +-25 deg; fall back to the plane's centre
+                valid = self._in_range.copy()
+            k = sample_target(self._saliency, valid, self.rng)
+        if self.reflected_scenes and not self._reflecting():
+            self._scene_targets.append(int(k))
         post_commanded = Gaze(*map(float, self._candidate_gaze[k]))
         post_actual = self.head.actual(post_commanded)
         self.gaze_commanded, self.gaze_actual = post_commanded, post_actual
@@ -175,6 +203,7 @@ class Schedule:
     def state_dict(self) -> dict:
         return {"rng": self.rng.bit_generator.state, "head_rng": self.head.rng.bit_generator.state,
                 "saccade_index": self.saccade_index, "scene_params": self.scene_params,
+                "scene_targets": list(self._scene_targets), "reflection_misses": self.reflection_misses,
                 "gaze_commanded": self.gaze_commanded.as_array().tolist(),
                 "gaze_actual": None if self.gaze_actual is None else self.gaze_actual.as_array().tolist()}
 
@@ -182,6 +211,8 @@ class Schedule:
         self.rng.bit_generator.state = state["rng"]
         self.head.rng.bit_generator.state = state["head_rng"]
         self.saccade_index = state["saccade_index"]
+        self._scene_targets = list(state.get("scene_targets", []))   # none in older checkpoints
+        self.reflection_misses = int(state.get("reflection_misses", 0))
         self.scene_params = state["scene_params"]
         self.gaze_commanded = Gaze(*state["gaze_commanded"])
         self.gaze_actual = None if state["gaze_actual"] is None else Gaze(*state["gaze_actual"])

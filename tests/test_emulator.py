@@ -97,6 +97,33 @@ def test_a_disc_saccade_field_makes_saccades_alike_in_pan_and_tilt():
         emulator.Schedule(textures, emulator.Head(), np.random.default_rng(1), saccade_field="square")
 
 
+def test_reflected_scenes_come_in_point_reflected_pairs_and_resume():
+    textures = [np.random.default_rng(0).random((128, 128)).astype(np.float32)]
+    def make():
+        return emulator.Schedule(textures, emulator.Head(rng=np.random.default_rng(0)),
+                                 np.random.default_rng(1), saccade_field="disc", scene_order="reflected")
+    schedule = make()
+    fixations = [schedule.next_fixation() for _ in range(40)]
+    for first, second in ((fixations[i:i + 10], fixations[i + 10:i + 20]) for i in (0, 20)):
+        a, b = first[0].scene, second[0].scene
+        assert b.texture_index == a.texture_index and b.depth_m == a.depth_m
+        assert (b.origin_u, b.origin_v) == (a.origin_u, a.origin_v)
+        assert np.isclose((b.texture_angle_deg - a.texture_angle_deg) % 360, 180)
+        reflected = [np.allclose(g.post_commanded.as_array()[:2], -f.post_commanded.as_array()[:2])
+                     and np.isclose(g.post_commanded.vergence, f.post_commanded.vergence)
+                     for f, g in zip(first, second)]
+        # a reflected target out of the gaze's reach is drawn instead, and counted
+        assert sum(reflected) >= 8 and sum(reflected) + schedule.reflection_misses >= 10
+    # resumes in the middle of a reflected scene (fixations 50-59)
+    for _ in range(15):
+        schedule.next_fixation()
+    state = schedule.state_dict()
+    fixations = [schedule.next_fixation() for _ in range(15)]
+    resumed = make()
+    resumed.load_state_dict(state)
+    assert [f.post_actual for f in fixations] == [resumed.next_fixation().post_actual for _ in range(15)]
+
+
 def test_schedule_is_reproducible_and_resumable():
     textures = [np.random.default_rng(0).random((128, 128)).astype(np.float32)]
     def make():
