@@ -10,6 +10,7 @@ from aec_events.config import TrainConfig
 from aec_events.embedded import EmbeddedTrainer
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+SHIPPED_SEED1 = Path(__file__).resolve().parents[1] / "aec_events" / "pretrained" / "events-o+0-seed1.pt"
 
 
 def script(name: str, *args) -> str:
@@ -36,9 +37,28 @@ def test_synthetic_learner_scene_optimum_noise_changes_the_run_and_zero_keeps_it
     assert script("synthetic_learner.py", "fixations=40", "seed=1", "xi_cs=0", "xi_cg=0") == plain
     noisy = script("synthetic_learner.py", "fixations=40", "seed=1", "xi_cs=2.4")
     assert noisy != plain
-    assert noisy.splitlines()[-1].startswith("evaluated (last-quarter average): Cs RMSE")
+    assert any(line.startswith("evaluated (last-quarter average): Cs RMSE") for line in noisy.splitlines())
     assert script("synthetic_learner.py", "fixations=40", "seed=1", "samples=10") == plain   # the default
-    assert script("synthetic_learner.py", "fixations=40", "seed=1", "pairs=1") != plain
+    pairs = script("synthetic_learner.py", "fixations=40", "seed=1", "pairs=1")
+    assert pairs != plain
+    # the minimal rotation's torsion asked of each saccade, and a run's own gazes, each change it
+    assert script("synthetic_learner.py", "fixations=40", "seed=1", "pairs=1", "area=1") != pairs
+    assert script("synthetic_learner.py", "fixations=40", "seed=1", "pairs=1", f"states={SHIPPED_SEED1}") != pairs
+
+
+def test_saccade_geometry_meets_the_half_angle_rule_and_a_runs_compromise_is_reported():
+    sys.path.insert(0, str(SCRIPTS))
+    import saccade_geometry as g
+    # from the primary position a saccade is a minimal rotation already: Listing's law (Eq. 1 is
+    # the law to second order, so a hundredth of a degree at 15 and -10 deg)
+    assert abs(g.minimal_rotation_torsion((0.0, 0.0), (15.0, -10.0))) < 0.02
+    # between tertiary gazes: -(p0 t1 - t0 p1)/2 to second order
+    exact = g.minimal_rotation_torsion((20.0, 0.0), (0.0, 20.0))
+    assert abs(exact - float(g.second_order_torsion(np.array([20.0, 0.0]), np.array([0.0, 20.0])))) < 0.1
+    assert abs(exact + 3.56) < 0.01
+    out = script("saccade_geometry.py", "compromise", SHIPPED_SEED1)
+    # the training's saccades reach farther in pan than in tilt: a compromise short of f -0.5
+    assert "autocorrelation pan +0.26 tilt +0.51" in out and "compromise over all:" in out and "f -0.38" in out
 
 
 def test_probe_terms_scores_a_term_in_both_directions(tmp_path):
