@@ -72,10 +72,10 @@ class Schedule:
                              f"got {texture_orientation!r}")
         if saccade_field not in SACCADE_FIELDS:
             raise ValueError(f"saccade field must be one of {', '.join(SACCADE_FIELDS)}, got {saccade_field!r}")
-        self.texture_orientation = texture_orientation
-        self.saccade_field = saccade_field
         if scene_order not in SCENE_ORDERS:
             raise ValueError(f"scene order must be one of {', '.join(SCENE_ORDERS)}, got {scene_order!r}")
+        self.texture_orientation = texture_orientation
+        self.saccade_field = saccade_field
         self.reflected_scenes = scene_order == "reflected"
         self._scene_targets: list[int] = []   # the targets of the scene the next one reflects
         self.reflection_misses = 0            # reflected targets out of reach: drawn instead

@@ -24,6 +24,7 @@ from aec_events.geometry import listing_l2
 from aec_events.learner import NaturalActor, fixation_advantages, natural_gradient_update
 from aec_events.metrics import evaluation_grid, l2_shape
 from aec_events.policy_file import TAIL_FRACTION, _net, net_means
+from saccade_geometry import second_order_torsion   # scripts/, beside this one
 
 overrides = dict(kv.split("=") for kv in sys.argv[1:] if "=" in kv)
 def _value(k, v):
@@ -77,8 +78,7 @@ for f in range(fixations):
         pre = actors["cycloversion"].sample(s_pre, n_samples, gen)
         cs_error = cs_error - (pre.actions - listing_l2(*s_pre, o)[0])
         if area:
-            (p0, t0), (p1, t1) = np.radians(s_pre[:2]), np.radians(s[:2])
-            cs_error = cs_error + np.degrees(0.5 * (p0 * t1 - t0 * p1))
+            cs_error = cs_error - second_order_torsion(s_pre[:2], s[:2])
         more = (((0,), s_pre, [pre.mean], [pre.actions]),)
     r = -maturity * (k_cs * cs_error ** 2 + k_cg * (samples["cyclovergence"].actions - target[1]) ** 2)
     r = r + noise * rng.normal(size=n_samples) + 0.1 * rng.normal()
