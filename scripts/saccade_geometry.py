@@ -14,6 +14,11 @@ on the saccades it makes.
     python scripts/saccade_geometry.py compromise POLICY_FILE [...]
         the least-squares torsion over the run's own pairs of successive gazes (visited_states)
         and its distance from Listing's law; the gaze's step sizes and autocorrelations
+    PYTHONPATH=scripts python scripts/saccade_geometry.py directions CHECKPOINT [FIXATIONS]
+        each fixation's reward over a 3 x 3 design of pre- and post-saccadic cycloversion shifts
+        about Eq. 1 (frozen code), fitted by a quadratic: whether it depends on the change alone,
+        the f at which the fixations' rewards sum to a top, and what horizontal, oblique and
+        vertical saccades ask of f; the reward's curvature against the saccade's amplitude
 """
 import sys
 
@@ -81,6 +86,54 @@ def probe(checkpoint: str, n_fix: int) -> None:
           f"slope weighted by curvature {np.sum(w * asked * tops) / np.sum(w * asked ** 2):.2f}")
 
 
+DESIGN_DEG = np.array([(pre, post) for pre in (-3.0, 0.0, 3.0) for post in (-3.0, 0.0, 3.0)])
+
+
+def directions(checkpoint: str, n_fix: int, seed: int = 0) -> None:
+    from probes import commands, frozen_run, rewards
+    run, frozen = frozen_run(checkpoint)
+    o = run.config.offset_deg
+    c0, c1 = DESIGN_DEG.T
+    X = np.stack([c1 ** 2, c0 ** 2, c0 * c1, c1, c0, np.ones(len(DESIGN_DEG))], 1)
+    gazes, coef = [], []
+    for _ in range(n_fix):
+        delivery = run.source.next()
+        s0, s1 = delivery.joints_pre.as_array(), delivery.joints_post.as_array()
+        pre, post = (np.tile([float(v) for v in listing_l2(*s, o)], (len(DESIGN_DEG), 1)) for s in (s0, s1))
+        pre[:, 0] += c0
+        post[:, 0] += c1
+        r = rewards(run, frozen, delivery, commands(post, pre))
+        gazes.append([*s0[:2], *s1[:2]])
+        coef.append(np.linalg.lstsq(X, r, rcond=None)[0])
+    run.source.close()
+    g, (A, B, C, D, E, _) = np.array(gazes), np.array(coef).T
+    # per unit of f, the torsion (deg) the term p t adds at the pre- and post-saccadic gaze
+    q0, q1 = (np.degrees(np.radians(g[:, i]) * np.radians(g[:, i + 1])) for i in (0, 2))
+
+    def f_top(i):   # the f at which the summed quadratic rewards of fixations i have their top
+        quad = np.sum(A[i] * q1[i] ** 2 + B[i] * q0[i] ** 2 + C[i] * q0[i] * q1[i])
+        return -0.5 - np.sum(D[i] * q1[i] + E[i] * q0[i]) / (2 * quad)
+
+    rng = np.random.default_rng(seed)
+    spread = lambda i: np.std([f_top(rng.choice(i, len(i))) for _ in range(500)])  # noqa: E731
+    every = np.arange(n_fix)
+    print(f"{checkpoint}: {n_fix} fixations")
+    print(f"  reward = A post^2 + B pre^2 + C pre post + ...: A {A.mean():.2e}, B {B.mean():.2e}, "
+          f"-C/2 {-C.mean() / 2:.2e} (equal if it depends on the change alone)")
+    print(f"  the rewards' top: f {f_top(every):+.3f} +- {spread(every):.3f} (bootstrap)")
+    step = g[:, 2:] - g[:, :2]
+    angle = np.degrees(np.arctan2(np.abs(step[:, 1]), np.abs(step[:, 0])))
+    for lo, hi, label in ((0, 30, "horizontal"), (30, 60, "oblique"), (60, 91, "vertical")):
+        i = every[(angle >= lo) & (angle < hi)]
+        print(f"  {label:10s} saccades ({lo}-{min(hi, 90)} deg from the horizontal, {len(i)}): "
+              f"their top f {f_top(i):+.2f} +- {spread(i):.2f}")
+    amplitude = np.hypot(*step.T)
+    for lo, hi in ((0, 10), (10, 20), (20, 30), (30, 90)):
+        i = (amplitude >= lo) & (amplitude < hi)
+        print(f"  amplitude {lo}-{hi} deg ({i.sum()}): curvature of the reward in the change "
+              f"{-2 * A[i].mean():.2e} per deg^2")
+
+
 def _powers(g_rad: np.ndarray) -> np.ndarray:
     p, t = (g_rad / np.radians(20.0)).T
     return np.stack([p ** i * t ** j for i in range(DEGREE + 1) for j in range(DEGREE + 1 - i) if i + j], 1)
@@ -106,10 +159,11 @@ def _autocorrelation(x: np.ndarray) -> float:
 
 
 def main() -> None:
-    if len(sys.argv) < 3 or sys.argv[1] not in ("probe", "compromise"):
+    if len(sys.argv) < 3 or sys.argv[1] not in ("probe", "compromise", "directions"):
         sys.exit(__doc__)
-    if sys.argv[1] == "probe":
-        probe(sys.argv[2], int(sys.argv[3]) if len(sys.argv) > 3 else 200)
+    if sys.argv[1] in ("probe", "directions"):
+        command = probe if sys.argv[1] == "probe" else directions
+        command(sys.argv[2], int(sys.argv[3]) if len(sys.argv) > 3 else 200)
         return
     for path in sys.argv[2:]:
         states = torch.load(path, weights_only=False)["visited_states"].numpy().astype(float)
