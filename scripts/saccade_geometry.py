@@ -106,32 +106,43 @@ def directions(checkpoint: str, n_fix: int, seed: int = 0) -> None:
         gazes.append([*s0[:2], *s1[:2]])
         coef.append(np.linalg.lstsq(X, r, rcond=None)[0])
     run.source.close()
-    g, (A, B, C, D, E, _) = np.array(gazes), np.array(coef).T
-    # per unit of f, the torsion (deg) the term p t adds at the pre- and post-saccadic gaze
-    q0, q1 = (np.degrees(np.radians(g[:, i]) * np.radians(g[:, i + 1])) for i in (0, 2))
-
-    def f_top(i):   # the f at which the summed quadratic rewards of fixations i have their top
-        quad = np.sum(A[i] * q1[i] ** 2 + B[i] * q0[i] ** 2 + C[i] * q0[i] * q1[i])
-        return -0.5 - np.sum(D[i] * q1[i] + E[i] * q0[i]) / (2 * quad)
-
+    g, coef = np.array(gazes), np.array(coef)
+    A, C = coef[:, 0], coef[:, 2]
     rng = np.random.default_rng(seed)
-    spread = lambda i: np.std([f_top(rng.choice(i, len(i))) for _ in range(500)])  # noqa: E731
+
+    def top(i) -> str:
+        if len(i) < 2:
+            return "none"
+        spread = np.std([summed_top(coef[j], g[j]) for j in (rng.choice(i, len(i)) for _ in range(500))])
+        return f"{summed_top(coef[i], g[i]):+.3f} +- {spread:.3f}"
+
     every = np.arange(n_fix)
     print(f"{checkpoint}: {n_fix} fixations")
-    print(f"  reward = A post^2 + B pre^2 + C pre post + ...: A {A.mean():.2e}, B {B.mean():.2e}, "
+    print(f"  reward = A post^2 + B pre^2 + C pre post + ...: A {A.mean():.2e}, B {coef[:, 1].mean():.2e}, "
           f"-C/2 {-C.mean() / 2:.2e} (equal if it depends on the change alone)")
-    print(f"  the rewards' top: f {f_top(every):+.3f} +- {spread(every):.3f} (bootstrap)")
+    print(f"  the rewards' top: f {top(every)} (bootstrap)")
     step = g[:, 2:] - g[:, :2]
     angle = np.degrees(np.arctan2(np.abs(step[:, 1]), np.abs(step[:, 0])))
     for lo, hi, label in ((0, 30, "horizontal"), (30, 60, "oblique"), (60, 91, "vertical")):
         i = every[(angle >= lo) & (angle < hi)]
         print(f"  {label:10s} saccades ({lo}-{min(hi, 90)} deg from the horizontal, {len(i)}): "
-              f"their top f {f_top(i):+.2f} +- {spread(i):.2f}")
+              f"their top f {top(i)}")
     amplitude = np.hypot(*step.T)
     for lo, hi in ((0, 10), (10, 20), (20, 30), (30, 90)):
         i = (amplitude >= lo) & (amplitude < hi)
-        print(f"  amplitude {lo}-{hi} deg ({i.sum()}): curvature of the reward in the change "
-              f"{-2 * A[i].mean():.2e} per deg^2")
+        curvature = f"{-2 * A[i].mean():.2e} per deg^2" if i.any() else "none"
+        print(f"  amplitude {lo}-{hi} deg ({i.sum()}): curvature of the reward in the change {curvature}")
+
+
+def summed_top(coef: np.ndarray, gazes_deg: np.ndarray) -> float:
+    """The f of Eq. 8 at which fixations' quadratic rewards sum to a top. ``coef`` (fixations, 5+):
+    each fixation's reward A c1^2 + B c0^2 + C c0 c1 + D c1 + E c0 in its post- and pre-saccadic
+    cycloversion shifts c1, c0 (deg) about Eq. 1; ``gazes_deg`` (fixations, 4): p0, t0, p1, t1.
+    A change of f by df shifts each by df p t (deg)."""
+    A, B, C, D, E = coef[:, :5].T
+    q0, q1 = (np.degrees(np.radians(gazes_deg[:, i]) * np.radians(gazes_deg[:, i + 1])) for i in (0, 2))
+    quad = np.sum(A * q1 ** 2 + B * q0 ** 2 + C * q0 * q1)
+    return float(-0.5 - np.sum(D * q1 + E * q0) / (2 * quad))
 
 
 def _powers(g_rad: np.ndarray) -> np.ndarray:

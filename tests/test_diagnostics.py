@@ -61,6 +61,26 @@ def test_saccade_geometry_meets_the_half_angle_rule_and_a_runs_compromise_is_rep
     assert "autocorrelation pan +0.26 tilt +0.51" in out and "compromise over all:" in out and "f -0.38" in out
 
 
+def test_saccade_geometry_directions_sums_fixations_to_their_top_and_runs_on_a_checkpoint(tmp_path):
+    sys.path.insert(0, str(SCRIPTS))
+    import saccade_geometry as g
+    # rewards -(c1 - c0 - 0.2 (q1 - q0))^2: each fixation wants f 0.2 above Listing's -0.5
+    gazes = np.random.default_rng(0).uniform(-25.0, 25.0, (200, 4))
+    q0, q1 = (np.degrees(np.radians(gazes[:, i]) * np.radians(gazes[:, i + 1])) for i in (0, 2))
+    shift = 0.2 * (q1 - q0)
+    ones = np.ones(len(gazes))
+    coef = np.stack([-ones, -ones, 2 * ones, 2 * shift, -2 * shift], 1)
+    assert abs(g.summed_top(coef, gazes) + 0.3) < 1e-9
+    assert abs(g.summed_top(coef * 7.0, gazes) + 0.3) < 1e-9         # the reward's scale does not move it
+    trainer = EmbeddedTrainer(TrainConfig(input="frames", iterations=40, n_subspaces=16, threads=1, seed=2,
+                                          snapshots=4))
+    trainer.train(out_dir=tmp_path, progress=False)
+    out = script("saccade_geometry.py", "directions", tmp_path / "checkpoint.pt", 3)
+    assert "3 fixations" in out and "the rewards' top: f" in out and "(equal if it depends on the change alone)" in out
+    assert sum(" saccades (" in line for line in out.splitlines()) == 3
+    assert sum(line.strip().startswith("amplitude ") for line in out.splitlines()) == 4
+
+
 def test_probe_terms_scores_a_term_in_both_directions(tmp_path):
     trainer = EmbeddedTrainer(TrainConfig(input="frames", iterations=40, n_subspaces=16, threads=1, seed=2,
                                           snapshots=4))
