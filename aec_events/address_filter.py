@@ -67,10 +67,21 @@ class FixationEvents:
     post_start_us: int = 0  # the saccade's offset: where the post-saccadic slices begin
 
 
-def in_window(events: np.ndarray, centre_px, size_px: float) -> np.ndarray:
-    """Mask of events inside the size_px square centred at centre_px (x, y)."""
+def window_bounds(centre_px, size_px: float) -> tuple[int, int, int, int]:
+    """The integer addresses (x_lo, x_hi, y_lo, y_hi) of the size_px square centred at centre_px
+    (x, y), bounds included: an integer x has |x - c| <= size/2 exactly when
+    ceil(c - size/2) <= x <= floor(c + size/2). Computed once per packet, so the test of each
+    event is four integer compares, as a chip makes it."""
     half = size_px / 2.0
-    return ((np.abs(events["x"] - centre_px[0]) <= half) & (np.abs(events["y"] - centre_px[1]) <= half))
+    (x_lo, y_lo), (x_hi, y_hi) = np.ceil(np.subtract(centre_px, half)), np.floor(np.add(centre_px, half))
+    return int(x_lo), int(x_hi), int(y_lo), int(y_hi)
+
+
+def in_window(events: np.ndarray, bounds: tuple[int, int, int, int]) -> np.ndarray:
+    """Mask of events whose address lies within ``window_bounds``' (x_lo, x_hi, y_lo, y_hi)."""
+    x_lo, x_hi, y_lo, y_hi = bounds
+    x, y = events["x"].astype(np.int64), events["y"].astype(np.int64)
+    return (x >= x_lo) & (x <= x_hi) & (y >= y_lo) & (y <= y_hi)
 
 
 class AddressFilter:
@@ -148,7 +159,7 @@ class AddressFilter:
         else:
             pre = self.state == "planned"
             centre = self.targets[packet.eye] if pre else self.principal_point
-            keep = valid & in_window(events, centre, self.region_px)
+            keep = valid & in_window(events, window_bounds(centre, self.region_px))
             self.dropped["outside_windows"] += n_valid - int(keep.sum())
             (self.pre if pre else self.post)[packet.eye].append(events[keep])
 

@@ -1,7 +1,8 @@
 """The chip's event buffers (docs/firmware.md): rings of fixed capacity in packed 8-byte events.
 
-The firmware model's address filter is the float one (``aec_events.address_filter``) with these
-buffers in place of its own (``build_address_filter`` gives them to ``--encoder firmware``). Each
+The firmware model's address filter is the project's (``aec_events.address_filter``: its window
+test is integer compares against bounds made once per packet) with these buffers in place of its
+own (``build_address_filter`` gives them to ``--encoder firmware``). Each
 is a ring of ``capacity`` events, allocated once; what does not fit is counted in ``overflow``:
 
 - the pre-saccadic buffers keep the newest events (``keep="newest"``): a full ring overwrites

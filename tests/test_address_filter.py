@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from aec_events.address_filter import AddressFilter
+from aec_events.address_filter import AddressFilter, in_window, window_bounds
 from aec_events.event_windows import count_windows, remap_torsion
 from aec_events.events import make_events
 from aec_events.geometry import PRINCIPAL_POINT
@@ -45,6 +45,20 @@ def test_events_are_routed_by_window_and_phase():
     # the next plan opens new pre buffers, the post buffers wait for the next offset
     f.on_marker(plan(t=80, k=1))
     assert len(f.fixation_events().pre_left) == 0 and len(f.fixation_events().post_left) == 2
+
+
+@pytest.mark.parametrize("centre", [(172.5, 129.5), (80.0, 60.0), (80.25, 59.75), (-3.5, 300.0), (100.3, 0.1)])
+@pytest.mark.parametrize("size", [142.0, 143.0])
+def test_window_bounds_select_the_addresses_within_the_square(centre, size):
+    # integer compares against bounds made once per packet select what |x - c| <= size / 2 does:
+    # every sensor address, centres on, between and off the pixel grid, windows even and odd
+    ys, xs = np.mgrid[0:260, 0:346]
+    events = make_events(np.zeros(xs.size, np.int64), xs.ravel(), ys.ravel(), True)
+    square = (np.abs(xs.ravel() - centre[0]) <= size / 2) & (np.abs(ys.ravel() - centre[1]) <= size / 2)
+    assert square.any() and not square.all()
+    assert np.array_equal(in_window(events, window_bounds(centre, size)), square)
+    x_lo, x_hi, y_lo, y_hi = window_bounds(centre, size)
+    assert all(isinstance(b, int) for b in (x_lo, x_hi, y_lo, y_hi))
 
 
 def test_bad_input_is_dropped_and_counted_never_raised():
