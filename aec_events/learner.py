@@ -7,6 +7,8 @@ on psi. The advantage is ``delta = r - J`` with J the mean reward of the other s
 same fixation (the fixation baseline, which removes the scene's effect on the reward). Three
 estimators of w, one function each:
 - ``fixation_estimate``: fitted on the samples of one fixation alone (minimum norm);
+- ``fixation_fisher_estimate``: the same fit, of minimum norm in the metric of the Fisher over
+  recent states (the smallest mean-square change of the policy over the gazes it visits);
 - ``fisher_estimate``: from running averages of the Fisher matrix E[psi psi^T] and of
   E[psi delta] over recent fixations, solved with a ridge;
 - ``lms_estimates``: the lab's running LMS estimate.
@@ -25,7 +27,7 @@ import torch
 from .policy import TorsionNet, load_parameters_vector, parameters_vector
 
 
-ESTIMATORS = ("fixation", "fisher", "lms")
+ESTIMATORS = ("fixation", "fixation_fisher", "fisher", "lms")
 
 
 @dataclass
@@ -37,8 +39,10 @@ class ActorParams:
     max_step: float = 0.1         # clip on ||a_p w|| (parameter units)
     average_horizon: int = 300    # fixations in the parameter average's time constant
     anchor_primary: bool = False  # torsion relative to the primary position (see TorsionNet)
-    estimator: str = "fixation"   # "fixation": w from this fixation's samples alone; "fisher":
-    #                               running Fisher and gradient averages; "lms": running LMS
+    estimator: str = "fixation"   # "fixation": w from this fixation's samples alone (minimum
+    #                               norm); "fixation_fisher": the same, minimum norm in the
+    #                               states' Fisher metric; "fisher": running Fisher and gradient
+    #                               averages; "lms": running LMS
     fisher_horizon: float = 100.0  # fixations in the time constant of the Fisher averages
     # ridge on the Fisher, relative to its mean diagonal: it keeps the weakly excited
     # directions (the rare corners of the gaze space) from being amplified into a random walk
@@ -149,6 +153,25 @@ def fixation_estimate(grads: np.ndarray, u: np.ndarray, sigma: float) -> np.ndar
     return coef @ grads
 
 
+def fixation_fisher_estimate(actor: "NaturalActor", grads: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """w of one actor from one fixation, as ``fixation_estimate`` (g_c . w = u_c sigma at each
+    of its states), but of minimum norm in the metric M = F + ridge, F the running average of
+    g g^T / sigma^2 over recent states (the Fisher of the Gaussian policy, without the sampling
+    noise of psi psi^T): w = M^-1 G^T (G M^-1 G^T)^-1 u sigma. Among the w that make this
+    fixation's change, the one that changes the policy least in mean square over the visited
+    gazes. The Euclidean minimum norm instead spreads the change along the net's kernel, whose
+    linear shapes (pan, tilt) take up ~100 times more of it than second-order ones (pan x tilt,
+    Listing's law) at the initial weights."""
+    p = actor.params
+    sigma = p.sigma_deg
+    rate = 1.0 / min(actor.updates + 1, p.fisher_horizon)
+    actor.fisher += rate * (grads.T @ grads / (len(grads) * sigma ** 2) - actor.fisher)
+    ridge = p.fisher_damping * max(float(np.trace(actor.fisher)) / actor.fisher.shape[0], 1e-30)
+    metric_inv_gt = np.linalg.solve(actor.fisher + ridge * np.eye(actor.fisher.shape[0]), grads.T)
+    coef = np.linalg.lstsq(grads @ metric_inv_gt, u * sigma, rcond=None)[0]
+    return metric_inv_gt @ coef
+
+
 def fisher_estimate(actor: "NaturalActor", features: np.ndarray, advantages: np.ndarray) -> np.ndarray:
     """w of one actor over recent fixations: fold this fixation's compatible features
     (samples, params) and its own advantages into the actor's running averages of the Fisher
@@ -192,8 +215,8 @@ def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()
     every actor's natural gradient with the others' exploration regressed out: the cyclovergence
     samples, whose effect on the reward is large, add no noise to the weak cycloversion estimate.
 
-    Each actor has its own estimator (``fixation_estimate``, ``fisher_estimate``; the running
-    ``lms_estimates`` cannot be mixed with the others).
+    Each actor has its own estimator (``fixation_estimate``, ``fixation_fisher_estimate``,
+    ``fisher_estimate``; the running ``lms_estimates`` cannot be mixed with the others).
     """
     observations = [(tuple(range(len(actors))), state_deg, mus, actions), *more]
     delta = np.asarray(advantages, dtype=np.float64)
@@ -219,6 +242,8 @@ def natural_gradient_update(actors, state_deg, mus, actions, advantages, more=()
             sigma = actor.params.sigma_deg
             if actor.params.estimator == "fixation":
                 ws.append(fixation_estimate(np.stack([grads[k] for k in mine]), u[mine], sigma))
+            elif actor.params.estimator == "fixation_fisher":
+                ws.append(fixation_fisher_estimate(actor, np.stack([grads[k] for k in mine]), u[mine]))
             else:  # "fisher": what is left of the advantage, regressed over many fixations
                 others = [k for k in range(len(columns)) if k not in mine]
                 own_delta = delta - z[:, others] @ u[others]

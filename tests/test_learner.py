@@ -13,7 +13,7 @@ def test_fixation_baseline_is_leave_one_out():
     assert np.allclose(fixation_advantages(r + 100.0), adv)
 
 
-@pytest.mark.parametrize("estimator", ["fixation", "fisher"])
+@pytest.mark.parametrize("estimator", ["fixation", "fixation_fisher", "fisher"])
 def test_policy_gradient_moves_the_mean_toward_the_better_action(estimator):
     gen = torch.Generator().manual_seed(0)
     actor = NaturalActor(ActorParams(lr_actor=2.0, lr_natural=0.1, estimator=estimator), generator=gen)
@@ -45,7 +45,7 @@ def test_no_signal_no_drift():
     assert abs(actor.mean(state) - start) < 0.02  # only the (tiny) weight decay acts
 
 
-@pytest.mark.parametrize("estimator, tolerance", [("fixation", 0.2), ("fisher", 0.3)])
+@pytest.mark.parametrize("estimator, tolerance", [("fixation", 0.2), ("fixation_fisher", 0.2), ("fisher", 0.3)])
 def test_learns_a_function_of_the_state_without_interference(estimator, tolerance):
     """Across states, each fixation's update must not undo the others: a linear target over
     random gazes, rewarded at the real reward's scale (about 2e-3 per deg^2), is learned."""
@@ -67,7 +67,7 @@ def test_learns_a_function_of_the_state_without_interference(estimator, toleranc
     assert rmse(net_means(actor.net, grid), target(grid)) < tolerance
 
 
-@pytest.mark.parametrize("estimator", ["fixation", "fisher"])
+@pytest.mark.parametrize("estimator", ["fixation", "fixation_fisher", "fisher"])
 def test_the_pre_saccadic_action_is_credited_at_its_own_state(estimator):
     """The reward depends on the torsion at both gazes: each is learned at its own state."""
     from aec_events.learner import natural_gradient_update
@@ -85,6 +85,35 @@ def test_the_pre_saccadic_action_is_credited_at_its_own_state(estimator):
                                 more=(((0,), pre_state, [mu_pre], [a_pre]),))
     assert abs(actor.mean(pre_state) - 2.0) < 0.3
     assert abs(actor.mean(post_state) + 1.0) < 0.3
+
+
+def test_the_fixation_fisher_estimate_makes_the_fitted_change_with_the_least_change_over_the_states():
+    """It satisfies the fixation's constraints as the Euclidean estimate does, and of all w that
+    do it has the least norm in the Fisher metric (plus ridge) of the states seen; with an
+    identity metric it is the Euclidean estimate."""
+    from aec_events.learner import fixation_estimate, fixation_fisher_estimate
+    rng = np.random.default_rng(3)
+    actor = NaturalActor(ActorParams(estimator="fixation_fisher", fisher_horizon=1e9),
+                         generator=torch.Generator().manual_seed(3))
+    n = actor.w.numel()
+    seen = np.stack([actor.mean_gradient(s).numpy() for s in rng.uniform([-25, -25, 3], [25, 25, 15], (300, 3))])
+    for g in seen[:-2]:   # the running metric of the states seen before this fixation
+        fixation_fisher_estimate(actor, g[None, :], np.zeros(1))
+        actor.updates += 1   # as each update's step counts it
+    grads, u = seen[-2:], np.array([0.7, -0.2])
+    w = fixation_fisher_estimate(actor, grads, u)
+    assert np.allclose(grads @ w, u * actor.params.sigma_deg)
+    ridge = actor.params.fisher_damping * np.trace(actor.fisher) / n
+    metric = actor.fisher + ridge * np.eye(n)
+    null = np.linalg.svd(grads)[2][2:].T      # directions that keep the constraints
+    for _ in range(20):
+        other = w + null @ rng.normal(size=null.shape[1]) * 0.01
+        assert other @ metric @ other > w @ metric @ w
+    euclidean = fixation_estimate(grads, u, actor.params.sigma_deg)
+    assert not np.allclose(w, euclidean, rtol=0.1)
+    identity = NaturalActor(ActorParams(estimator="fixation_fisher", fisher_damping=1e6),
+                            generator=torch.Generator().manual_seed(3))
+    assert np.allclose(fixation_fisher_estimate(identity, grads, u), euclidean, rtol=1e-4, atol=1e-8)
 
 
 @pytest.mark.parametrize("policy,anchor_primary", [("cycloversion", True), ("cyclovergence", False)])
