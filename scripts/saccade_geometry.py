@@ -19,6 +19,10 @@ on the saccades it makes.
         about Eq. 1 (frozen code), fitted by a quadratic: whether it depends on the change alone,
         the f at which the fixations' rewards sum to a top, and what horizontal, oblique and
         vertical saccades ask of f; the reward's curvature against the saccade's amplitude
+    PYTHONPATH=scripts python scripts/saccade_geometry.py balance CHECKPOINT [FIXATIONS]
+        the same fixations' pulls on f weighted as the reward's gradient weighs them and as the
+        checkpoint's cycloversion learner does (its update of least norm, Euclidean and in the
+        states' Fisher metric, projected on f): the f where each set of pulls cancels
 """
 import sys
 
@@ -89,13 +93,17 @@ def probe(checkpoint: str, n_fix: int) -> None:
 DESIGN_DEG = np.array([(pre, post) for pre in (-3.0, 0.0, 3.0) for post in (-3.0, 0.0, 3.0)])
 
 
-def directions(checkpoint: str, n_fix: int, seed: int = 0) -> None:
+def fixation_designs(checkpoint: str, n_fix: int) -> tuple:
+    """Under the checkpoint's frozen code, each fixation's reward over the 3 x 3 design of pre-
+    and post-saccadic cycloversion shifts about Eq. 1, fitted by a quadratic. Returns the run,
+    the states (fixations, 6: P, T, V pre, then post) and the coefficients (fixations, 6:
+    A c1^2 + B c0^2 + C c0 c1 + D c1 + E c0 + const)."""
     from probes import commands, frozen_run, rewards
     run, frozen = frozen_run(checkpoint)
     o = run.config.offset_deg
     c0, c1 = DESIGN_DEG.T
     X = np.stack([c1 ** 2, c0 ** 2, c0 * c1, c1, c0, np.ones(len(DESIGN_DEG))], 1)
-    gazes, coef = [], []
+    states, coef = [], []
     for _ in range(n_fix):
         delivery = run.source.next()
         s0, s1 = delivery.joints_pre.as_array(), delivery.joints_post.as_array()
@@ -103,10 +111,15 @@ def directions(checkpoint: str, n_fix: int, seed: int = 0) -> None:
         pre[:, 0] += c0
         post[:, 0] += c1
         r = rewards(run, frozen, delivery, commands(post, pre))
-        gazes.append([*s0[:2], *s1[:2]])
+        states.append([*s0[:3], *s1[:3]])
         coef.append(np.linalg.lstsq(X, r, rcond=None)[0])
     run.source.close()
-    g, coef = np.array(gazes), np.array(coef)
+    return run, np.array(states), np.array(coef)
+
+
+def directions(checkpoint: str, n_fix: int, seed: int = 0) -> None:
+    _, states, coef = fixation_designs(checkpoint, n_fix)
+    g = states[:, [0, 1, 3, 4]]
     A, C = coef[:, 0], coef[:, 2]
     rng = np.random.default_rng(seed)
 
@@ -139,10 +152,73 @@ def summed_top(coef: np.ndarray, gazes_deg: np.ndarray) -> float:
     each fixation's reward A c1^2 + B c0^2 + C c0 c1 + D c1 + E c0 in its post- and pre-saccadic
     cycloversion shifts c1, c0 (deg) about Eq. 1; ``gazes_deg`` (fixations, 4): p0, t0, p1, t1.
     A change of f by df shifts each by df p t (deg)."""
+    return balance(coef, gazes_deg, np.stack(pt_shifts(gazes_deg)[::-1], 1))
+
+
+def pt_shifts(gazes_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """p t (deg) at the pre- and post-saccadic gazes: the shift a unit change of f makes there."""
+    return tuple(np.degrees(np.radians(gazes_deg[:, i]) * np.radians(gazes_deg[:, i + 1])) for i in (0, 2))
+
+
+def balance(coef: np.ndarray, gazes_deg: np.ndarray, weights: np.ndarray) -> float:
+    """The f at which the fixations' pulls on f cancel, each fixation's pull its reward's slopes
+    (post, pre) at the shifts of that f, weighted by ``weights`` (fixations, 2: post, pre). With
+    the shifts' own p t as weights, the gradient of the summed reward: ``summed_top``."""
     A, B, C, D, E = coef[:, :5].T
-    q0, q1 = (np.degrees(np.radians(gazes_deg[:, i]) * np.radians(gazes_deg[:, i + 1])) for i in (0, 2))
-    quad = np.sum(A * q1 ** 2 + B * q0 ** 2 + C * q0 * q1)
-    return float(-0.5 - np.sum(D * q1 + E * q0) / (2 * quad))
+    q0, q1 = pt_shifts(gazes_deg)
+    r1, r0 = weights.T
+    pull = np.sum(r1 * D + r0 * E)
+    stiffness = np.sum(r1 * (2 * A * q1 + C * q0) + r0 * (2 * B * q0 + C * q1))
+    return float(-0.5 - pull / stiffness)
+
+
+def learner_weights(actor, states_deg: np.ndarray, metric: np.ndarray | None) -> np.ndarray:
+    """How much one fixation's update moves the policy's f (Eq. 8 over the 11^3 evaluation grid)
+    per unit of its fitted slope at the post- and pre-saccadic state (fixations, 2): the update
+    of least norm (``metric`` None: Euclidean, ``estimator=fixation``; else the metric's, as
+    ``fixation_fisher``) that makes those slopes' change, projected on f."""
+    from aec_events.metrics import evaluation_grid
+    grid = evaluation_grid(11)
+    P, T = np.radians(grid[:, 0]), np.radians(grid[:, 1])
+    design = np.stack([np.ones(len(grid)), P, T, P ** 2, T ** 2, P * T], 1)
+    f_of = np.linalg.pinv(design)[5] * np.pi / 180        # f of a torsion (deg) over the grid
+    f_row = f_of @ np.stack([actor.mean_gradient(s).numpy() for s in grid])
+    inverse = np.eye(len(f_row)) if metric is None else np.linalg.inv(metric)
+    out = []
+    for s in states_deg:
+        G = np.stack([actor.mean_gradient(s[3:]).numpy(), actor.mean_gradient(s[:3]).numpy()])
+        out.append(f_row @ inverse @ G.T @ np.linalg.pinv(G @ inverse @ G.T))
+    return np.array(out)
+
+
+def balances(checkpoint: str, n_fix: int, seed: int = 0) -> None:
+    from aec_events.checkpoint import read_checkpoint
+    from aec_events.learner import ActorParams, NaturalActor
+    _, states, coef = fixation_designs(checkpoint, n_fix)
+    state = read_checkpoint(checkpoint)["actors"]["cycloversion"]
+    actor = NaturalActor(ActorParams(**state["params"]))
+    actor.load_state_dict(state)
+    g = states[:, [0, 1, 3, 4]]
+    grads = np.stack([actor.mean_gradient(s).numpy() for s in states[:, 3:]])
+    fisher = grads.T @ grads / len(grads)
+    metric = fisher + actor.params.fisher_damping * np.trace(fisher) / len(fisher) * np.eye(len(fisher))
+    q0, q1 = pt_shifts(g)
+    weights = {"the reward (its gradient)": np.stack([q1, q0], 1),
+               "the learner, Euclidean": learner_weights(actor, states, None),
+               "the learner, Fisher metric": learner_weights(actor, states, metric)}
+    step = g[:, 2:] - g[:, :2]
+    angle = np.degrees(np.arctan2(np.abs(step[:, 1]), np.abs(step[:, 0])))
+    classes = {"horizontal": angle < 30, "oblique": (angle >= 30) & (angle < 60), "vertical": angle >= 60}
+    rng = np.random.default_rng(seed)
+    every = np.arange(n_fix)
+    print(f"{checkpoint}: {n_fix} fixations; the f where their pulls cancel (bootstrap sd), and the "
+          f"share of the stiffness that horizontal / oblique / vertical saccades carry")
+    A, B, C = coef[:, 0], coef[:, 1], coef[:, 2]
+    for name, w in weights.items():
+        spread = np.std([balance(coef[i], g[i], w[i]) for i in (rng.choice(every, n_fix) for _ in range(300))])
+        stiffness = w[:, 0] * (2 * A * q1 + C * q0) + w[:, 1] * (2 * B * q0 + C * q1)
+        shares = " / ".join(f"{stiffness[m].sum() / stiffness.sum():.2f}" for m in classes.values())
+        print(f"  {name:27s} f {balance(coef, g, w):+.3f} +- {spread:.3f}; shares {shares}")
 
 
 def _powers(g_rad: np.ndarray) -> np.ndarray:
@@ -170,10 +246,10 @@ def _autocorrelation(x: np.ndarray) -> float:
 
 
 def main() -> None:
-    if len(sys.argv) < 3 or sys.argv[1] not in ("probe", "compromise", "directions"):
+    if len(sys.argv) < 3 or sys.argv[1] not in ("probe", "compromise", "directions", "balance"):
         sys.exit(__doc__)
-    if sys.argv[1] in ("probe", "directions"):
-        command = probe if sys.argv[1] == "probe" else directions
+    if sys.argv[1] in ("probe", "directions", "balance"):
+        command = {"probe": probe, "directions": directions, "balance": balances}[sys.argv[1]]
         command(sys.argv[2], int(sys.argv[3]) if len(sys.argv) > 3 else 200)
         return
     for path in sys.argv[2:]:

@@ -61,7 +61,7 @@ def test_saccade_geometry_meets_the_half_angle_rule_and_a_runs_compromise_is_rep
     assert "autocorrelation pan +0.26 tilt +0.51" in out and "compromise over all:" in out and "f -0.38" in out
 
 
-def test_saccade_geometry_directions_sums_fixations_to_their_top_and_runs_on_a_checkpoint(tmp_path):
+def test_saccade_geometry_directions_and_balance_sum_fixations_to_their_top_and_run_on_a_checkpoint(tmp_path):
     sys.path.insert(0, str(SCRIPTS))
     import saccade_geometry as g
     # rewards -(c1 - c0 - 0.2 (q1 - q0))^2: each fixation wants f 0.2 above Listing's -0.5
@@ -79,6 +79,18 @@ def test_saccade_geometry_directions_sums_fixations_to_their_top_and_runs_on_a_c
     assert "3 fixations" in out and "the rewards' top: f" in out and "(equal if it depends on the change alone)" in out
     assert sum(" saccades (" in line for line in out.splitlines()) == 3
     assert sum(line.strip().startswith("amplitude ") for line in out.splitlines()) == 4
+    # half the fixations want f -0.3, half -0.7: a weighting that counts only one half balances
+    # at its f, the reward's own weights in between
+    half = np.arange(len(gazes)) < 100
+    coef2 = coef.copy()
+    coef2[~half, 3:5] *= -1
+    w = np.stack([q1, q0], 1)
+    assert abs(g.balance(coef2, gazes, w * half[:, None]) + 0.3) < 1e-9
+    assert abs(g.balance(coef2, gazes, w * ~half[:, None]) + 0.7) < 1e-9
+    assert -0.7 < g.summed_top(coef2, gazes) < -0.3
+    out = script("saccade_geometry.py", "balance", tmp_path / "checkpoint.pt", 3)
+    assert "3 fixations" in out
+    assert [line.split()[1] for line in out.splitlines()[1:]] == ["reward", "learner,", "learner,"]
 
 
 def test_probe_terms_scores_a_term_in_both_directions(tmp_path):
