@@ -61,6 +61,25 @@ class PolicySample:
     actions: np.ndarray
 
 
+def mean_gradient(net: TorsionNet, state_deg) -> torch.Tensor:
+    """d mu / d theta of a net at one state (float64 vector)."""
+    net.zero_grad()
+    net(torch.as_tensor(state_deg, dtype=torch.float32)).backward()
+    return torch.cat([q.grad.reshape(-1) for q in net.parameters()]).double()
+
+
+def state_gradients(net: TorsionNet, states_deg) -> np.ndarray:
+    """d mu / d theta at each of several states (states, params)."""
+    return np.stack([mean_gradient(net, s).numpy() for s in states_deg])
+
+
+def ridged(fisher: np.ndarray, damping: float) -> np.ndarray:
+    """F + ridge I, the ridge ``damping`` times F's mean diagonal (the metric the Fisher
+    estimators solve with)."""
+    ridge = damping * max(float(np.trace(fisher)) / len(fisher), 1e-30)
+    return fisher + ridge * np.eye(len(fisher))
+
+
 def fixation_advantages(rewards: np.ndarray) -> np.ndarray:
     """r_i minus the mean of the other samples of the same fixation (leave-one-out baseline)."""
     rewards = np.asarray(rewards, dtype=np.float64)
@@ -95,9 +114,7 @@ class NaturalActor:
 
     def mean_gradient(self, state_deg) -> torch.Tensor:
         """d mu / d theta at one state (float64 vector)."""
-        self.net.zero_grad()
-        self.net(torch.as_tensor(state_deg, dtype=torch.float32)).backward()
-        return torch.cat([q.grad.reshape(-1) for q in self.net.parameters()]).double()
+        return mean_gradient(self.net, state_deg)
 
     def step(self) -> None:
         """theta <- theta + a_p (w - decay theta), clipped; then the parameter average.
@@ -166,8 +183,7 @@ def fixation_fisher_estimate(actor: "NaturalActor", grads: np.ndarray, u: np.nda
     sigma = p.sigma_deg
     rate = 1.0 / min(actor.updates + 1, p.fisher_horizon)
     actor.fisher += rate * (grads.T @ grads / (len(grads) * sigma ** 2) - actor.fisher)
-    ridge = p.fisher_damping * max(float(np.trace(actor.fisher)) / actor.fisher.shape[0], 1e-30)
-    metric_inv_gt = np.linalg.solve(actor.fisher + ridge * np.eye(actor.fisher.shape[0]), grads.T)
+    metric_inv_gt = np.linalg.solve(ridged(actor.fisher, p.fisher_damping), grads.T)
     coef = np.linalg.lstsq(grads @ metric_inv_gt, u * sigma, rcond=None)[0]
     return metric_inv_gt @ coef
 
@@ -186,8 +202,7 @@ def fisher_estimate(actor: "NaturalActor", features: np.ndarray, advantages: np.
 
 def fisher_solution(actor: "NaturalActor") -> np.ndarray:
     """w = (F + ridge)^-1 g of the actor's running Fisher and gradient averages as they stand."""
-    ridge = actor.params.fisher_damping * max(float(np.trace(actor.fisher)) / len(actor.gradient), 1e-30)
-    return np.linalg.solve(actor.fisher + ridge * np.eye(len(actor.gradient)), actor.gradient)
+    return np.linalg.solve(ridged(actor.fisher, actor.params.fisher_damping), actor.gradient)
 
 
 def lms_estimates(actors, z: np.ndarray, grads: list, delta: np.ndarray) -> list:

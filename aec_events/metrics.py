@@ -29,10 +29,14 @@ def evaluation_grid(n: int = 100) -> np.ndarray:
     return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
 
 
+def fit_design(x_rad, y_rad) -> np.ndarray:
+    """The columns of Eq. 8's a..f: 1, x, y, x^2, y^2, x y (points, 6)."""
+    return np.stack([np.ones_like(x_rad), x_rad, y_rad, x_rad ** 2, y_rad ** 2, x_rad * y_rad], 1)
+
+
 def quadratic_fit(x_rad, y_rad, c_rad) -> dict[str, float]:
     """Least-squares a..f of Eq. 8."""
-    A = np.stack([np.ones_like(x_rad), x_rad, y_rad, x_rad ** 2, y_rad ** 2, x_rad * y_rad], 1)
-    coef, *_ = np.linalg.lstsq(A, c_rad, rcond=None)
+    coef, *_ = np.linalg.lstsq(fit_design(x_rad, y_rad), c_rad, rcond=None)
     return dict(zip(FIT_TERMS, map(float, coef)))
 
 

@@ -16,6 +16,7 @@ import torch
 
 from aec_events.build import build_controller
 from aec_events.config import TrainConfig
+from aec_events.learner import ridged, state_gradients
 from aec_events.policy import TorsionNet, load_parameters_vector
 from aec_events.policy_file import load_policy
 
@@ -26,23 +27,10 @@ P, T = np.radians(STATES[:, 0]), np.radians(STATES[:, 1])
 SHAPES = {"const": np.ones(N), "pan": P, "tilt": T, "pan^2": P ** 2, "tilt^2": T ** 2, "pan x tilt": P * T}
 
 
-def gradients(net: TorsionNet) -> np.ndarray:
-    rows = []
-    for s in STATES:
-        net.zero_grad()
-        net(torch.as_tensor(s, dtype=torch.float32)).backward()
-        rows.append(torch.cat([q.grad.reshape(-1) for q in net.parameters()]).double().numpy())
-    return np.array(rows)
-
-
 def removed_fractions(g: np.ndarray, ridge: float | None) -> dict:
     """q of each shape; ``ridge`` None: the Euclidean kernel, else the Fisher metric's ridge
     (relative to its mean diagonal)."""
-    if ridge is None:
-        kernel = g @ g.T
-    else:
-        fisher = g.T @ g / N
-        kernel = g @ np.linalg.solve(fisher + ridge * np.trace(fisher) / len(fisher) * np.eye(len(fisher)), g.T)
+    kernel = g @ g.T if ridge is None else g @ np.linalg.solve(ridged(g.T @ g / N, ridge), g.T)
     a = kernel / np.diag(kernel)[None, :] / N
     return {k: float(h @ a @ h / (h @ h)) for k, h in SHAPES.items()}
 
@@ -63,7 +51,7 @@ def main() -> None:
     print(f"{sys.argv[1]}: the fraction of an error of each shape one fixation removes (x lr x curvature)")
     print(f"{'weights':>8} {'kernel':>16} " + " ".join(f"{k:>10}" for k in SHAPES))
     for label, net in nets:
-        g = gradients(net)
+        g = state_gradients(net, STATES)
         for name, r in (("euclidean", None), (f"fisher, ridge {ridge:g}", ridge)):
             q = removed_fractions(g, r)
             print(f"{label:>8} {name:>16} " + " ".join(f"{v:10.3f}" for v in q.values()))

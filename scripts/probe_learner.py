@@ -11,7 +11,7 @@ import numpy as np
 
 from aec_events.checkpoint import read_checkpoint
 from aec_events.geometry import listing_l2
-from aec_events.learner import ActorParams, NaturalActor, fisher_solution
+from aec_events.learner import ActorParams, NaturalActor, fisher_solution, state_gradients
 from aec_events.policy_file import net_means
 
 rng = np.random.default_rng(0)
@@ -33,7 +33,7 @@ for path in sys.argv[1:]:
         current, average = net_means(actor.net, STATES), net_means(actor.averaged_net(), STATES)
         extra = "- | -"
         if actor.params.estimator == "fisher":
-            change = np.stack([actor.mean_gradient(s).numpy() for s in STATES]) @ fisher_solution(actor)
+            change = state_gradients(actor.net, STATES) @ fisher_solution(actor)
             extra = f"{np.linalg.norm(actor.gradient):.2g} | {np.corrcoef(change, target[:, i] - current)[0, 1]:+.2f}"
         print(f"{path} | {state['iteration']} | {name} | {rms(current - target[:, i]):.2f} | "
               f"{rms(average - target[:, i]):.2f} | {rms(current - average):.2f} | {extra}")

@@ -164,48 +164,52 @@ def balance(coef: np.ndarray, gazes_deg: np.ndarray, weights: np.ndarray) -> flo
     """The f at which the fixations' pulls on f cancel, each fixation's pull its reward's slopes
     (post, pre) at the shifts of that f, weighted by ``weights`` (fixations, 2: post, pre). With
     the shifts' own p t as weights, the gradient of the summed reward: ``summed_top``."""
+    pull, stiffness = _pulls(coef, gazes_deg, weights)
+    return float(-0.5 - pull.sum() / stiffness.sum())
+
+
+def _pulls(coef: np.ndarray, gazes_deg: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each fixation's weighted pull on f at Listing's law and its stiffness (the pull's change
+    per unit of f)."""
     A, B, C, D, E = coef[:, :5].T
     q0, q1 = pt_shifts(gazes_deg)
     r1, r0 = weights.T
-    pull = np.sum(r1 * D + r0 * E)
-    stiffness = np.sum(r1 * (2 * A * q1 + C * q0) + r0 * (2 * B * q0 + C * q1))
-    return float(-0.5 - pull / stiffness)
+    return r1 * D + r0 * E, r1 * (2 * A * q1 + C * q0) + r0 * (2 * B * q0 + C * q1)
 
 
-def learner_weights(actor, states_deg: np.ndarray, metric: np.ndarray | None) -> np.ndarray:
-    """How much one fixation's update moves the policy's f (Eq. 8 over the 11^3 evaluation grid)
-    per unit of its fitted slope at the post- and pre-saccadic state (fixations, 2): the update
-    of least norm (``metric`` None: Euclidean, ``estimator=fixation``; else the metric's, as
-    ``fixation_fisher``) that makes those slopes' change, projected on f."""
-    from aec_events.metrics import evaluation_grid
-    grid = evaluation_grid(11)
-    P, T = np.radians(grid[:, 0]), np.radians(grid[:, 1])
-    design = np.stack([np.ones(len(grid)), P, T, P ** 2, T ** 2, P * T], 1)
-    f_of = np.linalg.pinv(design)[5] * np.pi / 180        # f of a torsion (deg) over the grid
-    f_row = f_of @ np.stack([actor.mean_gradient(s).numpy() for s in grid])
+def learner_weights(f_row: np.ndarray, post_grads: np.ndarray, pre_grads: np.ndarray,
+                    metric: np.ndarray | None) -> np.ndarray:
+    """How much one fixation's update moves the policy's f per unit of its fitted slope at the
+    post- and pre-saccadic state (fixations, 2): the update of least norm (``metric`` None:
+    Euclidean, ``estimator=fixation``; else the metric's, as ``fixation_fisher``) that makes
+    those slopes' change, projected on f. ``f_row``: f's sensitivity to each parameter; the
+    grads: d mu / d theta at each fixation's states."""
     inverse = np.eye(len(f_row)) if metric is None else np.linalg.inv(metric)
     out = []
-    for s in states_deg:
-        G = np.stack([actor.mean_gradient(s[3:]).numpy(), actor.mean_gradient(s[:3]).numpy()])
+    for post, pre in zip(post_grads, pre_grads):
+        G = np.stack([post, pre])
         out.append(f_row @ inverse @ G.T @ np.linalg.pinv(G @ inverse @ G.T))
     return np.array(out)
 
 
 def balances(checkpoint: str, n_fix: int, seed: int = 0) -> None:
     from aec_events.checkpoint import read_checkpoint
-    from aec_events.learner import ActorParams, NaturalActor
+    from aec_events.learner import ActorParams, NaturalActor, ridged, state_gradients
+    from aec_events.metrics import evaluation_grid, fit_design
     _, states, coef = fixation_designs(checkpoint, n_fix)
     state = read_checkpoint(checkpoint)["actors"]["cycloversion"]
     actor = NaturalActor(ActorParams(**state["params"]))
     actor.load_state_dict(state)
+    grid = evaluation_grid(11)
+    f_of = np.linalg.pinv(fit_design(*np.radians(grid[:, :2]).T))[5] * np.pi / 180  # f of a torsion (deg)
+    f_row = f_of @ state_gradients(actor.net, grid)
+    post, pre = state_gradients(actor.net, states[:, 3:]), state_gradients(actor.net, states[:, :3])
+    metric = ridged(post.T @ post / len(post), actor.params.fisher_damping)
     g = states[:, [0, 1, 3, 4]]
-    grads = np.stack([actor.mean_gradient(s).numpy() for s in states[:, 3:]])
-    fisher = grads.T @ grads / len(grads)
-    metric = fisher + actor.params.fisher_damping * np.trace(fisher) / len(fisher) * np.eye(len(fisher))
     q0, q1 = pt_shifts(g)
     weights = {"the reward (its gradient)": np.stack([q1, q0], 1),
-               "the learner, Euclidean": learner_weights(actor, states, None),
-               "the learner, Fisher metric": learner_weights(actor, states, metric)}
+               "the learner, Euclidean": learner_weights(f_row, post, pre, None),
+               "the learner, Fisher metric": learner_weights(f_row, post, pre, metric)}
     step = g[:, 2:] - g[:, :2]
     angle = np.degrees(np.arctan2(np.abs(step[:, 1]), np.abs(step[:, 0])))
     classes = {"horizontal": angle < 30, "oblique": (angle >= 30) & (angle < 60), "vertical": angle >= 60}
@@ -213,10 +217,9 @@ def balances(checkpoint: str, n_fix: int, seed: int = 0) -> None:
     every = np.arange(n_fix)
     print(f"{checkpoint}: {n_fix} fixations; the f where their pulls cancel (bootstrap sd), and the "
           f"share of the stiffness that horizontal / oblique / vertical saccades carry")
-    A, B, C = coef[:, 0], coef[:, 1], coef[:, 2]
     for name, w in weights.items():
         spread = np.std([balance(coef[i], g[i], w[i]) for i in (rng.choice(every, n_fix) for _ in range(300))])
-        stiffness = w[:, 0] * (2 * A * q1 + C * q0) + w[:, 1] * (2 * B * q0 + C * q1)
+        stiffness = _pulls(coef, g, w)[1]
         shares = " / ".join(f"{stiffness[m].sum() / stiffness.sum():.2f}" for m in classes.values())
         print(f"  {name:27s} f {balance(coef, g, w):+.3f} +- {spread:.3f}; shares {shares}")
 
